@@ -1,0 +1,1 @@
+"""Studies built on the diagram: linearization, margins, sweeps, error propagation."""

@@ -1,0 +1,350 @@
+"""Scenario schema: one dataclass per component, nested in `Scenario`, loaded from YAML.
+
+Files are read with `pydrake.common.yaml.yaml_load_typed`; before that, the raw YAML is
+walked against the schema so that an unknown key or a wrong type is reported with its
+full dotted path, and after it `validate` applies the range checks. Every problem is a
+`ConfigError` whose message is one line naming the field and what is allowed.
+"""
+
+# No `from __future__ import annotations`: Drake's YAML loader reads the field types.
+import dataclasses as dc
+import math
+import typing
+from pathlib import Path
+
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+
+FEEDBACK_MODES = ("truth",)
+TARGET_MOTIONS = ("static", "arm")
+INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
+
+
+class ConfigError(ValueError):
+    """A scenario that cannot be used; the message is one line naming the field."""
+
+
+@dc.dataclass
+class VehicleConfig:
+    """The quadrotor: a QAV250 racing frame carrying a Jetson TX2 and a high-speed camera."""
+
+    mass_kg: float = 0.88  # kg, paper Table 1 (with battery)
+    # kg·m², principal moments about FLU body axes. Assumption: a 0.88 kg, 250 mm
+    # class frame with the battery and TX2 stacked on the centre plate.
+    inertia_kgm2: list[float] = dc.field(default_factory=lambda: [0.0045, 0.0045, 0.0075])
+    arm_length_m: float = 0.125  # m, centre to motor axis (250 mm motor to motor)
+    # N, per rotor. Assumption: 2205-class motor on 5" props at 4S, thrust/weight ~2.5.
+    thrust_max_per_rotor_n: float = 5.5
+    thrust_min_per_rotor_n: float = 0.1  # N, idle thrust per rotor (assumption)
+    # m, rotor drag torque per newton of thrust (assumption, 5" props).
+    yaw_moment_ratio_m: float = 0.016
+    motor_time_constant_s: float = 0.02  # s, first-order thrust lag (assumption)
+
+
+@dc.dataclass
+class TargetConfig:
+    """The 4-LED plate and how the robot arm moves it."""
+
+    motion: str = "static"  # "static" or "arm" (back and forth, trapezoidal velocity)
+    p_WO_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.5])  # m, LED 1 in W
+    yaw_deg: float = 0.0  # deg, heading in W of the plate normal O_z (= T_x)
+    stroke_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.36, 0.48])  # m, in W
+    v_max_mps: float = 0.5  # m/s, arm cruise speed (paper §6.3)
+    a_max_mps2: float = 1.0  # m/s², arm acceleration (paper: 0.1 or 1.0)
+    dwell_s: float = 1.0  # s, pause at each end of the stroke
+    start_s: float = 3.0  # s, time the arm starts its first leg
+
+
+@dc.dataclass
+class CameraConfig:
+    """The forward-looking global-shutter camera (XIMEA MQ003CG-CM, Theia SY110M)."""
+
+    rate_hz: int = 350  # Hz, recognition rate (paper: ~350, study: 30)
+    width_px: int = 648  # px, paper Table 1
+    height_px: int = 488  # px, paper Table 1
+    focal_length_mm: float = 1.7  # mm, paper Table 1
+    pixel_pitch_um: float = 7.4  # µm, sensor datasheet (assumption)
+    p_BC_m: list[float] = dc.field(default_factory=lambda: [0.08, 0.0, 0.02])  # m, in B
+
+
+@dc.dataclass
+class ControllerConfig:
+    """PX4-style cascade: position P -> velocity PID -> attitude P -> rate PID -> mixer.
+
+    Vector gains are [x, y, z] in T (or [roll, pitch, yaw] in B). Where PX4 has a
+    parameter for the same quantity its name is in the comment; PX4 rate gains are in
+    normalised torque, ours are angular accelerations (torque = inertia * output).
+    """
+
+    position_rate_hz: int = 250  # Hz, position and velocity loop
+    attitude_rate_hz: int = 250  # Hz, attitude loop
+    rate_rate_hz: int = 1000  # Hz, body-rate loop and mixer
+    kp_position: list[float] = dc.field(default_factory=lambda: [2.0, 2.0, 2.0])  # 1/s, MPC_XY_P, MPC_Z_P
+    kp_velocity: list[float] = dc.field(default_factory=lambda: [5.0, 5.0, 6.0])  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    ki_velocity: list[float] = dc.field(default_factory=lambda: [3.0, 3.0, 4.0])  # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    kd_velocity: list[float] = dc.field(default_factory=lambda: [0.2, 0.2, 0.0])  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
+    velocity_derivative_cutoff_hz: float = 20.0  # Hz, low-pass on the D term's velocity derivative
+    max_velocity_xy_mps: float = 5.0  # m/s, MPC_XY_VEL_MAX
+    max_velocity_up_mps: float = 3.0  # m/s, MPC_Z_VEL_MAX_UP
+    max_velocity_down_mps: float = 1.5  # m/s, MPC_Z_VEL_MAX_DN
+    max_tilt_deg: float = 45.0  # deg, MPC_TILTMAX_AIR
+    thrust_min_fraction: float = 0.12  # of full collective thrust, MPC_THR_MIN
+    thrust_max_fraction: float = 0.9  # of full collective thrust, MPC_THR_MAX
+    kp_attitude: list[float] = dc.field(default_factory=lambda: [8.0, 8.0, 4.0])  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    yaw_weight: float = 0.4  # -, MC_YAW_WEIGHT: yaw error weight against tilt
+    max_rate_deg_s: list[float] = dc.field(default_factory=lambda: [220.0, 220.0, 200.0])  # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    kp_rate: list[float] = dc.field(default_factory=lambda: [25.0, 25.0, 12.0])  # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    ki_rate: list[float] = dc.field(default_factory=lambda: [20.0, 20.0, 10.0])  # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    kd_rate: list[float] = dc.field(default_factory=lambda: [0.15, 0.15, 0.0])  # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
+    rate_integrator_limit: list[float] = dc.field(default_factory=lambda: [30.0, 30.0, 10.0])  # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+
+
+@dc.dataclass
+class TruthFeedbackConfig:
+    """`feedback: truth`: the true relative state, sampled."""
+
+    rate_hz: int = 250  # Hz
+
+
+@dc.dataclass
+class SetpointConfig:
+    """Where the UAV holds itself relative to the target (paper §6.2)."""
+
+    p_BT_m: list[float] = dc.field(default_factory=lambda: [0.6, 0.1, 0.1])  # m, LED 1 from B, in T
+    yaw_deg: float = 0.0  # deg, relative yaw of B in T
+
+
+@dc.dataclass
+class SimulationConfig:
+    """How long and how the diagram is integrated, and the initial condition."""
+
+    duration_s: float = 15.0  # s
+    # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m).
+    initial_offset_m: list[float] = dc.field(default_factory=lambda: [0.2, -0.2, 0.1])
+    initial_yaw_offset_deg: float = 10.0  # deg
+    integration_scheme: str = "runge_kutta2"  # fixed step between the periodic events
+    max_step_s: float = 0.001  # s, at most the fastest controller period
+    log_rate_hz: int = 250  # Hz, VectorLogSink publish rate
+    seed: int = 0  # seeds every random source of the run
+
+
+@dc.dataclass
+class EvaluationConfig:
+    """The window over which errors are reported."""
+
+    start_s: float = 3.0  # s
+    end_s: float = 0.0  # s; 0 means the end of the simulation
+    settle_tolerance_mm: float = 5.0  # mm, per axis, for the settling time
+    settle_tolerance_deg: float = 0.5  # deg, yaw, for the settling time
+
+
+@dc.dataclass
+class Scenario:
+    """One experiment: every component's configuration."""
+
+    name: str = ""  # defaults to the file's stem
+    feedback: str = "truth"  # "truth" (later: "vision", "vision_ekf")
+    vehicle: VehicleConfig = dc.field(default_factory=VehicleConfig)
+    target: TargetConfig = dc.field(default_factory=TargetConfig)
+    camera: CameraConfig = dc.field(default_factory=CameraConfig)
+    controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
+    truth_feedback: TruthFeedbackConfig = dc.field(default_factory=TruthFeedbackConfig)
+    setpoint: SetpointConfig = dc.field(default_factory=SetpointConfig)
+    simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
+    evaluation: EvaluationConfig = dc.field(default_factory=EvaluationConfig)
+
+
+# --- Loading -------------------------------------------------------------------------
+
+
+def _type_name(tp: object) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is str:
+        return "a string"
+    if typing.get_origin(tp) is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0]).split(' ', 1)[1]}s"
+    return str(tp)
+
+
+def _check_raw(node: object, schema: type, path: str) -> None:
+    """Walk raw YAML against a dataclass schema; name the first bad key or type."""
+    if not isinstance(node, dict):
+        raise ConfigError(f"{path or 'scenario'}: expected a mapping of fields, got {node!r}")
+    hints = typing.get_type_hints(schema)
+    for key, value in node.items():
+        where = f"{path}.{key}" if path else str(key)
+        if key not in hints:
+            allowed = ", ".join(f.name for f in dc.fields(schema))
+            raise ConfigError(f"{where}: unknown key; allowed keys here: {allowed}")
+        _check_value(value, hints[key], where)
+
+
+def _check_value(value: object, tp: object, where: str) -> None:
+    if dc.is_dataclass(tp):
+        _check_raw(value, tp, where)
+        return
+    ok = True
+    if tp is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif tp is str:
+        ok = isinstance(value, str)
+    elif typing.get_origin(tp) is list:
+        ok = isinstance(value, list)
+        if ok:
+            (item,) = typing.get_args(tp)
+            for i, v in enumerate(value):
+                _check_value(v, item, f"{where}[{i}]")
+    if not ok:
+        raise ConfigError(f"{where}: got {value!r}, expected {_type_name(tp)}")
+
+
+def load_scenario(filename: str | Path) -> Scenario:
+    """Read, type-check and range-check a scenario file; raise ConfigError if it is bad."""
+    path = Path(filename)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such scenario file")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"{path}: not valid YAML ({first})") from None
+    try:
+        _check_raw(raw, Scenario, "")
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"{path}: {first}") from None
+    if not scenario.name:
+        scenario.name = path.stem
+    try:
+        validate(scenario)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    return scenario
+
+
+# --- Range checks --------------------------------------------------------------------
+
+
+def _finite(where: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: {value} is not allowed; must be finite")
+
+
+def _positive(where: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{where}: {value} is not allowed; must be a positive finite number")
+
+
+def _nonnegative(where: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{where}: {value} is not allowed; must be finite and >= 0")
+
+
+def _rate(where: str, value: int, lo: int = 1, hi: int = 100_000) -> None:
+    if not (isinstance(value, int) and lo <= value <= hi):
+        raise ConfigError(f"{where}: {value} is not allowed; must be an integer rate in Hz, {lo}..{hi}")
+
+
+def _vector(where: str, value: list[float], n: int, check=_finite) -> None:
+    if len(value) != n:
+        raise ConfigError(f"{where}: has {len(value)} entries; must have {n}")
+    for i, v in enumerate(value):
+        check(f"{where}[{i}]", v)
+
+
+def _choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{where}: {value!r} is not allowed; must be one of {', '.join(allowed)}")
+
+
+def validate(s: Scenario) -> None:
+    """Range-check a Scenario; raise ConfigError naming the first bad field."""
+    _choice("feedback", s.feedback, FEEDBACK_MODES)
+    v = s.vehicle
+    _positive("vehicle.mass_kg", v.mass_kg)
+    _vector("vehicle.inertia_kgm2", v.inertia_kgm2, 3, _positive)
+    _positive("vehicle.arm_length_m", v.arm_length_m)
+    _positive("vehicle.thrust_max_per_rotor_n", v.thrust_max_per_rotor_n)
+    _nonnegative("vehicle.thrust_min_per_rotor_n", v.thrust_min_per_rotor_n)
+    if v.thrust_min_per_rotor_n >= v.thrust_max_per_rotor_n:
+        raise ConfigError("vehicle.thrust_min_per_rotor_n: must be below vehicle.thrust_max_per_rotor_n")
+    hover = v.mass_kg * 9.81 / 4
+    if not (v.thrust_min_per_rotor_n < hover < v.thrust_max_per_rotor_n):
+        raise ConfigError(
+            f"vehicle.thrust_max_per_rotor_n: hover needs {hover:.3f} N per rotor, "
+            "which must lie strictly between the per-rotor thrust limits"
+        )
+    _nonnegative("vehicle.yaw_moment_ratio_m", v.yaw_moment_ratio_m)
+    _positive("vehicle.motor_time_constant_s", v.motor_time_constant_s)
+
+    t = s.target
+    _choice("target.motion", t.motion, TARGET_MOTIONS)
+    _vector("target.p_WO_m", t.p_WO_m, 3)
+    _finite("target.yaw_deg", t.yaw_deg)
+    _vector("target.stroke_m", t.stroke_m, 3)
+    _positive("target.v_max_mps", t.v_max_mps)
+    _positive("target.a_max_mps2", t.a_max_mps2)
+    _nonnegative("target.dwell_s", t.dwell_s)
+    _nonnegative("target.start_s", t.start_s)
+
+    c = s.camera
+    _rate("camera.rate_hz", c.rate_hz, 1, 10_000)
+    _rate("camera.width_px", c.width_px, 8, 100_000)
+    _rate("camera.height_px", c.height_px, 8, 100_000)
+    _positive("camera.focal_length_mm", c.focal_length_mm)
+    _positive("camera.pixel_pitch_um", c.pixel_pitch_um)
+    _vector("camera.p_BC_m", c.p_BC_m, 3)
+
+    k = s.controller
+    _rate("controller.position_rate_hz", k.position_rate_hz)
+    _rate("controller.attitude_rate_hz", k.attitude_rate_hz)
+    _rate("controller.rate_rate_hz", k.rate_rate_hz)
+    for name in ("kp_position", "kp_velocity", "kp_attitude", "kp_rate"):
+        _vector(f"controller.{name}", getattr(k, name), 3, _nonnegative)
+    for name in ("ki_velocity", "kd_velocity", "ki_rate", "kd_rate", "rate_integrator_limit"):
+        _vector(f"controller.{name}", getattr(k, name), 3, _nonnegative)
+    _positive("controller.velocity_derivative_cutoff_hz", k.velocity_derivative_cutoff_hz)
+    _positive("controller.max_velocity_xy_mps", k.max_velocity_xy_mps)
+    _positive("controller.max_velocity_up_mps", k.max_velocity_up_mps)
+    _positive("controller.max_velocity_down_mps", k.max_velocity_down_mps)
+    if not (0 < k.max_tilt_deg < 90):
+        raise ConfigError(f"controller.max_tilt_deg: {k.max_tilt_deg} is not allowed; must be in (0, 90)")
+    if not (0 <= k.thrust_min_fraction < k.thrust_max_fraction <= 1):
+        raise ConfigError(
+            "controller.thrust_min_fraction/thrust_max_fraction: must satisfy 0 <= min < max <= 1"
+        )
+    if not (0 <= k.yaw_weight <= 1):
+        raise ConfigError(f"controller.yaw_weight: {k.yaw_weight} is not allowed; must be in [0, 1]")
+    _vector("controller.max_rate_deg_s", k.max_rate_deg_s, 3, _positive)
+
+    _rate("truth_feedback.rate_hz", s.truth_feedback.rate_hz)
+    _vector("setpoint.p_BT_m", s.setpoint.p_BT_m, 3)
+    _finite("setpoint.yaw_deg", s.setpoint.yaw_deg)
+
+    m = s.simulation
+    _positive("simulation.duration_s", m.duration_s)
+    _vector("simulation.initial_offset_m", m.initial_offset_m, 3)
+    _finite("simulation.initial_yaw_offset_deg", m.initial_yaw_offset_deg)
+    _choice("simulation.integration_scheme", m.integration_scheme, INTEGRATION_SCHEMES)
+    _positive("simulation.max_step_s", m.max_step_s)
+    _rate("simulation.log_rate_hz", m.log_rate_hz)
+    if m.seed < 0:
+        raise ConfigError(f"simulation.seed: {m.seed} is not allowed; must be >= 0")
+
+    e = s.evaluation
+    _nonnegative("evaluation.start_s", e.start_s)
+    _nonnegative("evaluation.end_s", e.end_s)
+    if e.start_s >= m.duration_s or (e.end_s and e.end_s <= e.start_s):
+        raise ConfigError(
+            "evaluation.start_s: the window must start before it ends and before simulation.duration_s"
+        )
+    _positive("evaluation.settle_tolerance_mm", e.settle_tolerance_mm)
+    _positive("evaluation.settle_tolerance_deg", e.settle_tolerance_deg)

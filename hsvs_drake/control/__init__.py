@@ -1,0 +1,28 @@
+"""PX4-style cascaded controller: position P, velocity PID, attitude P, rate PID, mixer."""
+
+from hsvs_drake.control.attitude import AttitudeController, AttitudeGains, attitude_control
+from hsvs_drake.control.position import (
+    PositionController,
+    PositionGains,
+    attitude_from_thrust,
+    position_control_step,
+    thrust_from_acceleration,
+    velocity_setpoint,
+)
+from hsvs_drake.control.rate import RateController, RateGains, mix, rate_control_step
+
+__all__ = [
+    "AttitudeController",
+    "AttitudeGains",
+    "PositionController",
+    "PositionGains",
+    "RateController",
+    "RateGains",
+    "attitude_control",
+    "attitude_from_thrust",
+    "mix",
+    "position_control_step",
+    "rate_control_step",
+    "thrust_from_acceleration",
+    "velocity_setpoint",
+]

@@ -1,0 +1,64 @@
+"""Paper-style figures: x, y, z and yaw against setpoint and target (paper Fig 12, 15-17)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+if TYPE_CHECKING:
+    from hsvs_drake.simulate import SimulationResult
+
+
+def plot_trajectory(result: SimulationResult, path: Path) -> Path:
+    """World-frame trajectory per axis (UAV, its setpoint, the target) and relative yaw."""
+    log = result.log
+    t = log["time"]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    for ax, a in zip(axes.flat[:3], "xyz"):
+        ax.plot(t, log[f"p_WB_{a}"], label=f"UAV {a}")
+        ax.plot(t, log[f"p_WB_sp_{a}"], "--", label=f"{a} setpoint")
+        ax.plot(t, log[f"p_WO_{a}"], ":", label=f"target {a} (LED 1)")
+        ax.set_ylabel(f"{a} in W [m]")
+        ax.set_title(f"Tracking result: {a} direction")
+        ax.legend(loc="best", fontsize=8)
+    ax = axes.flat[3]
+    ax.plot(t, log["yaw_deg"], label="yaw (true)")
+    ax.plot(t, log["yaw_est_deg"], alpha=0.7, label="yaw (feedback)")
+    ax.plot(t, log["yaw_sp_deg"], "--", label="yaw setpoint")
+    ax.set_ylabel("relative yaw [deg]")
+    ax.set_title("Tracking result: yaw angle")
+    ax.legend(loc="best", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"{result.scenario.name} ({result.scenario.feedback} feedback)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
+    """Relative position error per axis (mm) and yaw error (deg) with the evaluation window."""
+    log = result.log
+    t = log["time"]
+    ev = result.metrics["evaluation_window_s"]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for ax, a in zip(axes[:3], "xyz"):
+        ax.plot(t, 1000 * (log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"]))
+        ax.set_ylabel(f"{a} error [mm]")
+    axes[3].plot(t, log["yaw_deg"] - log["yaw_sp_deg"])
+    axes[3].set_ylabel("yaw error [deg]")
+    axes[3].set_xlabel("time [s]")
+    for ax in axes:
+        ax.axvspan(ev[0], ev[1], color="0.9", zorder=0)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{result.scenario.name}: relative pose error (shaded: evaluation window)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

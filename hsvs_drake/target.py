@@ -1,0 +1,137 @@
+"""Target motion: the pose X_WO of the LED plate, static or moved back and forth by the arm.
+
+The arm profile (paper §6.3) is a trapezoidal velocity profile along a stroke vector:
+accelerate at a_max to v_max, cruise, decelerate; dwell at each end; repeat. When the
+stroke is too short to reach v_max the profile is triangular.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from hsvs_drake.config import TargetConfig
+from hsvs_drake.frames import R_WO_from_yaw
+
+# Layout of the target_state output: [p_WO (3), v_WO (3), a_WO (3)].
+TARGET_STATE_SIZE = 9
+
+
+@dataclass(frozen=True)
+class TrapezoidLeg:
+    """One leg of length `distance` (m) with speed and acceleration limits."""
+
+    distance: float  # m
+    v_peak: float  # m/s, reached speed (= v_max unless triangular)
+    a: float  # m/s²
+    t_accel: float  # s, time spent accelerating (and decelerating)
+    t_cruise: float  # s
+
+    @property
+    def duration(self) -> float:
+        return 2.0 * self.t_accel + self.t_cruise
+
+    @property
+    def triangular(self) -> bool:
+        return self.t_cruise == 0.0
+
+
+def trapezoid_leg(distance: float, v_max: float, a_max: float) -> TrapezoidLeg:
+    if distance <= 0.0:
+        return TrapezoidLeg(0.0, 0.0, a_max, 0.0, 0.0)
+    if v_max * v_max / a_max >= distance:  # cannot reach v_max: triangular
+        v_peak = math.sqrt(distance * a_max)
+        return TrapezoidLeg(distance, v_peak, a_max, v_peak / a_max, 0.0)
+    t_accel = v_max / a_max
+    t_cruise = (distance - v_max * t_accel) / v_max
+    return TrapezoidLeg(distance, v_max, a_max, t_accel, t_cruise)
+
+
+def leg_state(leg: TrapezoidLeg, t: float) -> tuple[float, float, float]:
+    """(s, v, a) along the leg at time t since its start; clamped outside [0, duration]."""
+    ta, tc, v, a = leg.t_accel, leg.t_cruise, leg.v_peak, leg.a
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0
+    if t < ta:
+        return 0.5 * a * t * t, a * t, a
+    s_a = 0.5 * a * ta * ta
+    if t < ta + tc:
+        return s_a + v * (t - ta), v, 0.0
+    td = t - ta - tc
+    if td < ta:
+        return s_a + v * tc + v * td - 0.5 * a * td * td, v - a * td, -a
+    return leg.distance, 0.0, 0.0
+
+
+def arm_offset(t: float, target: TargetConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offset of the plate from its first pose, its velocity and acceleration (W, SI)."""
+    stroke = np.asarray(target.stroke_m, dtype=float)
+    length = float(np.linalg.norm(stroke))
+    zero = np.zeros(3)
+    if length == 0.0 or t <= target.start_s:
+        return zero, zero.copy(), zero.copy()
+    unit = stroke / length
+    leg = trapezoid_leg(length, target.v_max_mps, target.a_max_mps2)
+    period = 2.0 * (leg.duration + target.dwell_s)
+    tau = (t - target.start_s) % period
+    half = leg.duration + target.dwell_s
+    if tau < half:
+        s, v, a = leg_state(leg, tau)
+    else:  # the way back
+        s, v, a = leg_state(leg, tau - half)
+        s, v, a = length - s, -v, -a
+    return unit * s, unit * v, unit * a
+
+
+def target_kinematics(t: float, target: TargetConfig) -> np.ndarray:
+    """The target_state vector [p_WO, v_WO, a_WO] at time t."""
+    out = np.zeros(TARGET_STATE_SIZE)
+    out[0:3] = target.p_WO_m
+    if target.motion == "arm":
+        dp, v, a = arm_offset(t, target)
+        out[0:3] += dp
+        out[3:6] = v
+        out[6:9] = a
+    return out
+
+
+class TargetMotion(LeafSystem):
+    """The plate's pose as a function of time (no state).
+
+    .. pydrake_system::
+
+        name: TargetMotion
+        output_ports:
+        - X_WO
+        - target_state
+
+    ``X_WO`` is a RigidTransform; ``target_state`` is [p_WO (m), v_WO (m/s),
+    a_WO (m/s²)] in W. The plate keeps the orientation ``yaw_deg`` gives it.
+    """
+
+    def __init__(self, target: TargetConfig):
+        super().__init__()
+        self._config = target
+        self._R_WO = RotationMatrix(R_WO_from_yaw(math.radians(target.yaw_deg)))
+        self._X_WO = self.DeclareAbstractOutputPort(
+            "X_WO", lambda: Value(RigidTransform()), self._calc_X_WO, {self.time_ticket()}
+        )
+        self._state = self.DeclareVectorOutputPort(
+            "target_state", BasicVector(TARGET_STATE_SIZE), self._calc_state, {self.time_ticket()}
+        )
+
+    @property
+    def R_WO(self) -> np.ndarray:
+        return self._R_WO.matrix()
+
+    def _calc_X_WO(self, context, output) -> None:
+        p = target_kinematics(context.get_time(), self._config)[0:3]
+        output.set_value(RigidTransform(self._R_WO, p))
+
+    def _calc_state(self, context, output) -> None:
+        output.SetFromVector(target_kinematics(context.get_time(), self._config))
