@@ -6,7 +6,7 @@ setpoint:
   yaw_deg: 0.0
 target:
   motion: arm
-  stroke_m: [0.0, 0.36, 0.48]   # m, in W (|stroke| = 0.6 m)
+  stroke_m: [0.2, 0.4, 0.4]   # m, in W (|stroke| = 0.6 m)
   v_max_mps: 0.5
   a_max_mps2: 1.0
   dwell_s: 1.0

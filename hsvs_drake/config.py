@@ -48,7 +48,7 @@ class TargetConfig:
     motion: str = "static"  # "static" or "arm" (back and forth, trapezoidal velocity)
     p_WO_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.5])  # m, LED 1 in W
     yaw_deg: float = 0.0  # deg, heading in W of the plate normal O_z (= T_x)
-    stroke_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.36, 0.48])  # m, in W
+    stroke_m: list[float] = dc.field(default_factory=lambda: [0.2, 0.4, 0.4])  # m, in W (|.| = 0.6)
     v_max_mps: float = 0.5  # m/s, arm cruise speed (paper §6.3)
     a_max_mps2: float = 1.0  # m/s², arm acceleration (paper: 0.1 or 1.0)
     dwell_s: float = 1.0  # s, pause at each end of the stroke
@@ -80,9 +80,15 @@ class ControllerConfig:
     attitude_rate_hz: int = 250  # Hz, attitude loop
     rate_rate_hz: int = 1000  # Hz, body-rate loop and mixer
     kp_position: list[float] = dc.field(default_factory=lambda: [2.0, 2.0, 2.0])  # 1/s, MPC_XY_P, MPC_Z_P
-    kp_velocity: list[float] = dc.field(default_factory=lambda: [5.0, 5.0, 6.0])  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
-    ki_velocity: list[float] = dc.field(default_factory=lambda: [3.0, 3.0, 4.0])  # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
-    kd_velocity: list[float] = dc.field(default_factory=lambda: [0.2, 0.2, 0.0])  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
+    kp_velocity: list[float] = dc.field(
+        default_factory=lambda: [5.0, 5.0, 6.0]
+    )  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    ki_velocity: list[float] = dc.field(
+        default_factory=lambda: [3.0, 3.0, 4.0]
+    )  # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    kd_velocity: list[float] = dc.field(
+        default_factory=lambda: [0.2, 0.2, 0.0]
+    )  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
     velocity_derivative_cutoff_hz: float = 20.0  # Hz, low-pass on the D term's velocity derivative
     max_velocity_xy_mps: float = 5.0  # m/s, MPC_XY_VEL_MAX
     max_velocity_up_mps: float = 3.0  # m/s, MPC_Z_VEL_MAX_UP
@@ -90,13 +96,25 @@ class ControllerConfig:
     max_tilt_deg: float = 45.0  # deg, MPC_TILTMAX_AIR
     thrust_min_fraction: float = 0.12  # of full collective thrust, MPC_THR_MIN
     thrust_max_fraction: float = 0.9  # of full collective thrust, MPC_THR_MAX
-    kp_attitude: list[float] = dc.field(default_factory=lambda: [8.0, 8.0, 4.0])  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    kp_attitude: list[float] = dc.field(
+        default_factory=lambda: [8.0, 8.0, 4.0]
+    )  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
     yaw_weight: float = 0.4  # -, MC_YAW_WEIGHT: yaw error weight against tilt
-    max_rate_deg_s: list[float] = dc.field(default_factory=lambda: [220.0, 220.0, 200.0])  # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
-    kp_rate: list[float] = dc.field(default_factory=lambda: [25.0, 25.0, 12.0])  # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
-    ki_rate: list[float] = dc.field(default_factory=lambda: [20.0, 20.0, 10.0])  # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
-    kd_rate: list[float] = dc.field(default_factory=lambda: [0.15, 0.15, 0.0])  # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
-    rate_integrator_limit: list[float] = dc.field(default_factory=lambda: [30.0, 30.0, 10.0])  # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    max_rate_deg_s: list[float] = dc.field(
+        default_factory=lambda: [220.0, 220.0, 200.0]
+    )  # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    kp_rate: list[float] = dc.field(
+        default_factory=lambda: [25.0, 25.0, 12.0]
+    )  # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    ki_rate: list[float] = dc.field(
+        default_factory=lambda: [20.0, 20.0, 10.0]
+    )  # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    kd_rate: list[float] = dc.field(
+        default_factory=lambda: [0.15, 0.15, 0.0]
+    )  # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
+    rate_integrator_limit: list[float] = dc.field(
+        default_factory=lambda: [30.0, 30.0, 10.0]
+    )  # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
 
 
 @dc.dataclass

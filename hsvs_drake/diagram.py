@@ -7,15 +7,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource, VectorLogSink
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.control import AttitudeController, PositionController, RateController
-from hsvs_drake.estimation import TruthFeedback
-from hsvs_drake.frames import GRAVITY, R_WT_from_R_WO, rot_z
+from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
+from hsvs_drake.frames import GRAVITY, R_WT_from_R_WO, relative_state, rot_z
 from hsvs_drake.plant import Quadrotor, add_quadrotor, hover_thrust_per_rotor
-from hsvs_drake.target import TargetMotion, target_kinematics
+from hsvs_drake.target import TargetPose, add_target, target_kinematics
 
 
 @dataclass
@@ -24,7 +25,9 @@ class BuiltDiagram:
 
     diagram: Diagram
     quad: Quadrotor
-    target: TargetMotion
+    target: TrajectorySource
+    target_pose: TargetPose
+    truth: TruthFeedback
     R_WT: np.ndarray
     loggers: dict[str, VectorLogSink]
 
@@ -32,15 +35,20 @@ class BuiltDiagram:
 def build_diagram(scenario: Scenario) -> BuiltDiagram:
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, scenario.vehicle)
-    target = builder.AddNamedSystem("target", TargetMotion(scenario.target))
-    R_WT = R_WT_from_R_WO(target.R_WO)
+    target, target_pose = add_target(builder, scenario.target, scenario.simulation.duration_s)
+    R_WT = R_WT_from_R_WO(target_pose.R_WO)
 
     if scenario.feedback != "truth":
         raise ValueError(f"feedback: {scenario.feedback!r} is not built yet; allowed: truth")
-    feedback = builder.AddNamedSystem("truth_feedback", TruthFeedback(scenario.truth_feedback.rate_hz, R_WT))
-    builder.Connect(quad.plant.get_state_output_port(), feedback.GetInputPort("plant_state"))
-    builder.Connect(target.GetOutputPort("target_state"), feedback.GetInputPort("target_state"))
-    relative_state = feedback.GetOutputPort("relative_state")
+    truth = add_truth_feedback(
+        builder,
+        quad.plant.get_state_output_port(),
+        target.get_output_port(),
+        quad.gyro.get_measurement_output_port(),
+        R_WT,
+        scenario.truth_feedback.rate_hz,
+    )
+    relative_state = truth.output
 
     sp = scenario.setpoint
     setpoint = builder.AddNamedSystem(
@@ -62,7 +70,7 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     loggers = {}
     for name, port in [
         ("plant_state", quad.plant.get_state_output_port()),
-        ("target_state", target.GetOutputPort("target_state")),
+        ("target_state", target.get_output_port()),
         ("feedback", relative_state),
         ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
         ("thrust_T", position.GetOutputPort("thrust_T")),
@@ -74,7 +82,7 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
 
     diagram = builder.Build()
     diagram.set_name(scenario.name or "hsvs")
-    return BuiltDiagram(diagram, quad, target, R_WT, loggers)
+    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers)
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:
@@ -86,9 +94,27 @@ def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:
 
 
 def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Context) -> None:
-    """At rest (relative to the target) at the start pose, motors at hover thrust."""
+    """At rest (relative to the target) at the start pose, motors at hover thrust.
+
+    The truth hold starts holding that state, so the controllers' first tick at t = 0
+    (simultaneous with the hold's first sample) does not see zeros.
+    """
     quad = built.quad
     plant_context = quad.plant.GetMyMutableContextFromRoot(context)
-    quad.plant.SetFreeBodyPose(plant_context, quad.body, initial_X_WB(scenario, built.R_WT))
+    X_WB = initial_X_WB(scenario, built.R_WT)
+    quad.plant.SetFreeBodyPose(plant_context, quad.body, X_WB)
+    tgt = target_kinematics(0.0, scenario.target)
+    quad.plant.SetFreeBodySpatialVelocity(plant_context, quad.body, SpatialVelocity(np.zeros(3), tgt[3:6]))
+    rel = relative_state(
+        X_WB.rotation().ToQuaternion().wxyz(),
+        X_WB.translation(),
+        np.zeros(3),
+        tgt[3:6],
+        tgt[0:3],
+        tgt[3:6],
+        built.R_WT,
+    )
+    hold_context = built.truth.hold.GetMyMutableContextFromRoot(context)
+    built.truth.hold.SetVectorState(hold_context, rel)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
     quad.motor_lag.set_initial_output_value(lag_context, np.full(4, hover_thrust_per_rotor(scenario.vehicle)))

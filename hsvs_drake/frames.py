@@ -47,6 +47,19 @@ def R_WT_from_R_WO(R_WO: np.ndarray) -> np.ndarray:
     return rot_z(float(np.arctan2(x[1], x[0])))
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors; np.cross costs ~20 µs of axis handling, this ~1 µs."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def quat_z_axis(q: np.ndarray) -> np.ndarray:
+    """Third column of the rotation matrix of a unit quaternion."""
+    w, x, y, z = q
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -97,12 +110,12 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 def quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Shortest-arc rotation taking unit vector src onto unit vector dst."""
     c = float(np.dot(src, dst))
-    axis = np.cross(src, dst)
+    axis = cross3(src, dst)
     if c < -1.0 + 1e-9:
         # Antiparallel: any perpendicular axis is a shortest arc.
-        perp = np.cross(src, [1.0, 0.0, 0.0])
+        perp = cross3(src, [1.0, 0.0, 0.0])
         if np.linalg.norm(perp) < 1e-6:
-            perp = np.cross(src, [0.0, 1.0, 0.0])
+            perp = cross3(src, [0.0, 1.0, 0.0])
         perp /= np.linalg.norm(perp)
         return np.array([0.0, *perp])
     q = np.array([1.0 + c, *axis])

@@ -159,7 +159,9 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, wall: float)
         "yaw_error_std_deg": float(abs_yaw.std()),
         "yaw_error_max_deg": float(abs_yaw.max()),
         "est_error_rms_mm": np.sqrt((est_err_mm[w] ** 2).mean(axis=0)).tolist(),
-        "settling_time_s": settling_time(t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg),
+        "settling_time_s": settling_time(
+            t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg
+        ),
         "max_tilt_deg": float(log["tilt_deg"].max()),
         "rotor_saturation_fraction": float(sat[w].mean()),
         "rotor_saturation_longest_s": longest * dt_log,

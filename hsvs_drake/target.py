@@ -1,5 +1,7 @@
 """Target motion: the pose X_WO of the LED plate, static or moved back and forth by the arm.
 
+In the diagram the motion is a C++ `TrajectorySource` (exact piecewise quadratic) named
+``target``, giving [p_WO, v_WO, a_WO]; ``target_pose`` turns it into the RigidTransform.
 The arm profile (paper §6.3) is a trapezoidal velocity profile along a stroke vector:
 accelerate at a_max to v_max, cruise, decelerate; dwell at each end; repeat. When the
 stroke is too short to reach v_max the profile is triangular.
@@ -13,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from hsvs_drake.config import TargetConfig
 from hsvs_drake.frames import R_WO_from_yaw
@@ -100,29 +104,70 @@ def target_kinematics(t: float, target: TargetConfig) -> np.ndarray:
     return out
 
 
-class TargetMotion(LeafSystem):
-    """The plate's pose as a function of time (no state).
+def phase_times(target: TargetConfig, duration: float) -> list[float]:
+    """Every time the arm profile changes phase (and 0, and a time past `duration`)."""
+    times = [0.0]
+    stroke = float(np.linalg.norm(target.stroke_m))
+    if target.motion == "arm" and stroke > 0.0:
+        leg = trapezoid_leg(stroke, target.v_max_mps, target.a_max_mps2)
+        pieces = [leg.t_accel, leg.t_cruise, leg.t_accel, target.dwell_s] * 2
+        t = target.start_s
+        times.append(t)
+        while t <= duration:
+            for dt in pieces:
+                if dt > 0.0:
+                    t += dt
+                    times.append(t)
+    times.append(max(times[-1], duration) + 1.0)
+    return sorted(set(times))
+
+
+def target_trajectory(target: TargetConfig, duration: float) -> PiecewisePolynomial:
+    """p_WO(t) as an exact piecewise-quadratic trajectory up to past `duration`.
+
+    Cubic Hermite interpolation through the exact position and velocity at every phase
+    change reproduces each quadratic piece exactly, so a C++ TrajectorySource can give
+    [p, v, a] without a Python callback.
+    """
+    breaks = phase_times(target, duration)
+    kin = np.array([target_kinematics(t, target) for t in breaks])
+    return PiecewisePolynomial.CubicHermite(breaks, kin[:, 0:3].T, kin[:, 3:6].T)
+
+
+def add_target(
+    builder: DiagramBuilder, target: TargetConfig, duration: float
+) -> tuple[TrajectorySource, TargetPose]:
+    """Add the `target` TrajectorySource (target_state) and the `target_pose` (X_WO)."""
+    source = builder.AddNamedSystem(
+        "target", TrajectorySource(target_trajectory(target, duration), output_derivative_order=2)
+    )
+    pose = builder.AddNamedSystem("target_pose", TargetPose(target))
+    builder.Connect(source.get_output_port(), pose.get_input_port())
+    return source, pose
+
+
+class TargetPose(LeafSystem):
+    """The plate's pose X_WO from its position (the plate keeps its orientation).
 
     .. pydrake_system::
 
-        name: TargetMotion
+        name: TargetPose
+        input_ports:
+        - target_state
         output_ports:
         - X_WO
-        - target_state
 
-    ``X_WO`` is a RigidTransform; ``target_state`` is [p_WO (m), v_WO (m/s),
-    a_WO (m/s²)] in W. The plate keeps the orientation ``yaw_deg`` gives it.
+    ``target_state`` is [p_WO (m), v_WO (m/s), a_WO (m/s²)] in W, as the ``target``
+    TrajectorySource gives it; ``X_WO`` is a RigidTransform with orientation from
+    ``yaw_deg``. Evaluated only when a consumer (the camera) asks.
     """
 
     def __init__(self, target: TargetConfig):
         super().__init__()
-        self._config = target
         self._R_WO = RotationMatrix(R_WO_from_yaw(math.radians(target.yaw_deg)))
+        self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
         self._X_WO = self.DeclareAbstractOutputPort(
-            "X_WO", lambda: Value(RigidTransform()), self._calc_X_WO, {self.time_ticket()}
-        )
-        self._state = self.DeclareVectorOutputPort(
-            "target_state", BasicVector(TARGET_STATE_SIZE), self._calc_state, {self.time_ticket()}
+            "X_WO", lambda: Value(RigidTransform()), self._calc_X_WO, {self._target_state.ticket()}
         )
 
     @property
@@ -130,8 +175,5 @@ class TargetMotion(LeafSystem):
         return self._R_WO.matrix()
 
     def _calc_X_WO(self, context, output) -> None:
-        p = target_kinematics(context.get_time(), self._config)[0:3]
+        p = self._target_state.Eval(context)[0:3]
         output.set_value(RigidTransform(self._R_WO, p))
-
-    def _calc_state(self, context, output) -> None:
-        output.SetFromVector(target_kinematics(context.get_time(), self._config))

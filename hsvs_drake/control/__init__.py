@@ -9,10 +9,11 @@ from hsvs_drake.control.position import (
     thrust_from_acceleration,
     velocity_setpoint,
 )
-from hsvs_drake.control.rate import RateController, RateGains, mix, rate_control_step
+from hsvs_drake.control.rate import Mixer, RateController, RateGains, mix, rate_control_step
 
 __all__ = [
     "AttitudeController",
+    "Mixer",
     "AttitudeGains",
     "PositionController",
     "PositionGains",

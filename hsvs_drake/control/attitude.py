@@ -15,51 +15,79 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig
-from hsvs_drake.frames import (
-    REL_Q_TB,
-    RELATIVE_STATE_SIZE,
-    quat_conjugate,
-    quat_from_two_vectors,
-    quat_multiply,
-    quat_to_matrix,
-)
+from hsvs_drake.frames import REL_Q_TB, RELATIVE_STATE_SIZE, quat_from_two_vectors
 
 
 @dataclass(frozen=True)
 class AttitudeGains:
-    kp: np.ndarray  # 1/s, [roll, pitch, yaw], yaw already divided by yaw_weight
+    kp: tuple[float, float, float]  # 1/s, [roll, pitch, yaw], yaw already divided by yaw_weight
     yaw_weight: float  # -
-    rate_limit: np.ndarray  # rad/s
+    rate_limit: tuple[float, float, float]  # rad/s
 
     @staticmethod
     def from_config(c: ControllerConfig) -> AttitudeGains:
         kp = np.array(c.kp_attitude, dtype=float)
         if c.yaw_weight > 1e-4:
             kp[2] /= c.yaw_weight
-        return AttitudeGains(kp, c.yaw_weight, np.radians(c.max_rate_deg_s))
+        return AttitudeGains(tuple(kp.tolist()), c.yaw_weight, tuple(np.radians(c.max_rate_deg_s).tolist()))
 
 
-def _canonical(q: np.ndarray) -> np.ndarray:
-    return -q if q[0] < 0 else q
+def _qmul(a, b) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _qconj(q) -> tuple[float, float, float, float]:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def _canonical(q) -> tuple[float, float, float, float]:
+    return (-q[0], -q[1], -q[2], -q[3]) if q[0] < 0 else tuple(q)
+
+
+def _z_axis(q) -> tuple[float, float, float]:
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+
+
+def _shortest_arc(src, dst) -> tuple[float, float, float, float]:
+    c = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
+    if c < -1.0 + 1e-9:
+        return tuple(quat_from_two_vectors(np.array(src), np.array(dst)))
+    ax = src[1] * dst[2] - src[2] * dst[1]
+    ay = src[2] * dst[0] - src[0] * dst[2]
+    az = src[0] * dst[1] - src[1] * dst[0]
+    n = math.sqrt((1.0 + c) ** 2 + ax * ax + ay * ay + az * az)
+    return ((1.0 + c) / n, ax / n, ay / n, az / n)
 
 
 def attitude_control(q: np.ndarray, q_sp: np.ndarray, g: AttitudeGains) -> np.ndarray:
-    """Body-rate setpoint (rad/s, in B) that turns attitude q towards q_sp."""
-    e_z = quat_to_matrix(q)[:, 2]
-    e_z_d = quat_to_matrix(q_sp)[:, 2]
-    q_red = quat_from_two_vectors(e_z, e_z_d)
+    """Body-rate setpoint (rad/s, in B) that turns attitude q towards q_sp.
+
+    PX4's algorithm, in floats (250 Hz): reduced attitude from the shortest arc between
+    the current and desired thrust axes, mixed with the full one by the yaw weight.
+    """
+    q = tuple(float(v) for v in q)
+    q_sp = tuple(float(v) for v in q_sp)
+    q_red = _shortest_arc(_z_axis(q), _z_axis(q_sp))
     if abs(q_red[1]) > 1 - 1e-5 or abs(q_red[2]) > 1 - 1e-5:
         q_red = q_sp  # thrust exactly reversed: full attitude control gives no yaw anyway
     else:
-        q_red = quat_multiply(q_red, q)
-    q_mix = _canonical(quat_multiply(quat_conjugate(q_red), q_sp))
+        q_red = _qmul(q_red, q)
+    q_mix = _canonical(_qmul(_qconj(q_red), q_sp))
     w = min(max(q_mix[0], -1.0), 1.0)
     z = min(max(q_mix[3], -1.0), 1.0)
     yw = g.yaw_weight
-    q_d = quat_multiply(q_red, np.array([math.cos(yw * math.acos(w)), 0.0, 0.0, math.sin(yw * math.asin(z))]))
-    q_e = _canonical(quat_multiply(quat_conjugate(q), q_d))
-    rate_sp = 2.0 * q_e[1:4] * g.kp
-    return np.clip(rate_sp, -g.rate_limit, g.rate_limit)
+    q_d = _qmul(q_red, (math.cos(yw * math.acos(w)), 0.0, 0.0, math.sin(yw * math.asin(z))))
+    q_e = _canonical(_qmul(_qconj(q), q_d))
+    kp, lim = g.kp, g.rate_limit
+    return np.array([min(max(2.0 * q_e[i + 1] * kp[i], -lim[i]), lim[i]) for i in range(3)])
 
 
 class AttitudeController(LeafSystem):
@@ -91,7 +119,6 @@ class AttitudeController(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         sp = self._attitude_setpoint.Eval(context)
         q = self._relative_state.Eval(context)[REL_Q_TB]
-        out = np.empty(4)
+        out = discrete_state.get_mutable_value(self._rate_sp)
         out[0:3] = attitude_control(q, sp[0:4], self._gains)
         out[3] = sp[4]
-        discrete_state.set_value(self._rate_sp, out)

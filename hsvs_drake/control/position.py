@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
 from hsvs_drake.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_matrix
@@ -22,25 +22,26 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
 
     Body z points along the thrust; body x lies in the vertical plane of the yaw
     direction [cos yaw, sin yaw, 0] (PX4 ``bodyzToAttitude``, paper eq 9-12 in z-up).
-    A zero thrust gives the level attitude at that yaw.
+    A zero thrust gives the level attitude at that yaw. Floats: runs at 250 Hz.
     """
-    thrust = np.asarray(thrust, dtype=float)
-    n = float(np.linalg.norm(thrust))
-    z_B = thrust / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-    y_C = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    x_B = np.cross(y_C, z_B)
-    nx = np.linalg.norm(x_B)
+    tx, ty, tz = (float(v) for v in thrust)
+    n = math.sqrt(tx * tx + ty * ty + tz * tz)
+    zx, zy, zz = (tx / n, ty / n, tz / n) if n > 1e-9 else (0.0, 0.0, 1.0)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    # x_B = y_C × z_B with y_C = [-sin yaw, cos yaw, 0]
+    xx, xy, xz = cy * zz, sy * zz, -sy * zy - cy * zx
+    nx = math.sqrt(xx * xx + xy * xy + xz * xz)
     if nx < 1e-9:
         # Thrust along y_C (horizontal, sideways): keep body x horizontal at the yaw.
-        x_B = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        x_B -= np.dot(x_B, z_B) * z_B
-        nx = np.linalg.norm(x_B)
-    x_B /= nx
-    if z_B[2] < 0.0:
+        d = cy * zx + sy * zy
+        xx, xy, xz = cy - d * zx, sy - d * zy, -d * zz
+        nx = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / nx, xy / nx, xz / nx
+    if zz < 0.0:
         # Upside-down thrust: PX4 flips x so the vehicle does not yaw by 180°.
-        x_B = -x_B
-    y_B = np.cross(z_B, x_B)
-    return np.column_stack([x_B, y_B, z_B])
+        xx, xy, xz = -xx, -xy, -xz
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 @dataclass(frozen=True)
@@ -48,15 +49,16 @@ class PositionGains:
     """Numeric form of the position/velocity part of ControllerConfig, SI units."""
 
     mass: float  # kg
-    kp_position: np.ndarray  # 1/s
-    kp_velocity: np.ndarray  # 1/s
-    ki_velocity: np.ndarray  # 1/s²
-    kd_velocity: np.ndarray  # -
+    kp_position: tuple[float, float, float]  # 1/s
+    kp_velocity: tuple[float, float, float]  # 1/s
+    ki_velocity: tuple[float, float, float]  # 1/s²
+    kd_velocity: tuple[float, float, float]  # -
     derivative_alpha: float  # -, low-pass coefficient of the velocity derivative
     max_velocity_xy: float  # m/s
     max_velocity_up: float  # m/s
     max_velocity_down: float  # m/s
     max_tilt: float  # rad
+    tan_max_tilt: float  # -
     thrust_min: float  # N, collective
     thrust_max: float  # N, collective
 
@@ -67,15 +69,16 @@ class PositionGains:
         full = 4.0 * v.thrust_max_per_rotor_n
         return PositionGains(
             mass=v.mass_kg,
-            kp_position=np.array(c.kp_position),
-            kp_velocity=np.array(c.kp_velocity),
-            ki_velocity=np.array(c.ki_velocity),
-            kd_velocity=np.array(c.kd_velocity),
+            kp_position=tuple(c.kp_position),
+            kp_velocity=tuple(c.kp_velocity),
+            ki_velocity=tuple(c.ki_velocity),
+            kd_velocity=tuple(c.kd_velocity),
             derivative_alpha=dt / (dt + rc),
             max_velocity_xy=c.max_velocity_xy_mps,
             max_velocity_up=c.max_velocity_up_mps,
             max_velocity_down=c.max_velocity_down_mps,
             max_tilt=math.radians(c.max_tilt_deg),
+            tan_max_tilt=math.tan(math.radians(c.max_tilt_deg)),
             thrust_min=c.thrust_min_fraction * full,
             thrust_max=c.thrust_max_fraction * full,
         )
@@ -83,12 +86,16 @@ class PositionGains:
 
 def velocity_setpoint(p_TB: np.ndarray, p_TB_sp: np.ndarray, g: PositionGains) -> np.ndarray:
     """Eq 6 with PX4's speed limits: horizontal norm and separate up/down limits."""
-    v_sp = g.kp_position * (p_TB_sp - p_TB)
-    n = math.hypot(v_sp[0], v_sp[1])
+    return np.array(_velocity_setpoint(list(p_TB), list(p_TB_sp), g))
+
+
+def _velocity_setpoint(p: list[float], p_sp: list[float], g: PositionGains) -> list[float]:
+    kp = g.kp_position
+    vx, vy, vz = (kp[i] * (p_sp[i] - p[i]) for i in range(3))
+    n = math.hypot(vx, vy)
     if n > g.max_velocity_xy:
-        v_sp[:2] *= g.max_velocity_xy / n
-    v_sp[2] = min(max(v_sp[2], -g.max_velocity_down), g.max_velocity_up)
-    return v_sp
+        vx, vy = vx * g.max_velocity_xy / n, vy * g.max_velocity_xy / n
+    return [vx, vy, min(max(vz, -g.max_velocity_down), g.max_velocity_up)]
 
 
 def thrust_from_acceleration(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray:
@@ -97,13 +104,17 @@ def thrust_from_acceleration(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray
     The vertical component is clamped to the collective limits; what is left of the
     maximum thrust, and the tilt limit, bound the horizontal part (PX4 order).
     """
-    t_z = min(max(g.mass * (acc_sp[2] + GRAVITY), g.thrust_min), g.thrust_max)
-    t_xy = g.mass * acc_sp[:2]
-    xy_max = min(t_z * math.tan(g.max_tilt), math.sqrt(max(g.thrust_max**2 - t_z**2, 0.0)))
-    n = math.hypot(t_xy[0], t_xy[1])
+    return np.array(_thrust_from_acceleration(list(acc_sp), g))
+
+
+def _thrust_from_acceleration(acc: list[float], g: PositionGains) -> list[float]:
+    t_z = min(max(g.mass * (acc[2] + GRAVITY), g.thrust_min), g.thrust_max)
+    tx, ty = g.mass * acc[0], g.mass * acc[1]
+    xy_max = min(t_z * g.tan_max_tilt, math.sqrt(max(g.thrust_max**2 - t_z**2, 0.0)))
+    n = math.hypot(tx, ty)
     if n > xy_max:
-        t_xy = t_xy * (xy_max / n)
-    return np.array([t_xy[0], t_xy[1], t_z])
+        tx, ty = tx * xy_max / n, ty * xy_max / n
+    return [tx, ty, t_z]
 
 
 def position_control_step(
@@ -121,23 +132,30 @@ def position_control_step(
     Returns (thrust_T [N], new integral [m/s²], new filtered velocity derivative [m/s²]).
     The D term acts on the measured velocity (no derivative kick on setpoint steps);
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
+    Floats inside: this runs at the position rate.
     """
-    v_sp = velocity_setpoint(p_TB, p_TB_sp, g)
-    vdot = vdot + g.derivative_alpha * ((v_TB - v_prev) / dt - vdot)
-    e_v = v_sp - v_TB
-    acc_sp = g.kp_velocity * e_v + integral - g.kd_velocity * vdot
-    thrust = thrust_from_acceleration(acc_sp, g)
+    v = [float(x) for x in v_TB]
+    vp = [float(x) for x in v_prev]
+    it = [float(x) for x in integral]
+    vd = [float(x) for x in vdot]
+    v_sp = _velocity_setpoint([float(x) for x in p_TB], [float(x) for x in p_TB_sp], g)
+    alpha = g.derivative_alpha
+    vd = [vd[i] + alpha * ((v[i] - vp[i]) / dt - vd[i]) for i in range(3)]
+    e_v = [v_sp[i] - v[i] for i in range(3)]
+    kp, ki, kd = g.kp_velocity, g.ki_velocity, g.kd_velocity
+    acc = [kp[i] * e_v[i] + it[i] - kd[i] * vd[i] for i in range(3)]
+    thrust = _thrust_from_acceleration(acc, g)
 
-    e_int = e_v.copy()
-    if (thrust[2] >= g.thrust_max and e_int[2] > 0) or (thrust[2] <= g.thrust_min and e_int[2] < 0):
-        e_int[2] = 0.0
-    acc_xy = acc_sp[:2]
-    acc_xy_produced = thrust[:2] / g.mass
-    acc_xy_limited = acc_xy_produced if acc_xy @ acc_xy > acc_xy_produced @ acc_xy_produced else acc_xy
-    kp_xy = np.where(g.kp_velocity[:2] > 0, g.kp_velocity[:2], 1.0)
-    e_int[:2] -= (2.0 / kp_xy) * (acc_xy - acc_xy_limited)
-    integral = integral + g.ki_velocity * e_int * dt
-    return thrust, integral, vdot
+    if (thrust[2] >= g.thrust_max and e_v[2] > 0) or (thrust[2] <= g.thrust_min and e_v[2] < 0):
+        e_v[2] = 0.0
+    ax, ay = thrust[0] / g.mass, thrust[1] / g.mass
+    if acc[0] ** 2 + acc[1] ** 2 <= ax * ax + ay * ay:
+        ax, ay = acc[0], acc[1]
+    for i, limited in ((0, ax), (1, ay)):
+        arw = 2.0 / kp[i] if kp[i] > 0 else 2.0
+        e_v[i] -= arw * (acc[i] - limited)
+    it = [it[i] + ki[i] * e_v[i] * dt for i in range(3)]
+    return np.array(thrust), np.array(it), np.array(vd)
 
 
 class PositionController(LeafSystem):
@@ -177,16 +195,18 @@ class PositionController(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         x = self._relative_state.Eval(context)
         sp = self._setpoint.Eval(context)
-        mem = context.get_discrete_state(self._memory).value()
+        mem = discrete_state.get_mutable_value(self._memory)
         v_TB = x[REL_V_TB]
-        v_prev = mem[3:6] if mem[9] else v_TB
+        if not mem[9]:
+            mem[3:6] = v_TB
+            mem[9] = 1.0
         thrust, integral, vdot = position_control_step(
-            -x[REL_P_BT], v_TB, -sp[0:3], mem[0:3], v_prev, mem[6:9], self._gains, self._dt
+            -x[REL_P_BT], v_TB, -sp[0:3], mem[0:3], mem[3:6], mem[6:9], self._gains, self._dt
         )
-        R_sp = attitude_from_thrust(thrust, sp[3])
-        att = np.empty(5)
-        att[0:4] = quat_from_matrix(R_sp)
-        att[4] = float(np.linalg.norm(thrust))
-        discrete_state.set_value(self._att_sp, att)
-        discrete_state.set_value(self._thrust, thrust)
-        discrete_state.set_value(self._memory, np.concatenate([integral, v_TB, vdot, [1.0]]))
+        att = discrete_state.get_mutable_value(self._att_sp)
+        att[0:4] = quat_from_matrix(attitude_from_thrust(thrust, float(sp[3])))
+        att[4] = math.sqrt(thrust @ thrust)
+        discrete_state.get_mutable_value(self._thrust)[:] = thrust
+        mem[0:3] = integral
+        mem[3:6] = v_TB
+        mem[6:9] = vdot

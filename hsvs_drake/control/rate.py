@@ -28,6 +28,12 @@ class RateGains:
     kd: np.ndarray  # -
     integrator_limit: np.ndarray  # rad/s²
 
+    # Plain-float copies for the 1 kHz loop.
+    def __post_init__(self) -> None:
+        for name in ("inertia", "kp", "ki", "kd"):
+            object.__setattr__(self, f"{name}_list", np.asarray(getattr(self, name), float).tolist())
+        object.__setattr__(self, "limit_list", np.asarray(self.integrator_limit, float).tolist())
+
     @staticmethod
     def from_config(c: ControllerConfig, v: VehicleConfig) -> RateGains:
         return RateGains(
@@ -47,59 +53,92 @@ def rate_control_step(
     saturation: np.ndarray,
     g: RateGains,
     dt: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One tick: (torque demand [N·m], new integral [rad/s²]).
+) -> tuple[list[float], list[float]]:
+    """One tick: (torque demand [N·m], new integral [rad/s²]) as lists of 3 floats.
 
     `saturation` holds, per axis, +1 / -1 if the mixer could not deliver the last
     torque in the positive / negative direction, else 0; the integrator then does not
-    grow further that way.
+    grow further that way. Written per axis in floats: this runs at 1 kHz.
     """
-    e = rate_sp - rate
-    acc = g.kp * e + integral - g.kd * (rate - rate_prev) / dt
-    i_factor = np.maximum(0.0, 1.0 - (e / _I_FACTOR_RATE) ** 2)
-    d_int = i_factor * g.ki * e * dt
-    d_int = np.where(saturation * e > 0, 0.0, d_int)
-    integral = np.clip(integral + d_int, -g.integrator_limit, g.integrator_limit)
-    return g.inertia * acc, integral
+    torque = [0.0, 0.0, 0.0]
+    new_int = [0.0, 0.0, 0.0]
+    sp, r, rp, it, sat = (
+        rate_sp.tolist(),
+        rate.tolist(),
+        rate_prev.tolist(),
+        integral.tolist(),
+        saturation.tolist(),
+    )
+    for i in range(3):
+        e = sp[i] - r[i]
+        acc = g.kp_list[i] * e + it[i] - g.kd_list[i] * (r[i] - rp[i]) / dt
+        torque[i] = g.inertia_list[i] * acc
+        d_int = 0.0 if sat[i] * e > 0 else max(0.0, 1.0 - (e / _I_FACTOR_RATE) ** 2) * g.ki_list[i] * e * dt
+        lim = g.limit_list[i]
+        new_int[i] = min(max(it[i] + d_int, -lim), lim)
+    return torque, new_int
 
 
-def mix(
-    thrust: float,
-    torque: np.ndarray,
-    A: np.ndarray,
-    A_inv: np.ndarray,
-    f_min: float,
-    f_max: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor thrusts in [f_min, f_max] (N) for a collective thrust and torque demand.
+@dataclass(frozen=True)
+class Mixer:
+    """Quad-X allocation with per-rotor limits; plain floats for the 1 kHz loop."""
 
-    Returns (rotor thrusts, saturation flags per torque axis as in `rate_control_step`).
+    A: tuple  # 4×4, [F, tau] = A f
+    A_inv: tuple  # 4×4
+    f_min: float  # N, per rotor
+    f_max: float  # N, per rotor
+
+    @staticmethod
+    def from_vehicle(v: VehicleConfig) -> Mixer:
+        A = allocation_matrix(v.arm_length_m, v.yaw_moment_ratio_m)
+        to_tuple = lambda M: tuple(tuple(row) for row in M.tolist())  # noqa: E731
+        return Mixer(
+            to_tuple(A), to_tuple(np.linalg.inv(A)), v.thrust_min_per_rotor_n, v.thrust_max_per_rotor_n
+        )
+
+    def allocate(self, thrust: float, tx: float, ty: float, tz: float) -> tuple[list[float], list[float]]:
+        """(rotor thrusts, saturation flags per torque axis); see `mix`."""
+        Ai, f_min, f_max = self.A_inv, self.f_min, self.f_max
+        f = [a[0] * thrust + a[1] * tx + a[2] * ty + a[3] * tz for a in Ai]
+        if f_min <= min(f) and max(f) <= f_max:
+            return f, [0.0, 0.0, 0.0]  # the common case: nothing saturates
+        f_rp = [a[1] * tx + a[2] * ty for a in Ai]
+        span = f_max - f_min
+        spread = max(f_rp) - min(f_rp)
+        if spread > span:  # not even a collective shift fits: scale roll/pitch down
+            f_rp = [v * (span / spread) for v in f_rp]
+        f = [a[0] * thrust + r for a, r in zip(Ai, f_rp)]
+        hi, lo = max(f) - f_max, f_min - min(f)
+        if hi > 0:
+            f = [v - hi for v in f]  # give up collective thrust to keep roll/pitch
+        elif lo > 0:
+            f = [v + lo for v in f]
+        f_y = [a[3] * tz for a in Ai]
+        k = 1.0
+        for fi, fy in zip(f, f_y):
+            if fy > 1e-12:
+                k = min(k, (f_max - fi) / fy)
+            elif fy < -1e-12:
+                k = min(k, (f_min - fi) / fy)
+        k = max(k, 0.0)
+        f = [min(max(fi + k * fy, f_min), f_max) for fi, fy in zip(f, f_y)]
+        sat = []
+        for row, demand in zip(self.A[1:], (tx, ty, tz)):
+            lost = demand - (row[0] * f[0] + row[1] * f[1] + row[2] * f[2] + row[3] * f[3])
+            tol = 1e-9 * (1.0 + abs(demand))
+            sat.append(1.0 if lost > tol else (-1.0 if lost < -tol else 0.0))
+        return f, sat
+
+
+def mix(thrust: float, torque: np.ndarray, mixer: Mixer) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor thrusts in [f_min, f_max] (N) for a collective thrust (N) and torque (N·m).
+
+    Sequential desaturation: roll/pitch are kept by shifting the collective thrust (or,
+    if their spread alone exceeds the thrust range, scaled down); yaw gets what is left.
+    Returns (rotor thrusts, per-axis saturation flags as in `rate_control_step`).
     """
-    f_t = A_inv[:, 0] * thrust
-    f_rp = A_inv[:, 1:3] @ torque[0:2]
-    span = f_max - f_min
-    spread = f_rp.max() - f_rp.min()
-    if spread > span:  # not even a collective shift fits: scale roll/pitch down
-        f_rp *= span / spread
-    f = f_t + f_rp
-    hi, lo = f.max() - f_max, f_min - f.min()
-    if hi > 0:
-        f -= hi  # give up collective thrust to keep roll/pitch
-    elif lo > 0:
-        f += lo
-    f_y = A_inv[:, 3] * torque[2]
-    k = 1.0
-    for i in range(4):
-        if f_y[i] > 1e-12:
-            k = min(k, (f_max - f[i]) / f_y[i])
-        elif f_y[i] < -1e-12:
-            k = min(k, (f_min - f[i]) / f_y[i])
-    f = np.clip(f + max(k, 0.0) * f_y, f_min, f_max)
-    achieved = A @ f
-    lost = torque - achieved[1:4]
-    tol = 1e-9 * (1.0 + np.abs(torque))
-    saturation = np.where(lost > tol, 1.0, np.where(lost < -tol, -1.0, 0.0))
-    return f, saturation
+    f, sat = mixer.allocate(float(thrust), *(float(t) for t in torque))
+    return np.array(f), np.array(sat)
 
 
 class RateController(LeafSystem):
@@ -121,11 +160,8 @@ class RateController(LeafSystem):
     def __init__(self, controller: ControllerConfig, vehicle: VehicleConfig):
         super().__init__()
         self._gains = RateGains.from_config(controller, vehicle)
+        self._mixer = Mixer.from_vehicle(vehicle)
         self._dt = 1.0 / controller.rate_rate_hz
-        self._A = allocation_matrix(vehicle.arm_length_m, vehicle.yaw_moment_ratio_m)
-        self._A_inv = np.linalg.inv(self._A)
-        self._f_min = vehicle.thrust_min_per_rotor_n
-        self._f_max = vehicle.thrust_max_per_rotor_n
         hover = vehicle.mass_kg * 9.81 / 4.0
         self._rate_setpoint = self.DeclareVectorInputPort("rate_setpoint", 4)
         self._body_rates = self.DeclareVectorInputPort("body_rates", 3)
@@ -138,9 +174,15 @@ class RateController(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         sp = self._rate_setpoint.Eval(context)
         rate = self._body_rates.Eval(context)
-        mem = context.get_discrete_state(self._memory).value()
-        rate_prev = mem[3:6] if mem[9] else rate
-        torque, integral = rate_control_step(sp[0:3], rate, rate_prev, mem[0:3], mem[6:9], self._gains, self._dt)
-        f, saturation = mix(sp[3], torque, self._A, self._A_inv, self._f_min, self._f_max)
-        discrete_state.set_value(self._cmd, f)
-        discrete_state.set_value(self._memory, np.concatenate([integral, rate, saturation, [1.0]]))
+        mem = discrete_state.get_mutable_value(self._memory)
+        if not mem[9]:
+            mem[3:6] = rate
+            mem[9] = 1.0
+        torque, integral = rate_control_step(
+            sp[0:3], rate, mem[3:6], mem[0:3], mem[6:9], self._gains, self._dt
+        )
+        f, sat = self._mixer.allocate(float(sp[3]), *torque)
+        discrete_state.get_mutable_value(self._cmd)[:] = f
+        mem[0:3] = integral
+        mem[3:6] = rate
+        mem[6:9] = sat

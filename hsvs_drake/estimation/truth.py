@@ -1,49 +1,88 @@
-"""`feedback: truth`: the true state of B relative to the servo frame T, sampled."""
+"""`feedback: truth`: the true state of B relative to the servo frame T, sampled.
+
+T translates with the target but keeps a constant orientation R_WT, so every part of
+the relative state is linear in [plant state, target state, body rates]:
+p_BT = R_TW (p_WT - p_WB), v_TB = R_TW (v_WB - v_WT), q_TB = q_TW ⊗ q_WB, and w_B
+comes from the (ideal) gyro. It is therefore built from Drake's C++ blocks — a
+Multiplexer, a MatrixGain and a ZeroOrderHold at the feedback rate — which cost no
+Python per tick and can be linearized.
+"""
 
 from __future__ import annotations
 
-import numpy as np
-from pydrake.systems.framework import LeafSystem
+from dataclasses import dataclass
 
-from hsvs_drake.frames import RELATIVE_STATE_SIZE, relative_state
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder, OutputPort
+from pydrake.systems.primitives import MatrixGain, Multiplexer, ZeroOrderHold
+
+from hsvs_drake.frames import (
+    REL_P_BT,
+    REL_Q_TB,
+    REL_V_TB,
+    REL_W_B,
+    RELATIVE_STATE_SIZE,
+    quat_from_matrix,
+)
+from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB
 from hsvs_drake.target import TARGET_STATE_SIZE
 
+# Column blocks of the multiplexed input [plant state, target state, gyro].
+_PLANT = 0
+_TARGET = PLANT_STATE_SIZE
+_GYRO = PLANT_STATE_SIZE + TARGET_STATE_SIZE
+TRUTH_INPUT_SIZE = _GYRO + 3
 
-class TruthFeedback(LeafSystem):
-    """Samples the true relative state at `rate_hz` and holds it.
 
-    .. pydrake_system::
+def quat_left_matrix(q: np.ndarray) -> np.ndarray:
+    """L(q) with q ⊗ p = L(q) @ p."""
+    w, x, y, z = q
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
-        name: TruthFeedback
-        input_ports:
-        - plant_state
-        - target_state
-        output_ports:
-        - relative_state
 
-    ``plant_state`` is the free body's 13-vector (q_WB, p_WB, w_WB, v_WB); ``target_state``
-    is [p_WO, v_WO, a_WO]. ``relative_state`` is [p_BT (m, T), v_TB (m/s, T), q_TB,
-    w_B (rad/s, B)]. T is fixed to LED 1 with the constant orientation R_WT.
-    """
+def truth_feedback_matrix(R_WT: np.ndarray) -> np.ndarray:
+    """The (13, 25) gain from [plant state, target state, body rates] to the relative state."""
+    R_TW = np.asarray(R_WT).T
+    M = np.zeros((RELATIVE_STATE_SIZE, TRUTH_INPUT_SIZE))
+    M[REL_P_BT, _TARGET : _TARGET + 3] = R_TW
+    M[REL_P_BT, _PLANT + STATE_P_WB.start : _PLANT + STATE_P_WB.stop] = -R_TW
+    M[REL_V_TB, _PLANT + STATE_V_WB.start : _PLANT + STATE_V_WB.stop] = R_TW
+    M[REL_V_TB, _TARGET + 3 : _TARGET + 6] = -R_TW
+    M[REL_Q_TB, _PLANT + STATE_Q_WB.start : _PLANT + STATE_Q_WB.stop] = quat_left_matrix(
+        quat_from_matrix(R_TW)
+    )
+    M[REL_W_B, _GYRO : _GYRO + 3] = np.eye(3)
+    return M
 
-    def __init__(self, rate_hz: int, R_WT: np.ndarray):
-        super().__init__()
-        self._R_WT = np.array(R_WT, dtype=float)
-        self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
-        self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
-        initial = np.zeros(RELATIVE_STATE_SIZE)
-        initial[6] = 1.0
-        self._state = self.DeclareDiscreteState(initial)
-        self.DeclareStateOutputPort("relative_state", self._state)
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
-        # So the controllers' first tick at t = 0 sees the initial state, not zeros.
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
-    def _update(self, context, discrete_state) -> None:
-        x = self._plant_state.Eval(context)
-        tgt = self._target_state.Eval(context)
-        rel = relative_state(
-            x[STATE_Q_WB], x[STATE_P_WB], x[STATE_W_WB], x[STATE_V_WB], tgt[0:3], tgt[3:6], self._R_WT
-        )
-        discrete_state.set_value(self._state, rel)
+@dataclass
+class TruthFeedback:
+    """Handles of the truth-feedback blocks; `output` is the held relative state."""
+
+    mux: Multiplexer
+    gain: MatrixGain
+    hold: ZeroOrderHold
+
+    @property
+    def output(self) -> OutputPort:
+        return self.hold.get_output_port()
+
+
+def add_truth_feedback(
+    builder: DiagramBuilder,
+    plant_state: OutputPort,
+    target_state: OutputPort,
+    body_rates: OutputPort,
+    R_WT: np.ndarray,
+    rate_hz: int,
+) -> TruthFeedback:
+    """Relative state [p_BT, v_TB, q_TB, w_B] sampled and held at `rate_hz`."""
+    mux = builder.AddNamedSystem("truth_mux", Multiplexer([PLANT_STATE_SIZE, TARGET_STATE_SIZE, 3]))
+    gain = builder.AddNamedSystem("truth_relative_state", MatrixGain(truth_feedback_matrix(R_WT)))
+    hold = builder.AddNamedSystem("truth_feedback", ZeroOrderHold(1.0 / rate_hz, RELATIVE_STATE_SIZE))
+    builder.Connect(plant_state, mux.get_input_port(0))
+    builder.Connect(target_state, mux.get_input_port(1))
+    builder.Connect(body_rates, mux.get_input_port(2))
+    builder.Connect(mux.get_output_port(), gain.get_input_port())
+    builder.Connect(gain.get_output_port(), hold.get_input_port())
+    return TruthFeedback(mux, gain, hold)

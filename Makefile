@@ -1,0 +1,40 @@
+# Two commands do all the set-up on a fresh machine with only Python and pip:
+#   make reproduce   the main job (writes results/)
+#   make test        lint + the test suite
+# Both create .venv from pyproject.toml (pinned versions) when it is missing or stale.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+RESULTS ?= results
+
+.PHONY: reproduce test lint format benchmark clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	@touch $(STAMP)
+
+reproduce: $(STAMP)
+	$(BIN)/hsvs simulate diagrams/position_hold_truth.yaml --out $(RESULTS)/position_hold_truth
+	$(BIN)/hsvs simulate diagrams/tracking_fast_truth.yaml --out $(RESULTS)/tracking_fast_truth
+	$(BIN)/hsvs diagram diagrams/position_hold_truth.yaml --out $(RESULTS)/diagram.svg
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+benchmark: $(STAMP)
+	$(BIN)/python benchmarks/realtime_truth.py
+
+clean:
+	rm -rf $(VENV) $(RESULTS) .pytest_cache .ruff_cache
