@@ -54,13 +54,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_diagram(args: argparse.Namespace) -> int:
-    from hsvs_drake.diagram import build_diagram
+    from hsvs_drake.diagram import build_diagram, diagram_dot
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
     if out.suffix.lower() not in (".svg", ".dot"):
         raise ConfigError(f"--out {out}: must end in .svg or .dot")
-    dot_source = build_diagram(scenario).diagram.GetGraphvizString(max_depth=1)
+    dot_source = diagram_dot(build_diagram(scenario).diagram)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".dot":
         out.write_text(dot_source)

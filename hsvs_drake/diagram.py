@@ -118,3 +118,30 @@ def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Con
     built.truth.hold.SetVectorState(hold_context, rel)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
     quad.motor_lag.set_initial_output_value(lag_context, np.full(4, hover_thrust_per_rotor(scenario.vehicle)))
+
+
+def _dot_escape(text: str) -> str:
+    return "".join("\\" + c if c in '{}|<>"\\' else c for c in text)
+
+
+def diagram_dot(diagram: Diagram) -> str:
+    """A plain Graphviz DOT of the diagram: one record per system (name | type), one edge
+    per connection labelled ``output → input``. Unlike Drake's own GetGraphvizString it
+    uses no HTML labels, so every Graphviz build (including the WebAssembly one) draws it."""
+    systems = diagram.GetSystems()
+    ids = {id(s): f"s{i}" for i, s in enumerate(systems)}
+    lines = [
+        f'digraph "{_dot_escape(diagram.get_name())}" {{',
+        "rankdir=LR; node [shape=record, fontsize=11, fontname=Helvetica]; edge [fontsize=8, fontname=Helvetica];",
+    ]
+    for s in systems:
+        style = ", color=grey60, fontcolor=grey40" if s.get_name().startswith("log_") else ""
+        label = f"{{{_dot_escape(s.get_name())}|{_dot_escape(type(s).__name__)}}}"
+        lines.append(f'{ids[id(s)]} [label="{label}"{style}];')
+    for (dst, dst_port), (src, src_port) in diagram.connection_map().items():
+        out_name = src.get_output_port(int(src_port)).get_name()
+        in_name = dst.get_input_port(int(dst_port)).get_name()
+        label = _dot_escape(f"{out_name} → {in_name}")
+        lines.append(f'{ids[id(src)]} -> {ids[id(dst)]} [label="{label}"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"

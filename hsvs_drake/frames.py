@@ -6,6 +6,8 @@ Quaternions are [w, x, y, z] (Drake's order), Hamilton convention, active rotati
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 GRAVITY = 9.81  # m/s², Drake's MultibodyPlant default magnitude
@@ -108,18 +110,21 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 
 def quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Shortest-arc rotation taking unit vector src onto unit vector dst."""
-    c = float(np.dot(src, dst))
-    axis = cross3(src, dst)
-    if c < -1.0 + 1e-9:
-        # Antiparallel: any perpendicular axis is a shortest arc.
+    """Shortest-arc rotation taking unit vector src onto unit vector dst.
+
+    Uses the half-way vector h = (src + dst)/|src + dst|, q = [src·h, src × h], which stays
+    accurate as the two approach antiparallel (1 + src·dst loses all its digits there).
+    """
+    h = np.asarray(src, dtype=float) + dst
+    n = math.sqrt(h @ h)
+    if n < 1e-12:
+        # Exactly antiparallel: any perpendicular axis is a shortest arc.
         perp = cross3(src, [1.0, 0.0, 0.0])
-        if np.linalg.norm(perp) < 1e-6:
+        if perp @ perp < 1e-12:
             perp = cross3(src, [0.0, 1.0, 0.0])
-        perp /= np.linalg.norm(perp)
-        return np.array([0.0, *perp])
-    q = np.array([1.0 + c, *axis])
-    return q / np.linalg.norm(q)
+        return np.array([0.0, *(perp / math.sqrt(perp @ perp))])
+    h /= n
+    return np.array([float(np.dot(src, h)), *cross3(src, h)])
 
 
 def relative_state(

@@ -174,11 +174,14 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, wall: float)
     }
 
 
-def run(scenario: Scenario) -> SimulationResult:
-    """Simulate the scenario; return its metrics and log."""
+def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResult:
+    """Simulate the scenario; return its metrics and log (and write them to out_dir)."""
     built, simulator, wall = simulate(scenario)
     log = build_log(built, simulator, scenario)
-    return SimulationResult(scenario, compute_metrics(log, scenario, wall), log)
+    result = SimulationResult(scenario, compute_metrics(log, scenario, wall), log)
+    if out_dir is not None:
+        write_outputs(result, out_dir)
+    return result
 
 
 def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:

@@ -57,14 +57,18 @@ def _z_axis(q) -> tuple[float, float, float]:
 
 
 def _shortest_arc(src, dst) -> tuple[float, float, float, float]:
-    c = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
-    if c < -1.0 + 1e-9:
+    """`quat_from_two_vectors` in floats (half-way vector form)."""
+    hx, hy, hz = src[0] + dst[0], src[1] + dst[1], src[2] + dst[2]
+    n = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if n < 1e-12:
         return tuple(quat_from_two_vectors(np.array(src), np.array(dst)))
-    ax = src[1] * dst[2] - src[2] * dst[1]
-    ay = src[2] * dst[0] - src[0] * dst[2]
-    az = src[0] * dst[1] - src[1] * dst[0]
-    n = math.sqrt((1.0 + c) ** 2 + ax * ax + ay * ay + az * az)
-    return ((1.0 + c) / n, ax / n, ay / n, az / n)
+    hx, hy, hz = hx / n, hy / n, hz / n
+    return (
+        src[0] * hx + src[1] * hy + src[2] * hz,
+        src[1] * hz - src[2] * hy,
+        src[2] * hx - src[0] * hz,
+        src[0] * hy - src[1] * hx,
+    )
 
 
 def attitude_control(q: np.ndarray, q_sp: np.ndarray, g: AttitudeGains) -> np.ndarray:

@@ -1,0 +1,107 @@
+"""Scenario loading: every shipped file loads; bad files give one line naming the field."""
+
+import subprocess
+import sys
+
+import pytest
+
+from hsvs_drake.cli import main
+from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
+
+from conftest import DIAGRAMS
+
+
+def test_defaults_are_valid():
+    validate(Scenario())
+
+
+@pytest.mark.parametrize("path", sorted(DIAGRAMS.glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_scenarios_load(path):
+    s = load_scenario(path)
+    assert s.name == path.stem
+
+
+def test_values_from_file_override_defaults(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("controller:\n  rate_rate_hz: 500\nsetpoint:\n  p_BT_m: [0.7, 0.0, 0.2]\n")
+    s = load_scenario(f)
+    assert s.controller.rate_rate_hz == 500
+    assert s.setpoint.p_BT_m == [0.7, 0.0, 0.2]
+    assert s.controller.position_rate_hz == Scenario().controller.position_rate_hz
+
+
+BAD = {
+    "unknown_key": ("controller:\n  kp_pos: [1, 1, 1]\n", "controller.kp_pos: unknown key"),
+    "unknown_top": ("bogus: 1\n", "bogus: unknown key"),
+    "wrong_type": (
+        "controller:\n  rate_rate_hz: 2.5\n",
+        "controller.rate_rate_hz: got 2.5, expected an integer",
+    ),
+    "negative_rate": ("truth_feedback:\n  rate_hz: -250\n", "truth_feedback.rate_hz: -250 is not allowed"),
+    "zero_rate": ("controller:\n  position_rate_hz: 0\n", "controller.position_rate_hz: 0 is not allowed"),
+    "non_numeric": ("vehicle:\n  mass_kg: heavy\n", "vehicle.mass_kg: got 'heavy', expected a number"),
+    "non_numeric_list": ("setpoint:\n  p_BT_m: [0.6, x, 0.1]\n", "setpoint.p_BT_m[1]: got 'x'"),
+    "negative_mass": ("vehicle:\n  mass_kg: -1.0\n", "vehicle.mass_kg: -1.0 is not allowed"),
+    "zero_time_constant": ("vehicle:\n  motor_time_constant_s: 0.0\n", "vehicle.motor_time_constant_s"),
+    "infinite_gain": ("controller:\n  kp_position: [.inf, 1, 1]\n", "controller.kp_position[0]"),
+    "nan_setpoint": ("setpoint:\n  yaw_deg: .nan\n", "setpoint.yaw_deg"),
+    "short_vector": ("setpoint:\n  p_BT_m: [0.6, 0.1]\n", "setpoint.p_BT_m: has 2 entries; must have 3"),
+    "bad_choice": ("feedback: gps\n", "feedback: 'gps' is not allowed; must be one of truth"),
+    "bad_yaml": ("controller: [unclosed\n", "not valid YAML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_file_names_the_field(tmp_path, case):
+    text, expected = BAD[case]
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(f)
+    message = str(err.value)
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="no such scenario file"):
+        load_scenario(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize("case", ["unknown_key", "wrong_type", "negative_rate", "non_numeric"])
+def test_cli_bad_file_exit_2_one_line(tmp_path, capsys, case):
+    f = tmp_path / "bad.yaml"
+    f.write_text(BAD[case][0])
+    out_dir = tmp_path / "out"
+    assert main(["simulate", str(f), "--out", str(out_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and BAD[case][1] in err
+    assert not out_dir.exists()
+
+
+def test_cli_missing_file_via_console_script(tmp_path):
+    """The real entry point: one line on stderr, exit code 2, no traceback."""
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hsvs_drake.cli",
+            "simulate",
+            str(tmp_path / "x.yaml"),
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0
+    assert "no such scenario file" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_cli_bad_arguments_exit_2(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.count("\n") == 1
