@@ -136,7 +136,7 @@ def diagram_dot(diagram: Diagram) -> str:
     ]
     for s in systems:
         style = ", color=grey60, fontcolor=grey40" if s.get_name().startswith("log_") else ""
-        label = f"{{{_dot_escape(s.get_name())}|{_dot_escape(type(s).__name__)}}}"
+        label = f"{_dot_escape(s.get_name())}|{_dot_escape(type(s).__name__)}"
         lines.append(f'{ids[id(s)]} [label="{label}"{style}];')
     for (dst, dst_port), (src, src_port) in diagram.connection_map().items():
         out_name = src.get_output_port(int(src_port)).get_name()
