@@ -117,6 +117,10 @@ def _thrust_from_acceleration(acc: list[float], g: PositionGains) -> list[float]
     return [tx, ty, t_z]
 
 
+def _floats(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
+
+
 def position_control_step(
     p_TB: np.ndarray,
     v_TB: np.ndarray,
@@ -134,11 +138,8 @@ def position_control_step(
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
     Floats inside: this runs at the position rate.
     """
-    v = [float(x) for x in v_TB]
-    vp = [float(x) for x in v_prev]
-    it = [float(x) for x in integral]
-    vd = [float(x) for x in vdot]
-    v_sp = _velocity_setpoint([float(x) for x in p_TB], [float(x) for x in p_TB_sp], g)
+    v, vp, it, vd = (_floats(x) for x in (v_TB, v_prev, integral, vdot))
+    v_sp = _velocity_setpoint(_floats(p_TB), _floats(p_TB_sp), g)
     alpha = g.derivative_alpha
     vd = [vd[i] + alpha * ((v[i] - vp[i]) / dt - vd[i]) for i in range(3)]
     e_v = [v_sp[i] - v[i] for i in range(3)]

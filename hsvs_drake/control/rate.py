@@ -45,6 +45,10 @@ class RateGains:
         )
 
 
+def _floats(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
 def rate_control_step(
     rate_sp: np.ndarray,
     rate: np.ndarray,
@@ -62,13 +66,7 @@ def rate_control_step(
     """
     torque = [0.0, 0.0, 0.0]
     new_int = [0.0, 0.0, 0.0]
-    sp, r, rp, it, sat = (
-        rate_sp.tolist(),
-        rate.tolist(),
-        rate_prev.tolist(),
-        integral.tolist(),
-        saturation.tolist(),
-    )
+    sp, r, rp, it, sat = (_floats(v) for v in (rate_sp, rate, rate_prev, integral, saturation))
     for i in range(3):
         e = sp[i] - r[i]
         acc = g.kp_list[i] * e + it[i] - g.kd_list[i] * (r[i] - rp[i]) / dt
@@ -172,17 +170,14 @@ class RateController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
     def _update(self, context, discrete_state) -> None:
-        sp = self._rate_setpoint.Eval(context)
-        rate = self._body_rates.Eval(context)
-        mem = discrete_state.get_mutable_value(self._memory)
-        if not mem[9]:
-            mem[3:6] = rate
-            mem[9] = 1.0
+        sp = self._rate_setpoint.Eval(context).tolist()
+        rate = self._body_rates.Eval(context).tolist()
+        mem_vector = discrete_state.get_mutable_value(self._memory)
+        mem = mem_vector.tolist()
+        rate_prev = mem[3:6] if mem[9] else rate
         torque, integral = rate_control_step(
-            sp[0:3], rate, mem[3:6], mem[0:3], mem[6:9], self._gains, self._dt
+            sp[0:3], rate, rate_prev, mem[0:3], mem[6:9], self._gains, self._dt
         )
-        f, sat = self._mixer.allocate(float(sp[3]), *torque)
+        f, sat = self._mixer.allocate(sp[3], *torque)
         discrete_state.get_mutable_value(self._cmd)[:] = f
-        mem[0:3] = integral
-        mem[3:6] = rate
-        mem[6:9] = sat
+        mem_vector[:] = integral + rate + sat + [1.0]
