@@ -15,7 +15,9 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-FEEDBACK_MODES = ("truth",)
+FEEDBACK_MODES = ("truth", "vision")
+CAMERA_MODES = ("image", "features")
+YAW_FILTERS = ("average", "none")
 TARGET_MOTIONS = ("static", "arm")
 INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
 
@@ -56,15 +58,68 @@ class TargetConfig:
 
 
 @dc.dataclass
+class OcclusionConfig:
+    """One LED hidden from the camera for a while (fault injection)."""
+
+    led: int = 1  # 1..4, the paper's LED numbering
+    start_s: float = 0.0  # s
+    end_s: float = 0.0  # s
+
+
+@dc.dataclass
 class CameraConfig:
     """The forward-looking global-shutter camera (XIMEA MQ003CG-CM, Theia SY110M)."""
 
     rate_hz: int = 350  # Hz, recognition rate (paper: ~350, study: 30)
+    mode: str = "image"  # "image": render and detect; "features": project + pixel noise
     width_px: int = 648  # px, paper Table 1
     height_px: int = 488  # px, paper Table 1
     focal_length_mm: float = 1.7  # mm, paper Table 1
     pixel_pitch_um: float = 7.4  # µm, sensor datasheet (assumption)
+    distortion_k1: float = 0.0  # -, OpenCV radial coefficient (0: the lens is rectified)
+    distortion_k2: float = 0.0  # -
     p_BC_m: list[float] = dc.field(default_factory=lambda: [0.08, 0.0, 0.02])  # m, in B
+    # LED rendering (assumptions: 5 mm diffused LEDs, a small optical blur).
+    led_radius_m: float = 0.004  # m, radius of the glowing disc
+    psf_sigma_px: float = 0.8  # px, optical blur (Gaussian sigma)
+    led_peak_dn: float = 200.0  # DN, peak brightness of an LED blob at led_ref_depth_m
+    led_ref_depth_m: float = 0.6  # m
+    exposure_s: float = 0.0005  # s; motion blur integrates the LED path over it
+    motion_blur: bool = True
+    black_level_dn: float = 8.0  # DN, dark background
+    read_noise_dn: float = 1.5  # DN, Gaussian read noise (sigma)
+    conversion_gain_e_per_dn: float = 4.0  # e-/DN; shot noise sigma = sqrt(signal / gain)
+    # Faults.
+    frame_drop_probability: float = 0.0  # -, per frame
+    occlusions: list[OcclusionConfig] = dc.field(default_factory=list)
+    spurious_spots_per_frame: float = 0.0  # -, mean count of reflections (Poisson)
+    spurious_peak_dn: float = 220.0  # DN
+    # Feature-level mode: pixel noise sigma. Default measured from the image pipeline
+    # (tests/test_vision.py::test_feature_noise_matches_image_pipeline).
+    feature_noise_px: float = 0.05  # px
+
+
+@dc.dataclass
+class VisionConfig:
+    """LED detector (eq 1-3), PnP (eq 4), moving average (eq 5) and latencies."""
+
+    bright_threshold_dn: float = 40.0  # DN, pre-screen for LED pixels
+    harris_block_size: int = 3  # px, odd: an even block shifts the response half a pixel
+    harris_aperture: int = 3  # px, Sobel aperture
+    harris_k: float = 0.04  # -, eq 1
+    harris_relative_threshold: float = 0.01  # -, of the strongest response in a section
+    window_half_px: int = 6  # px, centroid window half-size around a feature
+    tracking: bool = True  # search windows around the previous points; full frame when lost
+    tracking_window_half_px: int = 16  # px
+    max_bright_pixels: int = 5000  # more than this in a frame: glare, reject
+    reprojection_rms_max_px: float = 1.5  # px, PnP residual above which a frame is rejected
+    moving_average_order: int = 7  # m of eq 5 (averages m + 1 samples)
+    yaw_filter: str = "average"  # "average" (same window as position) or "none"
+    processing_delay_s: float = 0.0005  # s, capture to estimate; must be < 1/rate_hz
+    transport_delay_s: float = 0.0  # s, estimator to flight controller (1 ms resolution)
+    # Hz, bandwidth of the critically damped alpha-beta filter that gives velocity from
+    # the vision position until the EKF lands; set in Hz so it means the same at any rate.
+    velocity_filter_hz: float = 4.0
 
 
 @dc.dataclass
@@ -161,10 +216,11 @@ class Scenario:
     """One experiment: every component's configuration."""
 
     name: str = ""  # defaults to the file's stem
-    feedback: str = "truth"  # "truth" (later: "vision", "vision_ekf")
+    feedback: str = "truth"  # "truth" or "vision" (later: "vision_ekf")
     vehicle: VehicleConfig = dc.field(default_factory=VehicleConfig)
     target: TargetConfig = dc.field(default_factory=TargetConfig)
     camera: CameraConfig = dc.field(default_factory=CameraConfig)
+    vision: VisionConfig = dc.field(default_factory=VisionConfig)
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     truth_feedback: TruthFeedbackConfig = dc.field(default_factory=TruthFeedbackConfig)
     setpoint: SetpointConfig = dc.field(default_factory=SetpointConfig)
@@ -176,6 +232,8 @@ class Scenario:
 
 
 def _type_name(tp: object) -> str:
+    if tp is bool:
+        return "a boolean"
     if tp is float:
         return "a number"
     if tp is int:
@@ -205,7 +263,9 @@ def _check_value(value: object, tp: object, where: str) -> None:
         _check_raw(value, tp, where)
         return
     ok = True
-    if tp is float:
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     elif tp is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
@@ -217,6 +277,8 @@ def _check_value(value: object, tp: object, where: str) -> None:
             (item,) = typing.get_args(tp)
             for i, v in enumerate(value):
                 _check_value(v, item, f"{where}[{i}]")
+    if not ok and tp is bool:
+        raise ConfigError(f"{where}: got {value!r}, expected true or false")
     if not ok:
         raise ConfigError(f"{where}: got {value!r}, expected {_type_name(tp)}")
 
@@ -315,11 +377,66 @@ def validate(s: Scenario) -> None:
 
     c = s.camera
     _rate("camera.rate_hz", c.rate_hz, 1, 10_000)
+    _choice("camera.mode", c.mode, CAMERA_MODES)
+    _finite("camera.distortion_k1", c.distortion_k1)
+    _finite("camera.distortion_k2", c.distortion_k2)
+    _positive("camera.led_radius_m", c.led_radius_m)
+    _positive("camera.psf_sigma_px", c.psf_sigma_px)
+    _positive("camera.led_peak_dn", c.led_peak_dn)
+    _positive("camera.led_ref_depth_m", c.led_ref_depth_m)
+    _nonnegative("camera.exposure_s", c.exposure_s)
+    if c.exposure_s >= 1.0 / c.rate_hz:
+        raise ConfigError(f"camera.exposure_s: {c.exposure_s} is not allowed; must be shorter than 1/rate_hz")
+    _nonnegative("camera.black_level_dn", c.black_level_dn)
+    _nonnegative("camera.read_noise_dn", c.read_noise_dn)
+    _positive("camera.conversion_gain_e_per_dn", c.conversion_gain_e_per_dn)
+    if not (0.0 <= c.frame_drop_probability < 1.0):
+        raise ConfigError(
+            f"camera.frame_drop_probability: {c.frame_drop_probability} is not allowed; must be in [0, 1)"
+        )
+    for i, o in enumerate(c.occlusions):
+        if o.led not in (1, 2, 3, 4):
+            raise ConfigError(f"camera.occlusions[{i}].led: {o.led} is not allowed; must be 1, 2, 3 or 4")
+        _nonnegative(f"camera.occlusions[{i}].start_s", o.start_s)
+        if not (math.isfinite(o.end_s) and o.end_s >= o.start_s):
+            raise ConfigError(f"camera.occlusions[{i}].end_s: must be finite and >= start_s")
+    _nonnegative("camera.spurious_spots_per_frame", c.spurious_spots_per_frame)
+    _positive("camera.spurious_peak_dn", c.spurious_peak_dn)
+    _nonnegative("camera.feature_noise_px", c.feature_noise_px)
     _rate("camera.width_px", c.width_px, 8, 100_000)
     _rate("camera.height_px", c.height_px, 8, 100_000)
     _positive("camera.focal_length_mm", c.focal_length_mm)
     _positive("camera.pixel_pitch_um", c.pixel_pitch_um)
     _vector("camera.p_BC_m", c.p_BC_m, 3)
+
+    vi = s.vision
+    _positive("vision.bright_threshold_dn", vi.bright_threshold_dn)
+    if vi.harris_block_size not in (3, 5, 7):
+        raise ConfigError(
+            f"vision.harris_block_size: {vi.harris_block_size} is not allowed; must be 3, 5 or 7"
+        )
+    if vi.harris_aperture not in (3, 5, 7):
+        raise ConfigError(f"vision.harris_aperture: {vi.harris_aperture} is not allowed; must be 3, 5 or 7")
+    _positive("vision.harris_k", vi.harris_k)
+    if not (0 < vi.harris_relative_threshold < 1):
+        raise ConfigError("vision.harris_relative_threshold: must be in (0, 1)")
+    _rate("vision.window_half_px", vi.window_half_px, 1, 100)
+    _rate("vision.tracking_window_half_px", vi.tracking_window_half_px, 2, 500)
+    _rate("vision.max_bright_pixels", vi.max_bright_pixels, 4, 10_000_000)
+    _positive("vision.reprojection_rms_max_px", vi.reprojection_rms_max_px)
+    if not (isinstance(vi.moving_average_order, int) and 0 <= vi.moving_average_order <= 100):
+        raise ConfigError(
+            f"vision.moving_average_order: {vi.moving_average_order} is not allowed; must be an integer 0..100"
+        )
+    _choice("vision.yaw_filter", vi.yaw_filter, YAW_FILTERS)
+    _nonnegative("vision.processing_delay_s", vi.processing_delay_s)
+    if vi.processing_delay_s >= 1.0 / c.rate_hz:
+        raise ConfigError(
+            f"vision.processing_delay_s: {vi.processing_delay_s} is not allowed; must be < 1/camera.rate_hz "
+            f"({1.0 / c.rate_hz:.6f} s); put the rest in vision.transport_delay_s"
+        )
+    _nonnegative("vision.transport_delay_s", vi.transport_delay_s)
+    _positive("vision.velocity_filter_hz", vi.velocity_filter_hz)
 
     k = s.controller
     _rate("controller.position_rate_hz", k.position_rate_hz)

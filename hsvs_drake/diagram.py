@@ -9,14 +9,26 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource, VectorLogSink
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    DiscreteTimeDelay,
+    LogVectorOutput,
+    TrajectorySource,
+    VectorLogSink,
+)
 
+from hsvs_drake.camera import Camera
 from hsvs_drake.config import Scenario
 from hsvs_drake.control import AttitudeController, PositionController, RateController
 from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
+from hsvs_drake.estimation.vision_feedback import VisionFeedback
 from hsvs_drake.frames import GRAVITY, R_WT_from_R_WO, relative_state, rot_z
 from hsvs_drake.plant import Quadrotor, add_quadrotor, hover_thrust_per_rotor
 from hsvs_drake.target import TargetPose, add_target, target_kinematics
+from hsvs_drake.vision.estimator import MEASUREMENT_SIZE, VisionEstimator
+
+# The transport delay is a C++ DiscreteTimeDelay clocked at 1 kHz: 1 ms resolution.
+TRANSPORT_TICK_S = 0.001
 
 
 @dataclass
@@ -30,6 +42,8 @@ class BuiltDiagram:
     truth: TruthFeedback
     R_WT: np.ndarray
     loggers: dict[str, VectorLogSink]
+    camera: Camera | None = None
+    estimator: VisionEstimator | None = None
 
 
 def build_diagram(scenario: Scenario) -> BuiltDiagram:
@@ -38,8 +52,6 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     target, target_pose = add_target(builder, scenario.target, scenario.simulation.duration_s)
     R_WT = R_WT_from_R_WO(target_pose.R_WO)
 
-    if scenario.feedback != "truth":
-        raise ValueError(f"feedback: {scenario.feedback!r} is not built yet; allowed: truth")
     truth = add_truth_feedback(
         builder,
         quad.plant.get_state_output_port(),
@@ -49,6 +61,9 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         scenario.truth_feedback.rate_hz,
     )
     relative_state = truth.output
+    camera = estimator = None
+    if scenario.feedback == "vision":
+        camera, estimator, relative_state = _add_vision(builder, scenario, quad, target, target_pose, truth)
 
     sp = scenario.setpoint
     setpoint = builder.AddNamedSystem(
@@ -82,7 +97,36 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
 
     diagram = builder.Build()
     diagram.set_name(scenario.name or "hsvs")
-    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers)
+    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers, camera, estimator)
+
+
+def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth):
+    """Camera → VisionEstimator → (transport delay) → VisionFeedback."""
+    cam_cfg, vis = scenario.camera, scenario.vision
+    camera = builder.AddNamedSystem("camera", Camera(cam_cfg, target_pose.R_WO, scenario.simulation.seed))
+    builder.Connect(quad.plant.get_state_output_port(), camera.GetInputPort("plant_state"))
+    builder.Connect(target.get_output_port(), camera.GetInputPort("target_state"))
+    estimator = builder.AddNamedSystem("vision_estimator", VisionEstimator(cam_cfg, vis))
+    if cam_cfg.mode == "image":
+        builder.Connect(camera.GetOutputPort("image"), estimator.GetInputPort("image"))
+    else:
+        builder.Connect(camera.GetOutputPort("features"), estimator.GetInputPort("features"))
+    builder.Connect(camera.GetOutputPort("frame_info"), estimator.GetInputPort("frame_info"))
+    measurement = estimator.GetOutputPort("measurement")
+    steps = int(round(vis.transport_delay_s / TRANSPORT_TICK_S))
+    if steps > 0:
+        delay = builder.AddNamedSystem(
+            "transport_delay", DiscreteTimeDelay(TRANSPORT_TICK_S, steps, MEASUREMENT_SIZE)
+        )
+        builder.Connect(measurement, delay.get_input_port())
+        measurement = delay.get_output_port()
+    feedback = builder.AddNamedSystem(
+        "vision_feedback",
+        VisionFeedback(scenario.controller.position_rate_hz, vis.velocity_filter_hz),
+    )
+    builder.Connect(measurement, feedback.GetInputPort("measurement"))
+    builder.Connect(truth.output, feedback.GetInputPort("truth_state"))
+    return camera, estimator, feedback.GetOutputPort("relative_state")
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:

@@ -20,6 +20,7 @@ from hsvs_drake.config import Scenario
 from hsvs_drake.diagram import BuiltDiagram, build_diagram, set_initial_conditions
 from hsvs_drake.frames import quat_to_matrix_batch
 from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.vision.estimator import frames_summary
 
 
 @dataclass
@@ -124,7 +125,9 @@ def build_log(built: BuiltDiagram, simulator: Simulator, scenario: Scenario) -> 
     return log
 
 
-def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, wall: float) -> dict:
+def compute_metrics(
+    log: dict[str, np.ndarray], scenario: Scenario, wall: float, frames: dict[str, int] | None = None
+) -> dict:
     t = log["time"]
     err_mm = 1000.0 * np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
     yaw_err_deg = np.degrees(_wrap(np.radians(log["yaw_deg"] - log["yaw_sp_deg"])))
@@ -165,8 +168,9 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, wall: float)
         "max_tilt_deg": float(log["tilt_deg"].max()),
         "rotor_saturation_fraction": float(sat[w].mean()),
         "rotor_saturation_longest_s": longest * dt_log,
-        "frames": None,
-        "frames_rejected": None,
+        "frames": frames["frames"] if frames else None,
+        "frames_rejected": frames["rejected"] if frames else None,
+        "frames_detail": frames,
         "sim_time_s": sim_time,
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall if wall > 0 else None,
@@ -178,7 +182,11 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
     """Simulate the scenario; return its metrics and log (and write them to out_dir)."""
     built, simulator, wall = simulate(scenario)
     log = build_log(built, simulator, scenario)
-    result = SimulationResult(scenario, compute_metrics(log, scenario, wall), log)
+    frames = None
+    if built.estimator is not None:
+        ctx = built.estimator.GetMyContextFromRoot(simulator.get_context())
+        frames = frames_summary(built.estimator.GetOutputPort("counters").Eval(ctx))
+    result = SimulationResult(scenario, compute_metrics(log, scenario, wall, frames), log)
     if out_dir is not None:
         write_outputs(result, out_dir)
     return result

@@ -1,0 +1,328 @@
+"""The high-speed camera: a pinhole model that projects and renders the 4-LED target.
+
+`CameraModel` is plain numpy/OpenCV: `project(p_CL)` gives pixels, `render(...)` an 8-bit
+grey image with LED blobs whose size and brightness follow from the LED size and the
+distance, optional motion blur over the exposure, read and shot noise, all from a seed.
+`Camera` is the Drake system: at `rate_hz` it captures a frame of the target from the
+current poses (or, in feature mode, only the noisy pixel points).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageGrey8U
+
+from hsvs_drake.config import CameraConfig
+from hsvs_drake.frames import quat_to_matrix
+from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.target import TARGET_STATE_SIZE
+
+# LED positions in O (m), the paper's §3.2 numbering 1..4.
+LED_POSITIONS_O = np.array([[0.0, 0.0, 0.0], [0.21, 0.0, 0.0], [0.0, 0.15, 0.0], [0.21, 0.15, 0.0]])
+
+# Forward-looking camera: C_z = B_x (optical axis), C_x = -B_y (right), C_y = -B_z (down).
+R_BC = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+_NOISE_BANK_FRAMES = 8
+_NOISE_PAD = 32
+
+
+@dataclass
+class CameraModel:
+    """Pinhole camera with optional radial distortion (OpenCV's model), SI units."""
+
+    width: int  # px
+    height: int  # px
+    fx: float  # px
+    fy: float  # px
+    cx: float  # px
+    cy: float  # px
+    k1: float = 0.0
+    k2: float = 0.0
+
+    @staticmethod
+    def from_config(c: CameraConfig) -> CameraModel:
+        f_px = c.focal_length_mm * 1e-3 / (c.pixel_pitch_um * 1e-6)
+        return CameraModel(
+            c.width_px,
+            c.height_px,
+            f_px,
+            f_px,
+            (c.width_px - 1) / 2.0,
+            (c.height_px - 1) / 2.0,
+            c.distortion_k1,
+            c.distortion_k2,
+        )
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
+
+    @property
+    def horizontal_fov_deg(self) -> float:
+        return math.degrees(2 * math.atan(self.width / 2 / self.fx))
+
+    def project(self, p_C: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of points (N, 3) in C (z forward); NaN behind the camera."""
+        p = np.atleast_2d(np.asarray(p_C, dtype=float))
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x, y = p[:, 0] / z, p[:, 1] / z
+        r2 = x * x + y * y
+        d = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+        uv = np.column_stack([self.fx * x * d + self.cx, self.fy * y * d + self.cy])
+        uv[z <= 1e-6] = np.nan
+        return uv
+
+    def render(
+        self,
+        p_CL: np.ndarray,
+        config: CameraConfig,
+        seed: int = 0,
+        visible: np.ndarray | None = None,
+        p_CL_start: np.ndarray | None = None,
+        extra: list[Blob] = (),
+    ) -> np.ndarray:
+        """An 8-bit frame (height, width) of LEDs at p_CL (N, 3 in C).
+
+        `p_CL_start` are the LEDs at the start of the exposure (motion blur); `extra`
+        adds other light sources (reflections). The same seed gives the same image.
+        """
+        rng = np.random.default_rng([seed, 1])
+        p_CL = np.atleast_2d(p_CL)
+        uv = self.project(p_CL)
+        uv0 = uv if p_CL_start is None else self.project(p_CL_start)
+        if visible is None:
+            visible = self.in_view(uv) & (p_CL[:, 2] > 0.05)
+        blobs = list(extra)
+        for i in np.flatnonzero(visible):
+            depth = float(p_CL[i, 2])
+            sigma = led_blob_sigma(depth, config, self.fx)
+            blobs.append(
+                Blob(tuple(uv0[i]), tuple(uv[i]), sigma, led_blob_peak(depth, sigma, config, self.fx))
+            )
+        bank = _noise_bank(self.width, self.height, config.black_level_dn, config.read_noise_dn, seed)
+        return render_blobs(
+            bank.background(rng), blobs, rng, config.conversion_gain_e_per_dn, config.motion_blur
+        )
+
+    def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        u, v = uv[:, 0], uv[:, 1]
+        with np.errstate(invalid="ignore"):
+            return (
+                (u >= margin)
+                & (u <= self.width - 1 - margin)
+                & (v >= margin)
+                & (v <= self.height - 1 - margin)
+            )
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One light source in the image: where it is over the exposure, how big and bright."""
+
+    uv_start: tuple[float, float]  # px, at the start of the exposure
+    uv_end: tuple[float, float]  # px, at the capture time (end of the exposure)
+    sigma: float  # px
+    peak: float  # DN above the black level, before saturation
+
+
+def led_blob_sigma(depth_m: float, c: CameraConfig, f_px: float) -> float:
+    """Blob sigma (px): the LED disc's image (radius/2 as a Gaussian sigma) with the optics' blur."""
+    disc = 0.5 * f_px * c.led_radius_m / max(depth_m, 1e-3)
+    return math.sqrt(c.psf_sigma_px**2 + disc * disc)
+
+
+def led_blob_peak(depth_m: float, sigma: float, c: CameraConfig, f_px: float) -> float:
+    """Peak DN: the LED's flux falls as 1/depth², spread over the blob's area."""
+    ref_sigma = led_blob_sigma(c.led_ref_depth_m, c, f_px)
+    return c.led_peak_dn * (c.led_ref_depth_m / depth_m) ** 2 * (ref_sigma / sigma) ** 2
+
+
+class NoiseBank:
+    """Pre-drawn background frames (black level + read noise), so a frame costs a copy.
+
+    A frame picks one of a few padded noise frames and a random crop offset from its
+    own seeded generator, so neighbouring frames do not share noise.
+    """
+
+    def __init__(self, width: int, height: int, black_dn: float, read_dn: float, seed: int):
+        rng = np.random.default_rng([seed, 0xBA0C])
+        shape = (_NOISE_BANK_FRAMES, height + _NOISE_PAD, width + _NOISE_PAD)
+        frames = black_dn + read_dn * rng.standard_normal(shape, dtype=np.float32)
+        self._frames = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+        self._w, self._h = width, height
+
+    def background(self, rng: np.random.Generator) -> np.ndarray:
+        k, dy, dx = rng.integers(0, (_NOISE_BANK_FRAMES, _NOISE_PAD, _NOISE_PAD))
+        return self._frames[k, dy : dy + self._h, dx : dx + self._w].copy()
+
+
+@functools.lru_cache(maxsize=4)
+def _noise_bank(width: int, height: int, black_dn: float, read_dn: float, seed: int) -> NoiseBank:
+    return NoiseBank(width, height, black_dn, read_dn, seed)
+
+
+def render_blobs(
+    background: np.ndarray,
+    blobs: list[Blob],
+    rng: np.random.Generator,
+    conversion_gain: float,
+    motion_blur: bool = True,
+) -> np.ndarray:
+    """Add Gaussian blobs (with shot noise) to a background image in place; returns it."""
+    h, w = background.shape
+    for b in blobs:
+        (u0, v0), (u1, v1) = b.uv_start, b.uv_end
+        if not all(math.isfinite(x) for x in (u0, v0, u1, v1)):
+            continue
+        steps = max(1, min(16, int(math.ceil(math.hypot(u1 - u0, v1 - v0) / 0.5)))) if motion_blur else 1
+        r = int(math.ceil(3.5 * b.sigma + (abs(u1 - u0) + abs(v1 - v0) if motion_blur else 0.0)))
+        uc, vc = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+        x0, x1 = max(int(uc) - r, 0), min(int(uc) + r + 2, w)
+        y0, y1 = max(int(vc) - r, 0), min(int(vc) + r + 2, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        xs = np.arange(x0, x1, dtype=np.float64)
+        ys = np.arange(y0, y1, dtype=np.float64)
+        signal = np.zeros((y1 - y0, x1 - x0))
+        inv = -0.5 / (b.sigma * b.sigma)
+        for s in range(steps):
+            a = (s + 0.5) / steps if steps > 1 else 1.0
+            u, v = u0 + a * (u1 - u0), v0 + a * (v1 - v0)
+            signal += np.outer(np.exp(inv * (ys - v) ** 2), np.exp(inv * (xs - u) ** 2))
+        signal *= b.peak / steps
+        noisy = signal + np.sqrt(signal / conversion_gain) * rng.standard_normal(signal.shape)
+        patch = background[y0:y1, x0:x1].astype(np.float64) + noisy
+        background[y0:y1, x0:x1] = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+    return background
+
+
+def led_positions_C(
+    X_WB: tuple[np.ndarray, np.ndarray], p_WO: np.ndarray, R_WO: np.ndarray, p_BC: np.ndarray
+) -> np.ndarray:
+    """The four LEDs in the camera frame (4, 3), m."""
+    R_WB, p_WB = X_WB
+    R_WC = R_WB @ R_BC
+    p_WC = p_WB + R_WB @ p_BC
+    p_WL = p_WO + LED_POSITIONS_O @ R_WO.T
+    return (p_WL - p_WC) @ R_WC  # rows: R_CW (p_WL - p_WC)
+
+
+# Frame info vector: [capture time (s), frame index, new frame (1) or dropped (0)].
+FRAME_INFO_SIZE = 3
+# Feature-mode output: [u1, v1, ..., u4, v4 (px), visible1..4 (0/1)].
+FEATURES_SIZE = 12
+
+
+class Camera(LeafSystem):
+    """Captures the target at `rate_hz` from the plant and target states.
+
+    .. pydrake_system::
+
+        name: Camera
+        input_ports:
+        - plant_state
+        - target_state
+        output_ports:
+        - image
+        - features
+        - frame_info
+
+    ``image`` is an ImageGrey8U (mode "image"); ``features`` the noisy LED pixels with
+    visibility flags (mode "features"; in "image" mode the noise-free projection, useful
+    as ground truth); ``frame_info`` [capture time (s), frame index, new (1) / dropped (0)].
+    Randomness comes from a generator seeded by (seed, frame index): nothing random is
+    kept on the system, and a given scenario and seed give the same frames.
+    """
+
+    def __init__(self, config: CameraConfig, R_WO: np.ndarray, seed: int):
+        super().__init__()
+        self._config = config
+        self.model = CameraModel.from_config(config)
+        self._R_WO = np.asarray(R_WO, dtype=float)
+        self._p_BC = np.asarray(config.p_BC_m, dtype=float)
+        self._seed = int(seed)
+        self._period = 1.0 / config.rate_hz
+        self._image_mode = config.mode == "image"
+        self._bank = (
+            _noise_bank(config.width_px, config.height_px, config.black_level_dn, config.read_noise_dn, seed)
+            if self._image_mode
+            else None
+        )
+        self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
+        self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
+        self._image = self.DeclareAbstractState(Value(ImageGrey8U(config.width_px, config.height_px)))
+        self._features = self.DeclareDiscreteState(FEATURES_SIZE)
+        self._info = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0]))
+        self.DeclareStateOutputPort("image", self._image)
+        self.DeclareStateOutputPort("features", self._features)
+        self.DeclareStateOutputPort("frame_info", self._info)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._capture)
+
+    def _capture(self, context, state) -> None:
+        t = context.get_time()
+        index = int(round(t / self._period))
+        rng = np.random.default_rng([self._seed, index])
+        c = self._config
+        if c.frame_drop_probability > 0 and rng.random() < c.frame_drop_probability:
+            info = state.get_mutable_discrete_state(self._info).get_mutable_value()
+            info[2] = 0.0  # keep the last frame's time and index: nothing new arrived
+            return
+        x = self._plant_state.Eval(context)
+        tgt = self._target_state.Eval(context)
+        R_WB = quat_to_matrix(x[STATE_Q_WB])
+        p_CL = led_positions_C((R_WB, x[STATE_P_WB]), tgt[0:3], self._R_WO, self._p_BC)
+        uv = self.model.project(p_CL)
+        visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
+        for o in c.occlusions:
+            if o.start_s <= t < o.end_s:
+                visible[o.led - 1] = False
+        features = state.get_mutable_discrete_state(self._features).get_mutable_value()
+        if self._image_mode:
+            features[0:8] = uv.ravel()
+            features[8:12] = visible
+            img = self._render(t, x, tgt, R_WB, p_CL, uv, visible, rng)
+            state.get_mutable_abstract_state(self._image).get_mutable_value().mutable_data[:, :, 0] = img
+        else:
+            noisy = uv + c.feature_noise_px * rng.standard_normal(uv.shape)
+            features[0:8] = np.where(visible[:, None], noisy, np.nan).ravel()
+            features[8:12] = visible
+        info = state.get_mutable_discrete_state(self._info).get_mutable_value()
+        info[:] = (t, index, 1.0)
+
+    def _render(self, t, x, tgt, R_WB, p_CL, uv, visible, rng) -> np.ndarray:
+        c, m = self._config, self.model
+        blobs = []
+        if c.motion_blur and c.exposure_s > 0:
+            # Where the LEDs were at the start of the exposure (constant-velocity rewind).
+            dt = c.exposure_s
+            w = x[STATE_W_WB]
+            angle = np.linalg.norm(w) * dt
+            R_back = cv2.Rodrigues(-w * dt)[0] if angle > 0 else np.eye(3)
+            X_WB0 = (R_back @ R_WB, x[STATE_P_WB] - x[STATE_V_WB] * dt)
+            uv0 = m.project(led_positions_C(X_WB0, tgt[0:3] - tgt[3:6] * dt, self._R_WO, self._p_BC))
+        else:
+            uv0 = uv
+        for i in range(4):
+            if not visible[i]:
+                continue
+            depth = float(p_CL[i, 2])
+            sigma = led_blob_sigma(depth, c, m.fx)
+            blobs.append(Blob(tuple(uv0[i]), tuple(uv[i]), sigma, led_blob_peak(depth, sigma, c, m.fx)))
+        if c.spurious_spots_per_frame > 0:
+            for _ in range(rng.poisson(c.spurious_spots_per_frame)):
+                u, v = rng.uniform(0, m.width - 1), rng.uniform(0, m.height - 1)
+                blobs.append(Blob((u, v), (u, v), rng.uniform(1.0, 2.5), c.spurious_peak_dn))
+        return render_blobs(self._bank.background(rng), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)

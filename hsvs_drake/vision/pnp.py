@@ -1,0 +1,131 @@
+"""Relative pose from the 4 LED points (paper §4.3, eq 4, §5.2) and its error propagation.
+
+`solve_pnp` is OpenCV's iterative (Levenberg-Marquardt) PnP, started from the previous
+pose; the first frame is initialised with IPPE (planar targets). `relative_pose` turns
+the camera-frame result into what the controller uses: p_BT in T and the relative yaw.
+`position_jacobian` is eq 16-17: how the estimated position moves with the image points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.frames import R_TO
+
+_OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
+# LM stops on the step (in the parameters) and reprojection change; tight enough that
+# the finite-difference Jacobian of eq 17 and 0.1 mm at 0.6 m are well inside it.
+_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+
+
+@dataclass
+class PnpResult:
+    """X_CO from PnP: ok, rvec/tvec (OpenCV), reprojection RMS (px), why it failed."""
+
+    ok: bool
+    rvec: np.ndarray  # (3,) Rodrigues, R_CO
+    tvec: np.ndarray  # (3,) m, p_CO in C
+    rms_px: float
+    reason: str = ""  # "", "too_few_points", "solver", "reprojection", "behind"
+
+    @property
+    def R_CO(self) -> np.ndarray:
+        return cv2.Rodrigues(self.rvec)[0]
+
+
+def reprojection_rms(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, camera: CameraModel) -> float:
+    proj, _ = cv2.projectPoints(_OBJECT, rvec, tvec, camera.K, camera.dist_coeffs)
+    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - points) ** 2, axis=1))))
+
+
+def solve_pnp(
+    points: np.ndarray,
+    camera: CameraModel,
+    guess: PnpResult | None = None,
+    max_rms_px: float = math.inf,
+) -> PnpResult:
+    """Pose of the LED plate in the camera from the 4 points (LED order 1-4, px).
+
+    Fewer than 4 finite points, a failed solve, a plate behind the camera, or a
+    reprojection RMS above `max_rms_px` give ``ok=False`` with the reason.
+    """
+    pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 2))
+    zero = np.zeros(3)
+    if pts.shape[0] != 4 or not np.all(np.isfinite(pts)):
+        return PnpResult(False, zero, zero, math.inf, "too_few_points")
+    K, dist = camera.K, camera.dist_coeffs
+    if guess is not None and guess.ok:
+        rvec, tvec = guess.rvec.copy().reshape(3, 1), guess.tvec.copy().reshape(3, 1)
+    else:
+        ok, rvec, tvec = cv2.solvePnP(_OBJECT, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            return PnpResult(False, zero, zero, math.inf, "solver")
+    rvec, tvec = cv2.solvePnPRefineLM(_OBJECT, pts, K, dist, rvec, tvec, _CRITERIA)
+    rvec, tvec = rvec.ravel(), tvec.ravel()
+    if not np.all(np.isfinite(tvec)) or tvec[2] <= 0:
+        return PnpResult(False, rvec, tvec, math.inf, "behind")
+    rms = reprojection_rms(pts, rvec, tvec, camera)
+    if rms > max_rms_px:
+        return PnpResult(False, rvec, tvec, rms, "reprojection")
+    return PnpResult(True, rvec, tvec, rms)
+
+
+def relative_pose(
+    R_CO: np.ndarray, p_CO: np.ndarray, p_BC: np.ndarray
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """(p_BT in T [m], relative yaw [rad], R_TB) from X_CO and the camera mount.
+
+    T has LED 1 as origin and, the plate hanging upright, T = O rotated by R_OT; so
+    R_TB = R_TO R_OB and p_BT_T = R_TB p_BO_B.
+    """
+    R_BO = R_BC @ R_CO
+    p_BO = np.asarray(p_BC) + R_BC @ np.asarray(p_CO)
+    R_TB = R_TO @ R_BO.T
+    p_BT = R_TB @ p_BO
+    return p_BT, math.atan2(R_TB[1, 0], R_TB[0, 0]), R_TB
+
+
+def _pose_to_position(theta: np.ndarray, p_BC: np.ndarray) -> np.ndarray:
+    R_CO = cv2.Rodrigues(theta[0:3])[0]
+    return relative_pose(R_CO, theta[3:6], p_BC)[0]
+
+
+def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) -> np.ndarray:
+    """Eq 17: ∂p_BT/∂(u1, v1, ..., u4, v4), a (3, 8) matrix at a PnP solution.
+
+    The least-squares pose moves with the points as δθ = (JᵀJ)⁻¹Jᵀ δu, J = ∂u/∂θ from
+    OpenCV's projectPoints; p_BT(θ) is differentiated numerically (it is closed form).
+    """
+    _, dproj = cv2.projectPoints(_OBJECT, result.rvec, result.tvec, camera.K, camera.dist_coeffs)
+    J = dproj[:, 0:6]  # (8, 6): d(u, v)/d(rvec, tvec)
+    dtheta_du = np.linalg.solve(J.T @ J, J.T)  # (6, 8)
+    theta = np.concatenate([result.rvec, result.tvec])
+    G = np.zeros((3, 6))
+    h = 1e-7
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        G[:, k] = (_pose_to_position(theta + e, p_BC) - _pose_to_position(theta - e, p_BC)) / (2 * h)
+    return G @ dtheta_du
+
+
+def predicted_position_std(result: PnpResult, camera: CameraModel, p_BC: np.ndarray, sigma_px: float):
+    """Per-axis std (m) of p_BT for independent pixel noise of std sigma_px on every coordinate."""
+    Jp = position_jacobian(result, camera, p_BC)
+    return sigma_px * np.sqrt(np.diag(Jp @ Jp.T))
+
+
+__all__ = [
+    "R_BC",
+    "PnpResult",
+    "position_jacobian",
+    "predicted_position_std",
+    "relative_pose",
+    "reprojection_rms",
+    "solve_pnp",
+]
