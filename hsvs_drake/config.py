@@ -96,7 +96,7 @@ class CameraConfig:
     spurious_peak_dn: float = 220.0  # DN
     # Feature-level mode: pixel noise sigma. Default measured from the image pipeline
     # (tests/test_vision.py::test_feature_noise_matches_image_pipeline).
-    feature_noise_px: float = 0.05  # px
+    feature_noise_px: float = 0.016  # px
 
 
 @dc.dataclass

@@ -24,6 +24,18 @@ from hsvs_drake.config import VisionConfig
 N_LEDS = 4
 
 
+# Directions of the LEDs from the plate's centre as the camera sees it upright (px, v
+# down): atan2(±0.075, ±0.105). The four sections around C are the sectors nearest to
+# these directions, turned by the plate's in-image rotation (0 for a first acquisition).
+NOMINAL_ANGLES = np.arctan2([-0.075, -0.075, 0.075, 0.075], [-0.105, 0.105, -0.105, 0.105])
+# A point further than this from its section's direction breaks the layout.
+_ORDER_TOLERANCE = np.radians(30.0)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
 @dataclass
 class Detection:
     """Four LED points in order 1-4 (px; NaN where not found) and whether all were found."""
@@ -34,11 +46,26 @@ class Detection:
     mode: str = "full"  # "full" or "tracking"
     candidates: int = 0  # bright pixels examined
     found: np.ndarray = field(default_factory=lambda: np.zeros(N_LEDS, dtype=bool))
+    rotation: float = 0.0  # rad, in-image rotation of the plate (sections turn with it)
 
 
-def section_of(u: np.ndarray, v: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """Section index 0..3 (LED 1..4) of pixels around the centre."""
-    return (u > centre[0]).astype(np.int64) + 2 * (v > centre[1]).astype(np.int64)
+def section_of(u: np.ndarray, v: np.ndarray, centre: np.ndarray, rotation: float = 0.0) -> np.ndarray:
+    """Section index 0..3 (LED 1..4) of pixels around the centre.
+
+    With no rotation these are the quadrants (top-left, top-right, bottom-left,
+    bottom-right); with one, the sectors turn with the plate.
+    """
+    a = np.arctan2(np.asarray(v, float) - centre[1], np.asarray(u, float) - centre[0])
+    d = np.abs(_wrap(a[:, None] - NOMINAL_ANGLES[None, :] - rotation))
+    return np.argmin(d, axis=1)
+
+
+def pattern_rotation(points: np.ndarray) -> float:
+    """In-image rotation (rad) of four points in LED order, relative to the upright plate."""
+    c = points.mean(axis=0)
+    a = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
+    d = a - NOMINAL_ANGLES
+    return float(np.arctan2(np.sin(d).mean(), np.cos(d).mean()))
 
 
 def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_dn: float = 3.0):
@@ -53,13 +80,20 @@ def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_d
     if x1 - x0 < 3 or y1 - y0 < 3:
         return None
     win = image[y0:y1, x0:x1].astype(np.float32)
-    border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-    weight = win - (float(border.mean()) + floor_dn)
-    np.maximum(weight, 0.0, out=weight)
-    m = cv2.moments(weight)
-    if m["m00"] <= 0:
+    total = float(win.sum())
+    n_border = win.size - (win.shape[0] - 2) * (win.shape[1] - 2)
+    background = (total - float(win[1:-1, 1:-1].sum())) / n_border
+    win -= background + floor_dn
+    np.maximum(win, 0.0, out=win)
+    cols = win.sum(axis=0)  # projections give m00, m10, m01 in two dot products
+    rows = win.sum(axis=1)
+    m00 = float(cols.sum())
+    if m00 <= 0:
         return None
-    return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
+    return x0 + float(cols @ _RAMP[: cols.size]) / m00, y0 + float(rows @ _RAMP[: rows.size]) / m00
+
+
+_RAMP = np.arange(1024, dtype=np.float32)
 
 
 def harris_features(image: np.ndarray, u: float, v: float, half: int, config: VisionConfig):
@@ -70,30 +104,28 @@ def harris_features(image: np.ndarray, u: float, v: float, half: int, config: Vi
     y0, y1 = max(int(round(v)) - half - pad, 0), min(int(round(v)) + half + pad + 1, h)
     if x1 - x0 < 2 * pad + 1 or y1 - y0 < 2 * pad + 1:
         return None
-    win = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32)
+    win = image[y0:y1, x0:x1].astype(np.float32)
     R = cv2.cornerHarris(win, config.harris_block_size, config.harris_aperture, config.harris_k)
-    r_max = float(R.max())
+    r_max = cv2.minMaxLoc(R)[1]
     if r_max <= 0:
         return None
-    features = (R > config.harris_relative_threshold * r_max).astype(np.uint8)
+    _, features = cv2.threshold(R, config.harris_relative_threshold * r_max, 1.0, cv2.THRESH_BINARY)
     m = cv2.moments(features, binaryImage=True)
     if m["m00"] == 0:
         return None
     return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
 
 
+# Half-size of the Harris window around a candidate: the blobs are a few px across.
+HARRIS_HALF_PX = 3
+
+
 def _locate(image: np.ndarray, u: float, v: float, config: VisionConfig):
-    """Harris features around a candidate pixel, then the refined intensity centroid."""
-    seed = harris_features(image, u, v, config.window_half_px, config)
+    """Harris features around a candidate pixel, then the intensity centroid around them."""
+    seed = harris_features(image, u, v, HARRIS_HALF_PX, config)
     if seed is None:
         return None
-    point = seed
-    for _ in range(2):  # recentre the window on the blob, then measure
-        refined = intensity_centroid(image, point[0], point[1], config.window_half_px)
-        if refined is None:
-            return None
-        point = refined
-    return point
+    return intensity_centroid(image, seed[0], seed[1], config.window_half_px)
 
 
 def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
@@ -103,71 +135,129 @@ def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def _ordered(points: np.ndarray) -> bool:
-    """The points keep the plate's layout: each lies in its own section around their mean."""
+    """The points keep the plate's layout: after the common rotation, each lies within
+    30° of its LED's direction from their mean."""
+    if not np.all(np.isfinite(points)):
+        return False
     c = points.mean(axis=0)
-    return bool(np.all(section_of(points[:, 0], points[:, 1], c) == np.arange(N_LEDS)))
+    a = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
+    d = _wrap(a - NOMINAL_ANGLES - pattern_rotation(points))
+    return bool(np.all(np.abs(d) < _ORDER_TOLERANCE))
 
 
-def _detect_full(image: np.ndarray, centre: np.ndarray | None, config: VisionConfig) -> Detection:
+def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray | None:
+    """Exactly four blobs at any rotation: the cyclic shift of their angular order that
+    matches the plate's layout, as LED-ordered peaks; None if none fits. The rectangle
+    looks the same turned by 180°: of the shifts that fit, the one nearest the prior
+    rotation wins (upright for a first acquisition)."""
+    c = peaks.mean(axis=0)
+    a = np.arctan2(peaks[:, 1] - c[1], peaks[:, 0] - c[0])
+    by_angle = np.argsort(a)
+    led_by_angle = np.argsort(NOMINAL_ANGLES)  # LEDs 1, 2, 4, 3 going round
+    best, best_turn = None, np.inf
+    for shift in range(4):
+        order = np.empty(4, dtype=int)
+        order[led_by_angle] = np.roll(by_angle, shift)
+        candidate = peaks[order]
+        if not _ordered(candidate):
+            continue
+        turn = abs(_wrap(pattern_rotation(candidate) - prior_rotation))
+        if turn < best_turn:
+            best, best_turn = candidate, turn
+    return best
+
+
+def _detect_full(
+    image: np.ndarray, centre: np.ndarray | None, config: VisionConfig, rotation: float = 0.0
+) -> Detection:
     pts = _bright_pixels(image, config.bright_threshold_dn)
-    detection = _classify(image, pts, centre, config)
+    detection = _classify(image, pts, centre, config, rotation)
     if not detection.valid and centre is not None and len(pts):
         # The plate moved too far for C(t-1) to separate its LEDs: acquire afresh.
         detection = _classify(image, pts, None, config)
     return detection
 
 
+def bright_clusters(pts: np.ndarray, values: np.ndarray, radius: float, max_clusters: int = 16) -> np.ndarray:
+    """Peak pixels (K, 2) of the bright blobs: repeatedly take the brightest pixel left and
+    remove everything within `radius` of it. Blobs, not pixels, are then classified, so a
+    large blob straddling a section boundary cannot stand for two LEDs."""
+    peaks = []
+    left = np.ones(len(pts), dtype=bool)
+    pts_f = pts.astype(np.float64)
+    while left.any() and len(peaks) < max_clusters:
+        idx = np.flatnonzero(left)
+        j = idx[np.argmax(values[idx])]
+        peaks.append(pts_f[j])
+        d2 = ((pts_f[idx] - pts_f[j]) ** 2).sum(axis=1)
+        left[idx[d2 <= radius * radius]] = False
+    return np.array(peaks).reshape(-1, 2)
+
+
 def _classify(
-    image: np.ndarray, pts: np.ndarray, centre: np.ndarray | None, config: VisionConfig
+    image: np.ndarray, pts: np.ndarray, centre: np.ndarray | None, config: VisionConfig, rotation: float = 0.0
 ) -> Detection:
     empty = np.full((N_LEDS, 2), np.nan)
     n = len(pts)
     if n == 0 or n > config.max_bright_pixels:
         return Detection(empty, False, centre if centre is not None else np.full(2, np.nan), "full", n)
-    u, v = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
-    c = np.array([u.mean(), v.mean()]) if centre is None or not np.all(np.isfinite(centre)) else centre
-    sec = section_of(u, v, c)
     values = image[pts[:, 1], pts[:, 0]]
+    peaks = bright_clusters(pts, values, float(config.window_half_px))
+    c = peaks.mean(axis=0) if centre is None or not np.all(np.isfinite(centre)) else centre
+    sec = section_of(peaks[:, 0], peaks[:, 1], c, rotation)
+    peak_values = image[peaks[:, 1].astype(int), peaks[:, 0].astype(int)]
+    chosen = np.full((N_LEDS, 2), np.nan)
+    for i in range(N_LEDS):
+        idx = np.flatnonzero(sec == i)
+        if idx.size:
+            chosen[i] = peaks[idx[np.argmax(peak_values[idx])]]  # the section's brightest blob
+    if not _ordered(chosen) and len(peaks) == N_LEDS:
+        # Turned too far for the sections (large roll, or off-axis perspective).
+        four = _assign_four(peaks, rotation)
+        if four is not None:
+            chosen = four
     points = empty.copy()
     found = np.zeros(N_LEDS, dtype=bool)
     for i in range(N_LEDS):
-        idx = np.flatnonzero(sec == i)
-        if idx.size == 0:
-            continue
-        j = idx[np.argmax(values[idx])]  # the section's brightest pixel: its LED candidate
-        p = _locate(image, float(u[j]), float(v[j]), config)
-        if p is not None:
-            points[i] = p
-            found[i] = True
+        if np.all(np.isfinite(chosen[i])):
+            p = _locate(image, float(chosen[i, 0]), float(chosen[i, 1]), config)
+            if p is not None:
+                points[i] = p
+                found[i] = True
     valid = bool(found.all()) and _ordered(points)
-    new_centre = points.mean(axis=0) if valid else c
-    return Detection(points, valid, new_centre, "full", n, found)
+    if valid:
+        return Detection(points, True, points.mean(axis=0), "full", n, found, pattern_rotation(points))
+    return Detection(points, False, c, "full", n, found, rotation)
 
 
 def _detect_tracking(image: np.ndarray, previous: Detection, config: VisionConfig) -> Detection | None:
     half = config.tracking_window_half_px
     h, w = image.shape
     points = np.full((N_LEDS, 2), np.nan)
-    examined = 0
-    for i, (pu, pv) in enumerate(previous.points):
+    for i, (pu, pv) in enumerate(previous.points.tolist()):
         x0, x1 = max(int(pu) - half, 0), min(int(pu) + half + 1, w)
         y0, y1 = max(int(pv) - half, 0), min(int(pv) + half + 1, h)
-        if x1 <= x0 or y1 <= y0:
+        if x1 - x0 < 3 or y1 - y0 < 3:
             return None
-        win = image[y0:y1, x0:x1]
-        ys, xs = np.nonzero(win > config.bright_threshold_dn)
-        examined += xs.size
-        if xs.size == 0:
+        # The brightest pixel near where the LED was: temporal continuity.
+        _, peak, _, (px, py) = cv2.minMaxLoc(image[y0:y1, x0:x1])
+        if peak <= config.bright_threshold_dn:
             return None
-        # The bright pixel nearest to where the LED was: temporal continuity.
-        k = np.argmin((xs + x0 - pu) ** 2 + (ys + y0 - pv) ** 2)
-        p = _locate(image, float(xs[k] + x0), float(ys[k] + y0), config)
+        p = _locate(image, float(px + x0), float(py + y0), config)
         if p is None:
             return None
         points[i] = p
     if not _ordered(points):
         return None
-    return Detection(points, True, points.mean(axis=0), "tracking", examined, np.ones(N_LEDS, dtype=bool))
+    return Detection(
+        points,
+        True,
+        points.mean(axis=0),
+        "tracking",
+        4 * (2 * half + 1) ** 2,
+        np.ones(N_LEDS, bool),
+        pattern_rotation(points),
+    )
 
 
 def detect_leds(
@@ -188,4 +278,5 @@ def detect_leds(
         if tracked is not None:
             return tracked
     centre = previous.centre if previous is not None else None
-    return _detect_full(image, centre, config)
+    rotation = previous.rotation if previous is not None else 0.0
+    return _detect_full(image, centre, config, rotation)

@@ -18,9 +18,6 @@ from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.frames import R_TO
 
 _OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
-# LM stops on the step (in the parameters) and reprojection change; tight enough that
-# the finite-difference Jacobian of eq 17 and 0.1 mm at 0.6 m are well inside it.
-_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
 
 
 @dataclass
@@ -65,7 +62,9 @@ def solve_pnp(
         ok, rvec, tvec = cv2.solvePnP(_OBJECT, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
             return PnpResult(False, zero, zero, math.inf, "solver")
-    rvec, tvec = cv2.solvePnPRefineLM(_OBJECT, pts, K, dist, rvec, tvec, _CRITERIA)
+    ok, rvec, tvec = cv2.solvePnP(_OBJECT, pts, K, dist, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        return PnpResult(False, zero, zero, math.inf, "solver")
     rvec, tvec = rvec.ravel(), tvec.ravel()
     if not np.all(np.isfinite(tvec)) or tvec[2] <= 0:
         return PnpResult(False, rvec, tvec, math.inf, "behind")
