@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
-from hsvs_drake.config import Scenario
+from hsvs_drake.config import Scenario, validate
 from hsvs_drake.diagram import BuiltDiagram, build_diagram, set_initial_conditions
 from hsvs_drake.frames import quat_to_matrix_batch
 from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
@@ -179,7 +179,11 @@ def compute_metrics(
 
 
 def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResult:
-    """Simulate the scenario; return its metrics and log (and write them to out_dir)."""
+    """Simulate the scenario; return its metrics and log (and write them to out_dir).
+
+    The scenario is range-checked first (ConfigError), as a file would be.
+    """
+    validate(scenario)
     built, simulator, wall = simulate(scenario)
     log = build_log(built, simulator, scenario)
     frames = None
