@@ -12,6 +12,7 @@ searched; when an LED is not found there, the frame is searched whole again.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -29,7 +30,7 @@ N_LEDS = 4
 # these directions, turned by the plate's in-image rotation (0 for a first acquisition).
 NOMINAL_ANGLES = np.arctan2([-0.075, -0.075, 0.075, 0.075], [-0.105, 0.105, -0.105, 0.105])
 # A point further than this from its section's direction breaks the layout.
-_ORDER_TOLERANCE = np.radians(30.0)
+_ORDER_TOLERANCE = math.radians(30.0)
 
 
 def _wrap(a):
@@ -60,15 +61,23 @@ def section_of(u: np.ndarray, v: np.ndarray, centre: np.ndarray, rotation: float
     return np.argmin(d, axis=1)
 
 
+_NOMINAL = NOMINAL_ANGLES.tolist()
+
+
+def _angles_about_mean(points) -> list[float]:
+    p = points.tolist() if isinstance(points, np.ndarray) else points
+    cu = (p[0][0] + p[1][0] + p[2][0] + p[3][0]) * 0.25
+    cv = (p[0][1] + p[1][1] + p[2][1] + p[3][1]) * 0.25
+    return [math.atan2(v - cv, u - cu) for u, v in p]
+
+
 def pattern_rotation(points: np.ndarray) -> float:
     """In-image rotation (rad) of four points in LED order, relative to the upright plate."""
-    c = points.mean(axis=0)
-    a = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
-    d = a - NOMINAL_ANGLES
-    return float(np.arctan2(np.sin(d).mean(), np.cos(d).mean()))
+    d = [a - n for a, n in zip(_angles_about_mean(points), _NOMINAL)]
+    return math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
 
 
-def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_dn: float = 3.0):
+def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_dn: float = 3.0):  # noqa: D401
     """Background-subtracted intensity centroid (m10/m00, m01/m00) in a window; None if empty.
 
     The background is the mean of the window's border; pixels within `floor_dn` of it
@@ -128,6 +137,89 @@ def _locate(image: np.ndarray, u: float, v: float, config: VisionConfig):
     return intensity_centroid(image, seed[0], seed[1], config.window_half_px)
 
 
+def _stack_windows(image: np.ndarray, centres: list[tuple[int, int]], half: int) -> np.ndarray | None:
+    """(K, 2 half + 1, 2 half + 1) float32 windows centred on integer pixels; None if one
+    would leave the image."""
+    h, w = image.shape
+    tiles = []
+    for x, y in centres:
+        if x - half < 0 or y - half < 0 or x + half >= w or y + half >= h:
+            return None
+        tiles.append(image[y - half : y + half + 1, x - half : x + half + 1])
+    return np.stack(tiles).astype(np.float32)
+
+
+def locate_batch(image: np.ndarray, seeds: np.ndarray, config: VisionConfig) -> np.ndarray:
+    """`_locate` for K candidate pixels at once: (K, 2) points, NaN where none is found.
+
+    The K Harris windows are laid side by side in one mosaic, so OpenCV is called once;
+    the 2-px rim of each tile, where the filters see the neighbouring tile, is ignored.
+    The intensity centroids are computed for all windows with the same numpy calls.
+    Windows that would leave the image are done one by one.
+    """
+    k = len(seeds)
+    out = np.full((k, 2), np.nan)
+    if k == 0:
+        return out
+    pad = config.harris_block_size // 2 + config.harris_aperture // 2 + 1
+    hh = HARRIS_HALF_PX + pad
+    centres = [(int(round(u)), int(round(v))) for u, v in seeds.tolist()]
+    tiles = _stack_windows(image, centres, hh)
+    if tiles is None:
+        for i, (u, v) in enumerate(seeds.tolist()):
+            p = _locate(image, u, v, config)
+            if p is not None:
+                out[i] = p
+        return out
+    n = 2 * hh + 1
+    mosaic = np.ascontiguousarray(tiles.transpose(1, 0, 2).reshape(n, k * n))
+    R = cv2.cornerHarris(mosaic, config.harris_block_size, config.harris_aperture, config.harris_k)
+    R = R.reshape(n, k, n).transpose(1, 0, 2)
+    rim = pad - 1
+    R[:, :rim, :] = 0.0
+    R[:, -rim:, :] = 0.0
+    R[:, :, :rim] = 0.0
+    R[:, :, -rim:] = 0.0
+    r_max = R.reshape(k, -1).max(axis=1)
+    features = R > (config.harris_relative_threshold * r_max)[:, None, None]
+    features &= (r_max > 0)[:, None, None]
+    count = features.sum(axis=(1, 2))
+    ramp = _RAMP[:n]
+    fx = (features.sum(axis=1) @ ramp) / np.maximum(count, 1)
+    fy = (features.sum(axis=2) @ ramp) / np.maximum(count, 1)
+    seed_x = np.array([c[0] for c in centres]) - hh + fx
+    seed_y = np.array([c[1] for c in centres]) - hh + fy
+    half = config.window_half_px
+    refined = [(int(round(x)), int(round(y))) for x, y in zip(seed_x.tolist(), seed_y.tolist())]
+    wins = _stack_windows(image, refined, half)
+    if wins is None:
+        for i in range(k):
+            if count[i] > 0:
+                p = intensity_centroid(image, seed_x[i], seed_y[i], half)
+                if p is not None:
+                    out[i] = p
+        return out
+    m = 2 * half + 1
+    total = wins.sum(axis=(1, 2))
+    inner = wins[:, 1:-1, 1:-1].sum(axis=(1, 2))
+    background = (total - inner) / (m * m - (m - 2) * (m - 2))
+    wins -= (background + _FLOOR_DN)[:, None, None]
+    np.maximum(wins, 0.0, out=wins)
+    cols = wins.sum(axis=1)
+    rows = wins.sum(axis=2)
+    m00 = cols.sum(axis=1)
+    ok = (count > 0) & (m00 > 0)
+    safe = np.where(ok, m00, 1.0)
+    cx = np.array([c[0] for c in refined]) - half + (cols @ _RAMP[:m]) / safe
+    cy = np.array([c[1] for c in refined]) - half + (rows @ _RAMP[:m]) / safe
+    out[ok, 0] = cx[ok]
+    out[ok, 1] = cy[ok]
+    return out
+
+
+_FLOOR_DN = 3.0
+
+
 def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
     _, mask = cv2.threshold(image, threshold, 255, cv2.THRESH_BINARY)
     pts = cv2.findNonZero(mask)
@@ -137,12 +229,11 @@ def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
 def _ordered(points: np.ndarray) -> bool:
     """The points keep the plate's layout: after the common rotation, each lies within
     30° of its LED's direction from their mean."""
-    if not np.all(np.isfinite(points)):
+    if not np.isfinite(points).all():
         return False
-    c = points.mean(axis=0)
-    a = np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0])
-    d = _wrap(a - NOMINAL_ANGLES - pattern_rotation(points))
-    return bool(np.all(np.abs(d) < _ORDER_TOLERANCE))
+    d = [a - n for a, n in zip(_angles_about_mean(points), _NOMINAL)]
+    rot = math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
+    return all(abs((x - rot + math.pi) % (2 * math.pi) - math.pi) < _ORDER_TOLERANCE for x in d)
 
 
 def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray | None:
@@ -217,13 +308,9 @@ def _classify(
         if four is not None:
             chosen = four
     points = empty.copy()
-    found = np.zeros(N_LEDS, dtype=bool)
-    for i in range(N_LEDS):
-        if np.all(np.isfinite(chosen[i])):
-            p = _locate(image, float(chosen[i, 0]), float(chosen[i, 1]), config)
-            if p is not None:
-                points[i] = p
-                found[i] = True
+    have = np.isfinite(chosen).all(axis=1)
+    points[have] = locate_batch(image, chosen[have], config)
+    found = np.isfinite(points).all(axis=1)
     valid = bool(found.all()) and _ordered(points)
     if valid:
         return Detection(points, True, points.mean(axis=0), "full", n, found, pattern_rotation(points))
@@ -233,7 +320,7 @@ def _classify(
 def _detect_tracking(image: np.ndarray, previous: Detection, config: VisionConfig) -> Detection | None:
     half = config.tracking_window_half_px
     h, w = image.shape
-    points = np.full((N_LEDS, 2), np.nan)
+    seeds = np.empty((N_LEDS, 2))
     for i, (pu, pv) in enumerate(previous.points.tolist()):
         x0, x1 = max(int(pu) - half, 0), min(int(pu) + half + 1, w)
         y0, y1 = max(int(pv) - half, 0), min(int(pv) + half + 1, h)
@@ -243,10 +330,8 @@ def _detect_tracking(image: np.ndarray, previous: Detection, config: VisionConfi
         _, peak, _, (px, py) = cv2.minMaxLoc(image[y0:y1, x0:x1])
         if peak <= config.bright_threshold_dn:
             return None
-        p = _locate(image, float(px + x0), float(py + y0), config)
-        if p is None:
-            return None
-        points[i] = p
+        seeds[i] = (px + x0, py + y0)
+    points = locate_batch(image, seeds, config)
     if not _ordered(points):
         return None
     return Detection(
