@@ -263,58 +263,79 @@ class Camera(LeafSystem):
         )
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
-        self._image = self.DeclareAbstractState(Value(ImageGrey8U(config.width_px, config.height_px)))
+        # What the shutter saw: the plant and target states at the capture. The image is
+        # rendered from it only when asked (and cached), so the state stays small.
+        self._snapshot = self.DeclareDiscreteState(PLANT_STATE_SIZE + TARGET_STATE_SIZE)
         self._features = self.DeclareDiscreteState(FEATURES_SIZE)
         self._info = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0]))
-        self.DeclareStateOutputPort("image", self._image)
+        self.DeclareAbstractOutputPort(
+            "image",
+            lambda: Value(ImageGrey8U(config.width_px, config.height_px)),
+            self._calc_image,
+            {self.discrete_state_ticket(self._snapshot), self.discrete_state_ticket(self._info)},
+        )
         self.DeclareStateOutputPort("features", self._features)
         self.DeclareStateOutputPort("frame_info", self._info)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._capture)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._capture)
 
-    def _capture(self, context, state) -> None:
+    def _capture(self, context, discrete_state) -> None:
         t = context.get_time()
         index = int(round(t / self._period))
         rng = np.random.default_rng([self._seed, index])
         c = self._config
+        info = discrete_state.get_mutable_value(self._info)
         if c.frame_drop_probability > 0 and rng.random() < c.frame_drop_probability:
-            info = state.get_mutable_discrete_state(self._info).get_mutable_value()
             info[2] = 0.0  # keep the last frame's time and index: nothing new arrived
             return
         x = self._plant_state.Eval(context)
         tgt = self._target_state.Eval(context)
+        uv, visible, _ = self._project(t, x, tgt)
+        features = discrete_state.get_mutable_value(self._features)
+        if self._image_mode:
+            features[0:8] = uv.ravel()
+        else:
+            noisy = uv + c.feature_noise_px * rng.standard_normal(uv.shape)
+            features[0:8] = np.where(visible[:, None], noisy, np.nan).ravel()
+        features[8:12] = visible
+        snapshot = discrete_state.get_mutable_value(self._snapshot)
+        snapshot[:PLANT_STATE_SIZE] = x
+        snapshot[PLANT_STATE_SIZE:] = tgt
+        info[:] = (t, index, 1.0)
+
+    def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
         R_WB = quat_to_matrix(x[STATE_Q_WB])
         p_CL = led_positions_C((R_WB, x[STATE_P_WB]), tgt[0:3], self._R_WO, self._p_BC)
         uv = self.model.project(p_CL)
         visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
-        for o in c.occlusions:
+        for o in self._config.occlusions:
             if o.start_s <= t < o.end_s:
                 visible[o.led - 1] = False
-        features = state.get_mutable_discrete_state(self._features).get_mutable_value()
-        if self._image_mode:
-            features[0:8] = uv.ravel()
-            features[8:12] = visible
-            img = self._render(t, x, tgt, R_WB, p_CL, uv, visible, rng)
-            state.get_mutable_abstract_state(self._image).get_mutable_value().mutable_data[:, :, 0] = img
-        else:
-            noisy = uv + c.feature_noise_px * rng.standard_normal(uv.shape)
-            features[0:8] = np.where(visible[:, None], noisy, np.nan).ravel()
-            features[8:12] = visible
-        info = state.get_mutable_discrete_state(self._info).get_mutable_value()
-        info[:] = (t, index, 1.0)
+        return uv, visible, p_CL
 
-    def _render(self, t, x, tgt, R_WB, p_CL, uv, visible, rng) -> np.ndarray:
+    def _calc_image(self, context, output) -> None:
+        info = context.get_discrete_state(self._info).value()
+        image = output.get_mutable_value().mutable_data
+        if not self._image_mode or info[1] < 0:
+            image[:] = 0
+            return
+        snapshot = context.get_discrete_state(self._snapshot).value()
+        x, tgt = snapshot[:PLANT_STATE_SIZE], snapshot[PLANT_STATE_SIZE:]
+        rng = np.random.default_rng([self._seed, int(info[1]), 2])
+        image[:, :, 0] = self._render(float(info[0]), x, tgt, rng)
+
+    def _render(self, t: float, x: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         c, m = self._config, self.model
-        blobs = []
+        uv, visible, p_CL = self._project(t, x, tgt)
         if c.motion_blur and c.exposure_s > 0:
             # Where the LEDs were at the start of the exposure (constant-velocity rewind).
             dt = c.exposure_s
             w = x[STATE_W_WB]
-            angle = np.linalg.norm(w) * dt
-            R_back = cv2.Rodrigues(-w * dt)[0] if angle > 0 else np.eye(3)
-            X_WB0 = (R_back @ R_WB, x[STATE_P_WB] - x[STATE_V_WB] * dt)
+            R_back = cv2.Rodrigues(-w * dt)[0] if np.any(w) else np.eye(3)
+            X_WB0 = (R_back @ quat_to_matrix(x[STATE_Q_WB]), x[STATE_P_WB] - x[STATE_V_WB] * dt)
             uv0 = m.project(led_positions_C(X_WB0, tgt[0:3] - tgt[3:6] * dt, self._R_WO, self._p_BC))
         else:
             uv0 = uv
+        blobs = []
         for i in range(4):
             if not visible[i]:
                 continue

@@ -40,6 +40,11 @@ class EstimatorMemory:
     window: tuple = ()  # the moving average's samples [p_BT (3), yaw], oldest first
     last_index: int = -1
 
+    def __deepcopy__(self, memo):
+        # Never mutated (each update stores a new one), so copies of the context's
+        # abstract state may share it: saves a deep copy per frame.
+        return self
+
 
 def estimate_frame(
     points: np.ndarray,
