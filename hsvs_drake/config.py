@@ -15,7 +15,8 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-FEEDBACK_MODES = ("truth", "vision")
+FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
+POSITION_SOURCES = ("vision", "ekf")
 CAMERA_MODES = ("image", "features")
 YAW_FILTERS = ("average", "none")
 TARGET_MOTIONS = ("static", "arm")
@@ -123,6 +124,57 @@ class VisionConfig:
 
 
 @dc.dataclass
+class ImuConfig:
+    """IMU on the body (Drake Accelerometer + Gyroscope), sampled with noise.
+
+    Values are assumptions for a Pixhawk 2.1-class MEMS IMU (ICM-20xxx family).
+    """
+
+    rate_hz: int = 250  # Hz, paper §6.4
+    accel_noise_density: float = 0.003  # m/s²/√Hz, white noise
+    gyro_noise_density: float = 0.0003  # rad/s/√Hz, white noise
+    accel_bias_random_walk: float = 0.0004  # m/s³/√Hz
+    gyro_bias_random_walk: float = 0.00002  # rad/s²/√Hz
+    accel_turn_on_bias: float = 0.05  # m/s², sigma of the bias drawn at start
+    gyro_turn_on_bias: float = 0.002  # rad/s, sigma of the bias drawn at start
+    accel_saturation: float = 156.9  # m/s², ±16 g
+    gyro_saturation: float = 34.9  # rad/s, ±2000 deg/s
+
+
+@dc.dataclass
+class EkfConfig:
+    """Error-state EKF in T: position, velocity, attitude, accelerometer and gyro biases."""
+
+    # s, fusion horizon: the filter runs this far in the past so that measurements of
+    # known capture time are fused when they were taken (PX4 EKF2_EV_DELAY); 0 fuses
+    # every measurement as if it were current.
+    delay_horizon_s: float = 0.02
+    position_noise_m: float = 0.001  # m, per axis, of one unsmoothed vision position
+    yaw_noise_rad: float = 0.002  # rad, of one vision yaw
+    innovation_gate_sigma: float = 5.0  # -, Mahalanobis gate (EKF2_EV_POS_GATE)
+    initial_position_sigma_m: float = 0.05  # m
+    initial_velocity_sigma_mps: float = 0.1  # m/s
+    initial_attitude_sigma_rad: float = 0.05  # rad
+    initial_accel_bias_sigma: float = 0.1  # m/s²
+    initial_gyro_bias_sigma: float = 0.005  # rad/s
+
+
+@dc.dataclass
+class LinkConfig:
+    """The companion-computer → flight-controller serial link (MAVLink, paper §6.4)."""
+
+    rate_hz: int = 120  # Hz, zero-order hold at the link rate (0 or the camera rate: no throttle)
+    delay_s: float = 0.004  # s, serial transport (1 ms resolution)
+
+
+@dc.dataclass
+class TargetLostConfig:
+    """What the vehicle does when vision stops arriving."""
+
+    timeout_s: float = 0.1  # s without a valid measurement before braking
+
+
+@dc.dataclass
 class ControllerConfig:
     """PX4-style cascade: position P -> velocity PID -> attitude P -> rate PID -> mixer.
 
@@ -216,11 +268,18 @@ class Scenario:
     """One experiment: every component's configuration."""
 
     name: str = ""  # defaults to the file's stem
-    feedback: str = "truth"  # "truth" or "vision" (later: "vision_ekf")
+    feedback: str = "truth"  # "truth", "vision" or "vision_ekf"
     vehicle: VehicleConfig = dc.field(default_factory=VehicleConfig)
     target: TargetConfig = dc.field(default_factory=TargetConfig)
     camera: CameraConfig = dc.field(default_factory=CameraConfig)
     vision: VisionConfig = dc.field(default_factory=VisionConfig)
+    imu: ImuConfig = dc.field(default_factory=ImuConfig)
+    ekf: EkfConfig = dc.field(default_factory=EkfConfig)
+    link: LinkConfig = dc.field(default_factory=LinkConfig)
+    target_lost: TargetLostConfig = dc.field(default_factory=TargetLostConfig)
+    # "vision": the position controller takes the (moving-averaged) vision position, as
+    # the paper; "ekf": the EKF's position. Velocity and attitude come from the EKF.
+    position_source: str = "vision"
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     truth_feedback: TruthFeedbackConfig = dc.field(default_factory=TruthFeedbackConfig)
     setpoint: SetpointConfig = dc.field(default_factory=SetpointConfig)
@@ -437,6 +496,42 @@ def validate(s: Scenario) -> None:
         )
     _nonnegative("vision.transport_delay_s", vi.transport_delay_s)
     _positive("vision.velocity_filter_hz", vi.velocity_filter_hz)
+
+    im = s.imu
+    _rate("imu.rate_hz", im.rate_hz)
+    for name in (
+        "accel_noise_density",
+        "gyro_noise_density",
+        "accel_bias_random_walk",
+        "gyro_bias_random_walk",
+        "accel_turn_on_bias",
+        "gyro_turn_on_bias",
+    ):
+        _nonnegative(f"imu.{name}", getattr(im, name))
+    _positive("imu.accel_saturation", im.accel_saturation)
+    _positive("imu.gyro_saturation", im.gyro_saturation)
+    e = s.ekf
+    _nonnegative("ekf.delay_horizon_s", e.delay_horizon_s)
+    if e.delay_horizon_s > 0.5:
+        raise ConfigError(f"ekf.delay_horizon_s: {e.delay_horizon_s} is not allowed; must be <= 0.5 s")
+    for name in (
+        "position_noise_m",
+        "yaw_noise_rad",
+        "innovation_gate_sigma",
+        "initial_position_sigma_m",
+        "initial_velocity_sigma_mps",
+        "initial_attitude_sigma_rad",
+        "initial_accel_bias_sigma",
+        "initial_gyro_bias_sigma",
+    ):
+        _positive(f"ekf.{name}", getattr(e, name))
+    if not (isinstance(s.link.rate_hz, int) and 0 <= s.link.rate_hz <= 100_000):
+        raise ConfigError(
+            f"link.rate_hz: {s.link.rate_hz} is not allowed; must be an integer 0..100000 (0: no hold)"
+        )
+    _nonnegative("link.delay_s", s.link.delay_s)
+    _positive("target_lost.timeout_s", s.target_lost.timeout_s)
+    _choice("position_source", s.position_source, POSITION_SOURCES)
 
     k = s.controller
     _rate("controller.position_rate_hz", k.position_rate_hz)

@@ -15,14 +15,17 @@ from pydrake.systems.primitives import (
     LogVectorOutput,
     TrajectorySource,
     VectorLogSink,
+    ZeroOrderHold,
 )
 
 from hsvs_drake.camera import Camera
 from hsvs_drake.config import Scenario
 from hsvs_drake.control import AttitudeController, PositionController, RateController
 from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
+from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
 from hsvs_drake.estimation.vision_feedback import VisionFeedback
 from hsvs_drake.frames import GRAVITY, R_WT_from_R_WO, relative_state, rot_z
+from hsvs_drake.imu import add_imu
 from hsvs_drake.plant import Quadrotor, add_quadrotor, hover_thrust_per_rotor
 from hsvs_drake.target import TargetPose, add_target, target_kinematics
 from hsvs_drake.vision.estimator import MEASUREMENT_SIZE, VisionEstimator
@@ -44,6 +47,7 @@ class BuiltDiagram:
     loggers: dict[str, VectorLogSink]
     camera: Camera | None = None
     estimator: VisionEstimator | None = None
+    ekf: EkfSystem | None = None
 
 
 def build_diagram(scenario: Scenario) -> BuiltDiagram:
@@ -61,9 +65,10 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         scenario.truth_feedback.rate_hz,
     )
     relative_state = truth.output
-    camera = estimator = None
-    if scenario.feedback == "vision":
-        camera, estimator, relative_state = _add_vision(builder, scenario, quad, target, target_pose, truth)
+    vision = {}
+    if scenario.feedback in ("vision", "vision_ekf"):
+        vision = _add_vision(builder, scenario, quad, target, target_pose, truth)
+        relative_state = vision["relative_state"]
 
     sp = scenario.setpoint
     setpoint = builder.AddNamedSystem(
@@ -75,6 +80,8 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     rate = builder.AddNamedSystem("rate_controller", RateController(k, v))
     builder.Connect(relative_state, position.GetInputPort("relative_state"))
     builder.Connect(setpoint.get_output_port(), position.GetInputPort("setpoint"))
+    if "target_lost" in vision:
+        builder.Connect(vision["target_lost"], position.GetInputPort("target_lost"))
     builder.Connect(position.GetOutputPort("attitude_setpoint"), attitude.GetInputPort("attitude_setpoint"))
     builder.Connect(relative_state, attitude.GetInputPort("relative_state"))
     builder.Connect(attitude.GetOutputPort("rate_setpoint"), rate.GetInputPort("rate_setpoint"))
@@ -83,25 +90,50 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
 
     period = 1.0 / scenario.simulation.log_rate_hz
     loggers = {}
-    for name, port in [
-        ("plant_state", quad.plant.get_state_output_port()),
-        ("target_state", target.get_output_port()),
-        ("feedback", relative_state),
-        ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
-        ("thrust_T", position.GetOutputPort("thrust_T")),
-        ("rotor_thrust_cmd", rate.GetOutputPort("rotor_thrust_cmd")),
-    ]:
+    for name, port in (
+        [
+            ("plant_state", quad.plant.get_state_output_port()),
+            ("target_state", target.get_output_port()),
+            ("feedback", relative_state),
+            ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
+            ("thrust_T", position.GetOutputPort("thrust_T")),
+            ("rotor_thrust_cmd", rate.GetOutputPort("rotor_thrust_cmd")),
+        ]
+        + ([("target_lost", vision["target_lost"])] if "target_lost" in vision else [])
+        + ([("ekf_estimate", vision["ekf"].GetOutputPort("estimate"))] if "ekf" in vision else [])
+    ):
         logger = LogVectorOutput(port, builder, period)
         logger.set_name(f"log_{name}")
         loggers[name] = logger
 
     diagram = builder.Build()
     diagram.set_name(scenario.name or "hsvs")
-    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers, camera, estimator)
+    return BuiltDiagram(
+        diagram,
+        quad,
+        target,
+        target_pose,
+        truth,
+        R_WT,
+        loggers,
+        vision.get("camera"),
+        vision.get("estimator"),
+        vision.get("ekf"),
+    )
 
 
-def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth):
-    """Camera → VisionEstimator → (transport delay) → VisionFeedback."""
+def _delay(builder, name: str, port, delay_s: float):
+    """A C++ DiscreteTimeDelay of `delay_s` (1 ms resolution), or the port itself."""
+    steps = int(round(delay_s / TRANSPORT_TICK_S))
+    if steps == 0:
+        return port
+    delay = builder.AddNamedSystem(name, DiscreteTimeDelay(TRANSPORT_TICK_S, steps, port.size()))
+    builder.Connect(port, delay.get_input_port())
+    return delay.get_output_port()
+
+
+def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -> dict:
+    """Camera → VisionEstimator → link → VisionFeedback (vision) or EKF + VisionEkfFeedback."""
     cam_cfg, vis = scenario.camera, scenario.vision
     camera = builder.AddNamedSystem("camera", Camera(cam_cfg, target_pose.R_WO, scenario.simulation.seed))
     builder.Connect(quad.plant.get_state_output_port(), camera.GetInputPort("plant_state"))
@@ -112,21 +144,45 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth):
     else:
         builder.Connect(camera.GetOutputPort("features"), estimator.GetInputPort("features"))
     builder.Connect(camera.GetOutputPort("frame_info"), estimator.GetInputPort("frame_info"))
-    measurement = estimator.GetOutputPort("measurement")
-    steps = int(round(vis.transport_delay_s / TRANSPORT_TICK_S))
-    if steps > 0:
-        delay = builder.AddNamedSystem(
-            "transport_delay", DiscreteTimeDelay(TRANSPORT_TICK_S, steps, MEASUREMENT_SIZE)
-        )
-        builder.Connect(measurement, delay.get_input_port())
-        measurement = delay.get_output_port()
-    feedback = builder.AddNamedSystem(
-        "vision_feedback",
-        VisionFeedback(scenario.controller.position_rate_hz, vis.velocity_filter_hz),
+    measurement = _delay(
+        builder, "transport_delay", estimator.GetOutputPort("measurement"), vis.transport_delay_s
     )
-    builder.Connect(measurement, feedback.GetInputPort("measurement"))
-    builder.Connect(truth.output, feedback.GetInputPort("truth_state"))
-    return camera, estimator, feedback.GetOutputPort("relative_state")
+    out = {"camera": camera, "estimator": estimator}
+    if scenario.feedback == "vision":
+        feedback = builder.AddNamedSystem(
+            "vision_feedback", VisionFeedback(scenario.controller.position_rate_hz, vis.velocity_filter_hz)
+        )
+        builder.Connect(measurement, feedback.GetInputPort("measurement"))
+        builder.Connect(truth.output, feedback.GetInputPort("truth_state"))
+        out["relative_state"] = feedback.GetOutputPort("relative_state")
+        return out
+
+    # vision_ekf: the serial link (ZOH at its rate, then its delay), the IMU and the EKF.
+    link = scenario.link
+    if link.rate_hz > 0:
+        hold = builder.AddNamedSystem("link_hold", ZeroOrderHold(1.0 / link.rate_hz, MEASUREMENT_SIZE))
+        builder.Connect(measurement, hold.get_input_port())
+        measurement = hold.get_output_port()
+    measurement = _delay(builder, "link_delay", measurement, link.delay_s)
+    imu = add_imu(builder, quad, scenario.imu, scenario.simulation.duration_s, scenario.simulation.seed)
+    ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf))
+    builder.Connect(imu.GetOutputPort("imu"), ekf.GetInputPort("imu"))
+    builder.Connect(measurement, ekf.GetInputPort("vision"))
+    feedback = builder.AddNamedSystem(
+        "vision_ekf_feedback",
+        VisionEkfFeedback(
+            scenario.controller.position_rate_hz, scenario.position_source, scenario.target_lost.timeout_s
+        ),
+    )
+    builder.Connect(measurement, feedback.GetInputPort("vision"))
+    builder.Connect(ekf.GetOutputPort("estimate"), feedback.GetInputPort("estimate"))
+    builder.Connect(imu.GetOutputPort("imu"), feedback.GetInputPort("imu"))
+    out.update(
+        ekf=ekf,
+        relative_state=feedback.GetOutputPort("relative_state"),
+        target_lost=feedback.GetOutputPort("target_lost"),
+    )
+    return out
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:
@@ -160,6 +216,12 @@ def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Con
     )
     hold_context = built.truth.hold.GetMyMutableContextFromRoot(context)
     built.truth.hold.SetVectorState(hold_context, rel)
+    if built.ekf is not None:
+        # The EKF takes over at the hand-over state (the paper switches to position hold
+        # once the target is in view); its biases start at zero.
+        x0 = np.zeros(16)
+        x0[0:3], x0[3:6], x0[6:10] = -rel[0:3], rel[3:6], rel[6:10]
+        built.ekf.set_initial_state(built.ekf.GetMyMutableContextFromRoot(context), x0)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
     quad.motor_lag.set_initial_output_value(lag_context, np.full(4, hover_thrust_per_rotor(scenario.vehicle)))
 

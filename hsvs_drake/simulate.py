@@ -122,6 +122,13 @@ def build_log(built: BuiltDiagram, simulator: Simulator, scenario: Scenario) -> 
     log["thrust_sp_n"] = att[:, 4]
     for i in range(4):
         log[f"rotor{i + 1}_cmd_n"] = data["rotor_thrust_cmd"][:, i]
+    if "target_lost" in data:
+        log["target_lost"] = data["target_lost"][:, 0]
+    if "ekf_estimate" in data:
+        for i, ax in enumerate("xyz"):
+            log[f"p_BT_ekf_{ax}"] = -data["ekf_estimate"][:, i]
+        for i, ax in enumerate("xyz"):
+            log[f"v_TB_ekf_{ax}"] = data["ekf_estimate"][:, 3 + i]
     return log
 
 
@@ -168,6 +175,7 @@ def compute_metrics(
         "max_tilt_deg": float(log["tilt_deg"].max()),
         "rotor_saturation_fraction": float(sat[w].mean()),
         "rotor_saturation_longest_s": longest * dt_log,
+        **_lost_metrics(log),
         "frames": frames["frames"] if frames else None,
         "frames_rejected": frames["rejected"] if frames else None,
         "frames_detail": frames,
@@ -175,6 +183,32 @@ def compute_metrics(
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall if wall > 0 else None,
         "seed": scenario.simulation.seed,
+    }
+
+
+def _lost_metrics(log: dict[str, np.ndarray]) -> dict:
+    """When vision was lost: the episodes [start, end] (s), their total, and how far the
+    UAV strayed from its setpoint meanwhile."""
+    if "target_lost" not in log:
+        return {}
+    t, lost = log["time"], log["target_lost"] > 0.5
+    edges = np.flatnonzero(np.diff(lost.astype(int)))
+    episodes, start = [], t[0] if lost[0] else None
+    for i in edges:
+        if lost[i + 1]:
+            start = t[i + 1]
+        else:
+            episodes.append([float(start), float(t[i + 1])])
+            start = None
+    if start is not None:
+        episodes.append([float(start), None])
+    err = np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
+    stray = float(np.linalg.norm(err[lost], axis=1).max()) if lost.any() else 0.0
+    return {
+        "target_lost_episodes_s": episodes,
+        "target_lost_time_s": float(lost.mean() * (t[-1] - t[0])) if len(t) > 1 else 0.0,
+        "target_lost_max_distance_m": stray,
+        "target_reacquired": bool(not lost[-1]),
     }
 
 
@@ -187,10 +221,19 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
     built, simulator, wall = simulate(scenario)
     log = build_log(built, simulator, scenario)
     frames = None
+    if built.ekf is not None:
+        ekf_ctx = built.ekf.GetMyContextFromRoot(simulator.get_context())
+        stats = built.ekf.GetOutputPort("stats").Eval(ekf_ctx)
+        ekf_stats = {"vision_fused": int(stats[0]), "vision_gated": int(stats[1])}
+    else:
+        ekf_stats = None
     if built.estimator is not None:
         ctx = built.estimator.GetMyContextFromRoot(simulator.get_context())
         frames = frames_summary(built.estimator.GetOutputPort("counters").Eval(ctx))
-    result = SimulationResult(scenario, compute_metrics(log, scenario, wall, frames), log)
+    metrics = compute_metrics(log, scenario, wall, frames)
+    if ekf_stats is not None:
+        metrics["ekf"] = ekf_stats
+    result = SimulationResult(scenario, metrics, log)
     if out_dir is not None:
         write_outputs(result, out_dir)
     return result

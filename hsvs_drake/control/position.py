@@ -130,8 +130,13 @@ def position_control_step(
     vdot: np.ndarray,
     g: PositionGains,
     dt: float,
+    brake: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One tick of the position/velocity cascade.
+
+    With `brake` (target lost) the position loop is open: the velocity setpoint is zero
+    and the integrators hold, so the vehicle levels out as it stops and keeps its
+    setpoint for when the target is seen again.
 
     Returns (thrust_T [N], new integral [m/s²], new filtered velocity derivative [m/s²]).
     The D term acts on the measured velocity (no derivative kick on setpoint steps);
@@ -139,7 +144,7 @@ def position_control_step(
     Floats inside: this runs at the position rate.
     """
     v, vp, it, vd = (_floats(x) for x in (v_TB, v_prev, integral, vdot))
-    v_sp = _velocity_setpoint(_floats(p_TB), _floats(p_TB_sp), g)
+    v_sp = [0.0, 0.0, 0.0] if brake else _velocity_setpoint(_floats(p_TB), _floats(p_TB_sp), g)
     alpha = g.derivative_alpha
     vd = [vd[i] + alpha * ((v[i] - vp[i]) / dt - vd[i]) for i in range(3)]
     e_v = [v_sp[i] - v[i] for i in range(3)]
@@ -155,7 +160,8 @@ def position_control_step(
     for i, limited in ((0, ax), (1, ay)):
         arw = 2.0 / kp[i] if kp[i] > 0 else 2.0
         e_v[i] -= arw * (acc[i] - limited)
-    it = [it[i] + ki[i] * e_v[i] * dt for i in range(3)]
+    if not brake:
+        it = [it[i] + ki[i] * e_v[i] * dt for i in range(3)]
     return np.array(thrust), np.array(it), np.array(vd)
 
 
@@ -168,6 +174,7 @@ class PositionController(LeafSystem):
         input_ports:
         - relative_state
         - setpoint
+        - target_lost (optional)
         output_ports:
         - attitude_setpoint
         - thrust_T
@@ -185,6 +192,8 @@ class PositionController(LeafSystem):
         hover = vehicle.mass_kg * GRAVITY
         self._relative_state = self.DeclareVectorInputPort("relative_state", RELATIVE_STATE_SIZE)
         self._setpoint = self.DeclareVectorInputPort("setpoint", 4)
+        # Optional: [lost (0/1), ...] from the vision feedback; unconnected means seen.
+        self._target_lost = self.DeclareVectorInputPort("target_lost", 3)
         self._att_sp = self.DeclareDiscreteState(np.array([1.0, 0.0, 0.0, 0.0, hover]))
         self._thrust = self.DeclareDiscreteState(np.array([0.0, 0.0, hover]))
         # [integral (3), previous velocity (3), filtered velocity derivative (3), primed]
@@ -201,8 +210,9 @@ class PositionController(LeafSystem):
         if not mem[9]:
             mem[3:6] = v_TB
             mem[9] = 1.0
+        brake = self._target_lost.HasValue(context) and self._target_lost.Eval(context)[0] > 0.5
         thrust, integral, vdot = position_control_step(
-            -x[REL_P_BT], v_TB, -sp[0:3], mem[0:3], mem[3:6], mem[6:9], self._gains, self._dt
+            -x[REL_P_BT], v_TB, -sp[0:3], mem[0:3], mem[3:6], mem[6:9], self._gains, self._dt, brake
         )
         att = discrete_state.get_mutable_value(self._att_sp)
         att[0:4] = quat_from_matrix(attitude_from_thrust(thrust, float(sp[3])))

@@ -21,9 +21,17 @@ from hsvs_drake.vision.filters import moving_average
 from hsvs_drake.vision.pnp import PnpResult, relative_pose, solve_pnp
 
 # Measurement vector: [valid, p_BT (3, m, in T; moving average), yaw (rad), capture time
-# (s), sequence, p_BT of this frame alone (3, m; before the moving average)].
-MEAS_VALID, MEAS_P, MEAS_YAW, MEAS_TIME, MEAS_SEQ, MEAS_P_RAW = 0, slice(1, 4), 4, 5, 6, slice(7, 10)
-MEASUREMENT_SIZE = 10
+# (s), sequence, p_BT of this frame alone (3, m; before the moving average), its yaw].
+MEAS_VALID, MEAS_P, MEAS_YAW, MEAS_TIME, MEAS_SEQ, MEAS_P_RAW, MEAS_YAW_RAW = (
+    0,
+    slice(1, 4),
+    4,
+    5,
+    6,
+    slice(7, 10),
+    10,
+)
+MEASUREMENT_SIZE = 11
 
 # Counters: frames processed, rejected (any reason), dropped by the camera, no detection,
 # too few points / PnP failure, reprojection too large, frames found by tracking.
@@ -162,6 +170,7 @@ class VisionEstimator(LeafSystem):
         measurement[MEAS_TIME] = info[0]
         measurement[MEAS_SEQ] += 1.0
         measurement[MEAS_P_RAW] = sample[0:3]
+        measurement[MEAS_YAW_RAW] = sample[3]
         state.get_mutable_abstract_state(int(self._memory)).set_value(
             EstimatorMemory(detection, result, window, index)
         )

@@ -1,0 +1,275 @@
+"""Error-state EKF in the servo frame T: the math, as plain numpy functions.
+
+Nominal state x = [p_TB (3, m), v_TB (3, m/s), q_TB (4, w x y z), b_a (3, m/s²),
+b_g (3, rad/s)]; error state δx = [δp, δv, δθ (body-frame), δb_a, δb_g] (15). T is
+treated as inertial (its acceleration is a disturbance the loop rejects). The IMU gives
+specific force f_B and body rate ω_B; noise is white with the densities of `ImuConfig`
+plus bias random walks. Updates use the Joseph form and keep P symmetric.
+
+`DelayedEkf` adds PX4 EKF2's fused-horizon scheme: the filter runs `horizon` IMU
+samples in the past, measurements (with their capture times) are fused when the delayed
+filter reaches their time, and the current state is predicted forward through the
+buffered IMU samples (state only). With a zero horizon it fuses as measurements arrive.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hsvs_drake.config import EkfConfig, ImuConfig
+from hsvs_drake.frames import GRAVITY
+
+P_, V_, Q_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
+DP, DV, DTH, DBA, DBG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+NOMINAL_SIZE, ERROR_SIZE = 16, 15
+G_T = np.array([0.0, 0.0, -GRAVITY])
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_exp(theta: np.ndarray) -> np.ndarray:
+    """Unit quaternion of the rotation vector theta (rad)."""
+    a = float(np.linalg.norm(theta))
+    if a < 1e-12:
+        return np.array([1.0, 0.5 * theta[0], 0.5 * theta[1], 0.5 * theta[2]])
+    s = math.sin(0.5 * a) / a
+    return np.array([math.cos(0.5 * a), s * theta[0], s * theta[1], s * theta[2]])
+
+
+def quat_R(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def yaw_of_quat(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class EkfNoise:
+    """Continuous-time noise densities (SI) and measurement sigmas."""
+
+    accel: float  # m/s²/√Hz
+    gyro: float  # rad/s/√Hz
+    accel_bias: float  # m/s³/√Hz
+    gyro_bias: float  # rad/s²/√Hz
+    position: float  # m
+    yaw: float  # rad
+    gate_sigma: float
+
+    @staticmethod
+    def from_config(imu: ImuConfig, ekf: EkfConfig) -> EkfNoise:
+        return EkfNoise(
+            imu.accel_noise_density,
+            imu.gyro_noise_density,
+            imu.accel_bias_random_walk,
+            imu.gyro_bias_random_walk,
+            ekf.position_noise_m,
+            ekf.yaw_noise_rad,
+            ekf.innovation_gate_sigma,
+        )
+
+
+def initial_covariance(ekf: EkfConfig) -> np.ndarray:
+    sig = np.concatenate(
+        [
+            np.full(3, ekf.initial_position_sigma_m),
+            np.full(3, ekf.initial_velocity_sigma_mps),
+            np.full(3, ekf.initial_attitude_sigma_rad),
+            np.full(3, ekf.initial_accel_bias_sigma),
+            np.full(3, ekf.initial_gyro_bias_sigma),
+        ]
+    )
+    return np.diag(sig**2)
+
+
+def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
+    """Nominal state through one IMU sample (state only: the output predictor's step)."""
+    out = x.copy()
+    q = x[Q_]
+    a = quat_R(q) @ (f_B - x[BA_]) + G_T
+    out[P_] = x[P_] + x[V_] * dt + 0.5 * a * dt * dt
+    out[V_] = x[V_] + a * dt
+    qn = quat_mul(q, quat_exp((w_B - x[BG_]) * dt))
+    out[Q_] = qn / np.linalg.norm(qn)
+    return out
+
+
+def ekf_predict(
+    x: np.ndarray, P: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float, noise: EkfNoise
+) -> tuple[np.ndarray, np.ndarray]:
+    """Propagate nominal state and error covariance through one IMU sample."""
+    R = quat_R(x[Q_])
+    f = f_B - x[BA_]
+    w = w_B - x[BG_]
+    F = np.eye(ERROR_SIZE)
+    F[DP, DV] = np.eye(3) * dt
+    F[DV, DTH] = -R @ skew(f) * dt
+    F[DV, DBA] = -R * dt
+    F[DTH, DTH] = quat_R(quat_exp(-w * dt))
+    F[DTH, DBG] = -np.eye(3) * dt
+    Qd = np.zeros(ERROR_SIZE)
+    Qd[DV] = noise.accel**2 * dt
+    Qd[DTH] = noise.gyro**2 * dt
+    Qd[DBA] = noise.accel_bias**2 * dt
+    Qd[DBG] = noise.gyro_bias**2 * dt
+    P = F @ P @ F.T
+    P[np.diag_indices(ERROR_SIZE)] += Qd
+    return propagate_state(x, f_B, w_B, dt), 0.5 * (P + P.T)
+
+
+def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    out[P_] += dx[DP]
+    out[V_] += dx[DV]
+    q = quat_mul(x[Q_], quat_exp(dx[DTH]))
+    out[Q_] = q / np.linalg.norm(q)
+    out[BA_] += dx[DBA]
+    out[BG_] += dx[DBG]
+    return out
+
+
+def _update(x, P, y, H, Rm, gate_sigma) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    S = H @ P @ H.T + Rm
+    d2 = float(y @ np.linalg.solve(S, y))
+    if d2 > gate_sigma**2 * len(y):
+        return x, P, d2, False
+    K = np.linalg.solve(S, H @ P).T  # P Hᵀ S⁻¹ (S, P symmetric)
+    I_KH = np.eye(ERROR_SIZE) - K @ H
+    P = I_KH @ P @ I_KH.T + K @ Rm @ K.T
+    return inject(x, K @ y), 0.5 * (P + P.T), d2, True
+
+
+def ekf_update_position(
+    x: np.ndarray, P: np.ndarray, p_TB: np.ndarray, noise: EkfNoise
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Fuse a position measurement of p_TB; returns (x, P, Mahalanobis d², accepted).
+
+    The gate compares d² with gate_sigma² per measured dimension, so 5 σ means a 3-D
+    innovation as unlikely as a 5 σ scalar one on every axis.
+    """
+    H = np.zeros((3, ERROR_SIZE))
+    H[:, DP] = np.eye(3)
+    return _update(x, P, p_TB - x[P_], H, np.eye(3) * noise.position**2, noise.gate_sigma)
+
+
+def yaw_jacobian(q: np.ndarray) -> np.ndarray:
+    """∂yaw/∂δθ (body-frame attitude error), a (3,) row."""
+    R = quat_R(q)
+    den = R[0, 0] ** 2 + R[1, 0] ** 2
+    return np.array(
+        [0.0, (R[1, 0] * R[0, 2] - R[0, 0] * R[1, 2]) / den, (R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]) / den]
+    )
+
+
+def ekf_update_yaw(
+    x: np.ndarray, P: np.ndarray, yaw: float, noise: EkfNoise
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    H = np.zeros((1, ERROR_SIZE))
+    H[0, DTH] = yaw_jacobian(x[Q_])
+    y = np.array([wrap(yaw - yaw_of_quat(x[Q_]))])
+    return _update(x, P, y, H, np.array([[noise.yaw**2]]), noise.gate_sigma)
+
+
+@dataclass
+class VisionSample:
+    """One vision measurement for the EKF: UAV position in T, yaw, when it was captured."""
+
+    time: float  # s, capture time
+    p_TB: np.ndarray  # m
+    yaw: float  # rad
+
+
+@dataclass
+class DelayedEkf:
+    """The EKF on a delayed time horizon with an IMU buffer and a measurement queue."""
+
+    x: np.ndarray  # nominal state at the delayed time
+    P: np.ndarray
+    noise: EkfNoise
+    horizon: int  # IMU samples the filter runs behind
+    time: float = 0.0  # s, delayed time
+    imu: deque = field(default_factory=deque)  # (t, f_B, w_B) not yet used by the filter
+    pending: list = field(default_factory=list)  # VisionSample, by capture time
+    accepted: int = 0
+    rejected: int = 0
+    last_d2: float = 0.0
+
+    def push_imu(self, t: float, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> None:
+        """A new IMU sample at time t (it covers the interval ending at t): advance the
+        delayed filter once it has `horizon` newer samples buffered. A measurement
+        captured inside an interval is fused at its capture time: the step is split
+        there (the IMU sample holds over the interval), so nothing is fused early or late.
+        """
+        self.imu.append((t, f_B, w_B))
+        while len(self.imu) > self.horizon:
+            t_k, f_k, w_k = self.imu.popleft()
+            start = t_k - dt
+            if self.horizon > 0:
+                while self.pending and self.pending[0].time <= t_k + 1e-9:
+                    s = self.pending.pop(0)
+                    # Older than the horizon: fused late (at the interval's start).
+                    split = min(max(s.time - start, 0.0), dt)
+                    if split > 1e-9:
+                        self.x, self.P = ekf_predict(self.x, self.P, f_k, w_k, split, self.noise)
+                        start += split
+                    self._fuse(s)
+            if t_k - start > 1e-9:
+                self.x, self.P = ekf_predict(self.x, self.P, f_k, w_k, t_k - start, self.noise)
+            self.time = t_k
+
+    def push_vision(self, sample: VisionSample) -> None:
+        if self.horizon == 0:
+            self._fuse(sample)  # as if it had been captured now
+            return
+        self.pending.append(sample)
+        self.pending.sort(key=lambda s: s.time)
+
+    def _fuse(self, s: VisionSample) -> None:
+        self.x, self.P, d2, ok = ekf_update_position(self.x, self.P, s.p_TB, self.noise)
+        self.last_d2 = d2
+        self.accepted += ok
+        self.rejected += not ok
+        self.x, self.P, _, _ = ekf_update_yaw(self.x, self.P, s.yaw, self.noise)
+
+    def current(self, dt: float) -> np.ndarray:
+        """The state now: the delayed state predicted through the buffered IMU samples."""
+        x = self.x
+        for _, f_k, w_k in self.imu:
+            x = propagate_state(x, f_k, w_k, dt)
+        return x
+
+
+def nees(error: np.ndarray, P: np.ndarray) -> float:
+    """Normalised estimation error squared eᵀ P⁻¹ e."""
+    return float(error @ np.linalg.solve(P, error))
