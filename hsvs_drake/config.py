@@ -149,6 +149,10 @@ class EkfConfig:
     # known capture time are fused when they were taken (PX4 EKF2_EV_DELAY); 0 fuses
     # every measurement as if it were current.
     delay_horizon_s: float = 0.02
+    # m/s²/√Hz: the target's own acceleration, which the IMU does not see (T is treated
+    # as inertial), as process noise on the relative velocity. 0 for a static target.
+    target_accel_noise: float = 0.1
+    reset_after_rejections: int = 10  # consecutive gated vision samples before a reset to vision
     position_noise_m: float = 0.001  # m, per axis, of one unsmoothed vision position
     yaw_noise_rad: float = 0.002  # rad, of one vision yaw
     innovation_gate_sigma: float = 5.0  # -, Mahalanobis gate (EKF2_EV_POS_GATE)
@@ -512,6 +516,8 @@ def validate(s: Scenario) -> None:
     _positive("imu.gyro_saturation", im.gyro_saturation)
     e = s.ekf
     _nonnegative("ekf.delay_horizon_s", e.delay_horizon_s)
+    _nonnegative("ekf.target_accel_noise", e.target_accel_noise)
+    _rate("ekf.reset_after_rejections", e.reset_after_rejections, 1, 1_000_000)
     if e.delay_horizon_s > 0.5:
         raise ConfigError(f"ekf.delay_horizon_s: {e.delay_horizon_s} is not allowed; must be <= 0.5 s")
     for name in (

@@ -224,7 +224,7 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
     if built.ekf is not None:
         ekf_ctx = built.ekf.GetMyContextFromRoot(simulator.get_context())
         stats = built.ekf.GetOutputPort("stats").Eval(ekf_ctx)
-        ekf_stats = {"vision_fused": int(stats[0]), "vision_gated": int(stats[1])}
+        ekf_stats = {"vision_fused": int(stats[0]), "vision_gated": int(stats[1]), "resets": int(stats[4])}
     else:
         ekf_stats = None
     if built.estimator is not None:

@@ -35,7 +35,8 @@ from hsvs_drake.estimation.ekf import (
 class ConsistencyRun:
     times: np.ndarray  # s, delayed-filter times
     nees_pv: np.ndarray  # NEES of [p, v] (6 dof) at those times
-    position_error: np.ndarray  # (N, 3) m
+    position_error: np.ndarray  # (N, 3) m, of the delayed filter
+    current_position_error: np.ndarray  # (N, 3) m, of the state predicted to now (what the controller uses)
 
 
 def simulate_run(
@@ -54,7 +55,8 @@ def simulate_run(
     n = int(round(duration_s * imu.rate_hz))
     noise = EkfNoise.from_config(imu, ekf)
 
-    # Truth: hover-like motion, integrated with the filter's own model.
+    # Truth: hover-like motion, integrated with the filter's own model; the target's
+    # acceleration (unseen by the IMU) is white noise of the density the filter assumes.
     x = np.zeros(16)
     x[0:3] = [-0.6, -0.1, -0.1]
     x[6] = 1.0
@@ -69,6 +71,9 @@ def simulate_run(
         f = quat_R(x[6:10]).T @ (acc - G_T)
         inputs.append((f, w))
         x = propagate_state(x, f, w, dt)
+        a_target = ekf.target_accel_noise / math.sqrt(dt) * rng.standard_normal(3)
+        x[0:3] -= 0.5 * a_target * dt * dt  # relative motion: the target accelerates away
+        x[3:6] -= a_target * dt
         truth[k + 1] = x
 
     # IMU: turn-on bias, random walk, white noise (per-sample sigma = density · sqrt(rate)).
@@ -93,7 +98,7 @@ def simulate_run(
     captures = np.arange(period, duration_s, period)
     arrivals = captures + latency_s
     j = 0
-    times, values, perr = [], [], []
+    times, values, perr, cerr = [], [], [], []
     for k in range(n):
         t = (k + 1) * dt
         f, w = inputs[k]
@@ -106,6 +111,9 @@ def simulate_run(
             i = min(int(tc / dt), n - 1)
             # The truth at the capture time, with the model's own step.
             x_c = propagate_state(truth[i], *inputs[i], tc - i * dt)
+            x_c[0:3] += (
+                (tc - i * dt) / dt * (truth[i + 1, 0:3] - propagate_state(truth[i], *inputs[i], dt)[0:3])
+            )
             p, yaw = x_c[0:3], yaw_of_quat(x_c[6:10])
             filt.push_vision(
                 VisionSample(
@@ -121,7 +129,8 @@ def simulate_run(
         times.append(filt.time)
         values.append(nees(err, filt.P[0:6, 0:6]))
         perr.append(truth[k_d, 0:3] - filt.x[0:3])
-    return ConsistencyRun(np.array(times), np.array(values), np.array(perr))
+        cerr.append(truth[k + 1, 0:3] - filt.current(dt)[0:3])
+    return ConsistencyRun(np.array(times), np.array(values), np.array(perr), np.array(cerr))
 
 
 def nees_bounds(runs: int, dof: int = 6, probability: float = 0.95) -> tuple[float, float]:

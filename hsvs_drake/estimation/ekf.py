@@ -80,23 +80,27 @@ class EkfNoise:
     """Continuous-time noise densities (SI) and measurement sigmas."""
 
     accel: float  # m/s²/√Hz
+    target_accel: float  # m/s²/√Hz, the target's acceleration unseen by the IMU
     gyro: float  # rad/s/√Hz
     accel_bias: float  # m/s³/√Hz
     gyro_bias: float  # rad/s²/√Hz
     position: float  # m
     yaw: float  # rad
     gate_sigma: float
+    reset_after: int = 10  # consecutive gated position samples before a reset
 
     @staticmethod
     def from_config(imu: ImuConfig, ekf: EkfConfig) -> EkfNoise:
         return EkfNoise(
             imu.accel_noise_density,
+            ekf.target_accel_noise,
             imu.gyro_noise_density,
             imu.accel_bias_random_walk,
             imu.gyro_bias_random_walk,
             ekf.position_noise_m,
             ekf.yaw_noise_rad,
             ekf.innovation_gate_sigma,
+            ekf.reset_after_rejections,
         )
 
 
@@ -139,7 +143,7 @@ def ekf_predict(
     F[DTH, DTH] = quat_R(quat_exp(-w * dt))
     F[DTH, DBG] = -np.eye(3) * dt
     Qd = np.zeros(ERROR_SIZE)
-    Qd[DV] = noise.accel**2 * dt
+    Qd[DV] = (noise.accel**2 + noise.target_accel**2) * dt
     Qd[DTH] = noise.gyro**2 * dt
     Qd[DBA] = noise.accel_bias**2 * dt
     Qd[DBG] = noise.gyro_bias**2 * dt
@@ -223,6 +227,8 @@ class DelayedEkf:
     pending: list = field(default_factory=list)  # VisionSample, by capture time
     accepted: int = 0
     rejected: int = 0
+    resets: int = 0
+    rejected_in_a_row: int = 0
     last_d2: float = 0.0
 
     def push_imu(self, t: float, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> None:
@@ -260,7 +266,23 @@ class DelayedEkf:
         self.last_d2 = d2
         self.accepted += ok
         self.rejected += not ok
+        self.rejected_in_a_row = 0 if ok else self.rejected_in_a_row + 1
+        if self.rejected_in_a_row >= self.noise.reset_after:
+            self._reset_to(s)
         self.x, self.P, _, _ = ekf_update_yaw(self.x, self.P, s.yaw, self.noise)
+
+    def _reset_to(self, s: VisionSample) -> None:
+        """Vision keeps disagreeing: trust it (PX4 EKF2 resets to external vision too).
+        Position jumps to the measurement; position and velocity uncertainty reopen."""
+        self.x[P_] = s.p_TB
+        self.P[DP, :] = 0.0
+        self.P[:, DP] = 0.0
+        self.P[DV, :] = 0.0
+        self.P[:, DV] = 0.0
+        self.P[DP, DP] = np.eye(3) * self.noise.position**2
+        self.P[DV, DV] = np.eye(3) * 0.25  # (0.5 m/s)²
+        self.resets += 1
+        self.rejected_in_a_row = 0
 
     def current(self, dt: float) -> np.ndarray:
         """The state now: the delayed state predicted through the buffered IMU samples."""

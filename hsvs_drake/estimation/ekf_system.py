@@ -47,8 +47,8 @@ from hsvs_drake.vision.estimator import (
     MEASUREMENT_SIZE,
 )
 
-# Stats output: [vision accepted, vision rejected by the gate, last Mahalanobis d², delayed time].
-EKF_STATS_SIZE = 4
+# Stats output: [vision accepted, rejected by the gate, last Mahalanobis d², delayed time, resets].
+EKF_STATS_SIZE = 5
 
 
 class _FilterBox:
@@ -66,6 +66,7 @@ class _FilterBox:
         clone.imu = copy.copy(f.imu)  # items are tuples of arrays nobody mutates
         clone.pending = list(f.pending)
         clone.accepted, clone.rejected, clone.last_d2 = f.accepted, f.rejected, f.last_d2
+        clone.resets, clone.rejected_in_a_row = f.resets, f.rejected_in_a_row
         return _FilterBox(clone, self.last_seq)
 
 
@@ -132,7 +133,7 @@ class EkfSystem(LeafSystem):
         state.get_mutable_discrete_state(self._estimate).SetFromVector(filt.current(self._dt))
         state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
         state.get_mutable_discrete_state(self._stats).SetFromVector(
-            [filt.accepted, filt.rejected, filt.last_d2, filt.time]
+            [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]
         )
 
 

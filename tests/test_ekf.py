@@ -1,0 +1,201 @@
+"""The error-state EKF: unit checks of each step, consistency (NEES) at every vision
+rate, and the delayed fusion horizon against fusing delayed measurements as current."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hsvs_drake.analysis.consistency import nees_bounds, simulate_run
+from hsvs_drake.config import EkfConfig, ImuConfig
+from hsvs_drake.estimation.ekf import (
+    G_T,
+    DelayedEkf,
+    EkfNoise,
+    VisionSample,
+    ekf_predict,
+    ekf_update_position,
+    ekf_update_yaw,
+    initial_covariance,
+    inject,
+    propagate_state,
+    quat_exp,
+    quat_mul,
+    quat_R,
+    yaw_jacobian,
+    yaw_of_quat,
+)
+from hsvs_drake.imu import imu_noise_sequences
+
+NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig())
+DT = 1 / 250
+
+
+def hover_state(yaw=0.0):
+    x = np.zeros(16)
+    x[0:3] = [-0.6, -0.1, -0.1]
+    x[6:10] = [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+    return x
+
+
+def test_hover_propagation_is_stationary():
+    x = hover_state(0.3)
+    f = quat_R(x[6:10]).T @ -G_T  # the accelerometer at rest reads +g up
+    x1 = propagate_state(x, f, np.zeros(3), DT)
+    np.testing.assert_allclose(x1, x, atol=1e-15)
+
+
+def test_propagation_integrates_constant_acceleration():
+    x = hover_state()
+    f = np.array([1.0, 0.0, 9.81])
+    for _ in range(250):
+        x = propagate_state(x, f, np.zeros(3), DT)
+    np.testing.assert_allclose(x[3:6], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(x[0:3], [-0.6 + 0.5, -0.1, -0.1], atol=1e-12)
+
+
+def test_predict_adds_the_discrete_process_noise():
+    """From P = 0 one step gives exactly Q: density² · dt on each noise-driven state."""
+    _, P = ekf_predict(hover_state(), np.zeros((15, 15)), -G_T, np.zeros(3), DT, NOISE)
+    expected = np.concatenate(
+        [
+            np.zeros(3),
+            np.full(3, (NOISE.accel**2 + NOISE.target_accel**2) * DT),
+            np.full(3, NOISE.gyro**2 * DT),
+            np.full(3, NOISE.accel_bias**2 * DT),
+            np.full(3, NOISE.gyro_bias**2 * DT),
+        ]
+    )
+    np.testing.assert_allclose(P, np.diag(expected), atol=1e-20)
+
+
+def test_predict_propagates_attitude_error_into_velocity():
+    """A roll error δθ_x on a hovering vehicle tilts its thrust towards -y: the velocity
+    error is -g δθ_x dt along y, so cov(v_y, θ_x) = -g dt σ²."""
+    P0 = np.zeros((15, 15))
+    P0[6, 6] = 0.01**2
+    _, P = ekf_predict(hover_state(), P0, -G_T, np.zeros(3), DT, NOISE)
+    assert P[4, 6] == pytest.approx(G_T[2] * DT * 0.01**2, rel=1e-9)
+    assert P[3, 6] == pytest.approx(0.0, abs=1e-20)
+
+
+@settings(max_examples=30)
+@given(st.tuples(*[st.floats(-0.05, 0.05)] * 3))
+def test_position_update_joseph_form_stays_symmetric_positive(offset):
+    x = hover_state()
+    P = initial_covariance(EkfConfig())
+    x2, P2, d2, ok = ekf_update_position(x, P, x[0:3] + np.array(offset), NOISE)
+    assert ok
+    np.testing.assert_allclose(P2, P2.T, atol=0)
+    assert np.all(np.linalg.eigvalsh(P2) > 0)
+    assert np.all(np.diag(P2)[0:3] < np.diag(P)[0:3])
+    # The position moves most of the way to the (much more precise) measurement.
+    np.testing.assert_allclose(x2[0:3], x[0:3] + np.array(offset), atol=0.01 * np.abs(offset).max() + 1e-12)
+
+
+def test_gate_rejects_an_outlier():
+    x = hover_state()
+    P = initial_covariance(EkfConfig())
+    _, P2, d2, ok = ekf_update_position(x, P, x[0:3] + [2.0, 0, 0], NOISE)
+    assert not ok and d2 > NOISE.gate_sigma**2 * 3
+    np.testing.assert_array_equal(P2, P)
+
+
+@given(st.floats(-3.0, 3.0), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5))
+def test_yaw_jacobian_matches_finite_differences(yaw, roll, pitch):
+    q = quat_mul(
+        np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]), quat_exp(np.array([roll, pitch, 0.0]))
+    )
+    J = yaw_jacobian(q)
+    h = 1e-6
+    num = [
+        (yaw_of_quat(quat_mul(q, quat_exp(h * e))) - yaw_of_quat(quat_mul(q, quat_exp(-h * e)))) / (2 * h)
+        for e in np.eye(3)
+    ]
+    np.testing.assert_allclose(J, num, atol=1e-6)
+
+
+def test_yaw_update_moves_yaw():
+    x = hover_state(0.0)
+    P = initial_covariance(EkfConfig())
+    x2, _, _, ok = ekf_update_yaw(x, P, 0.01, NOISE)
+    assert ok and 0.0 < yaw_of_quat(x2[6:10]) <= 0.01
+
+
+def test_inject_composes_attitude_on_the_body_side():
+    x = hover_state(0.5)
+    dx = np.zeros(15)
+    dx[6:9] = [0.0, 0.0, 0.1]
+    assert yaw_of_quat(inject(x, dx)[6:10]) == pytest.approx(0.6)
+
+
+def test_delayed_filter_fuses_at_capture_time():
+    """A measurement captured between two IMU samples is fused after exactly the part of
+    the step before it: the same as splitting the IMU step by hand."""
+    x, P = hover_state(), initial_covariance(EkfConfig())
+    f, w = np.array([0.3, 0.0, 9.81]), np.zeros(3)
+    filt = DelayedEkf(x.copy(), P.copy(), NOISE, horizon=2)
+    sample = VisionSample(0.006, np.array([-0.59, -0.1, -0.1]), 0.0)
+    filt.push_vision(sample)
+    for k in range(1, 6):
+        filt.push_imu(k * DT, f, w, DT)
+    xr, Pr = x.copy(), P.copy()
+    xr, Pr = ekf_predict(xr, Pr, f, w, DT, NOISE)  # to 0.004
+    xr, Pr = ekf_predict(xr, Pr, f, w, 0.002, NOISE)  # to 0.006
+    xr, Pr, _, _ = ekf_update_position(xr, Pr, sample.p_TB, NOISE)
+    xr, Pr, _, _ = ekf_update_yaw(xr, Pr, sample.yaw, NOISE)
+    xr, Pr = ekf_predict(xr, Pr, f, w, 0.002, NOISE)  # to 0.008
+    xr, Pr = ekf_predict(xr, Pr, f, w, DT, NOISE)  # to 0.012 = 5 samples - horizon 2
+    assert filt.time == pytest.approx(0.012)
+    np.testing.assert_allclose(filt.x, xr, atol=1e-15)
+    np.testing.assert_allclose(filt.P, Pr, atol=1e-18)
+    assert filt.accepted == 1
+
+
+def test_reset_after_repeated_rejections():
+    x, P = hover_state(), initial_covariance(EkfConfig())
+    filt = DelayedEkf(x, P, NOISE, horizon=0)
+    far = np.array([1.0, 1.0, 1.0])
+    for k in range(NOISE.reset_after):
+        filt.push_vision(VisionSample(k * DT, far, 0.0))
+    assert filt.resets == 1
+    np.testing.assert_allclose(filt.x[0:3], far)
+
+
+def test_imu_noise_sequences_are_seeded_and_sized():
+    imu = ImuConfig()
+    a, b = imu_noise_sequences(imu, 2.0, 3), imu_noise_sequences(imu, 2.0, 3)
+    np.testing.assert_array_equal(a, b)
+    assert len(a) >= 500
+    white = np.diff(a[:, 0])  # bias changes slowly: differences are the white part
+    assert np.std(white) == pytest.approx(math.sqrt(2) * imu.accel_noise_density * math.sqrt(250), rel=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rate_hz", [30, 120, 350, 1000])
+def test_nees_consistent_at_every_vision_rate(rate_hz):
+    """20 seeded runs, vision fed straight into the EKF (no 120 Hz throttle), with 10 ms
+    latency: the run-averaged NEES of position and velocity stays in the 95% bounds."""
+    runs = [simulate_run(seed, rate_hz, duration_s=5.0, latency_s=0.01) for seed in range(20)]
+    avg = np.mean([r.nees_pv for r in runs], axis=0)
+    settled = runs[0].times > 1.5
+    lo, hi = nees_bounds(len(runs))
+    assert lo < avg[settled].mean() < hi
+    inside = ((avg[settled] > lo) & (avg[settled] < hi)).mean()
+    assert inside > 0.9  # 95% expected; samples are correlated in time
+
+
+@pytest.mark.slow
+def test_delayed_horizon_beats_fusing_delayed_vision_as_current():
+    ekf = EkfConfig(delay_horizon_s=0.024)
+    compensated = [simulate_run(s, 120, 5.0, latency_s=0.02, ekf=ekf) for s in range(5)]
+    naive = [simulate_run(s, 120, 5.0, latency_s=0.02, ekf=ekf, compensate_delay=False) for s in range(5)]
+
+    def rms(runs):
+        return math.sqrt(
+            np.mean([(r.current_position_error[r.times > 1.5] ** 2).sum(axis=1).mean() for r in runs])
+        )
+
+    assert rms(compensated) < 0.3 * rms(naive)
