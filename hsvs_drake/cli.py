@@ -11,6 +11,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from hsvs_drake.config import ConfigError, load_scenario
@@ -77,6 +78,44 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from hsvs_drake.analysis.sweep import parse_param, plot_sweep, summarize, sweep
+
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds {args.seeds}: must be a positive integer")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
+    if args.scheduler and not args.scheduler.startswith("tcp://"):
+        raise ConfigError(f"--scheduler {args.scheduler}: must look like tcp://HOST:PORT")
+    field, values = parse_param(args.param)
+    out = Path(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
+    start = time.perf_counter()
+    rows = sweep(args.scenario, field, values, range(args.seeds), out, args.workers, args.scheduler)
+    plot = plot_sweep(rows, field, out / "sweep.png")
+    print(f"{len(rows)} runs in {out / 'results.csv'} ({time.perf_counter() - start:.0f} s); plot {plot}")
+    for value, (mean, std, lo, hi) in summarize(rows, "pos_error_mean_z_mm").items():
+        print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f})")
+    return 0
+
+
+def cmd_margins(args: argparse.Namespace) -> int:
+    from hsvs_drake.analysis.margins import margins, plot_margins
+
+    scenario = load_scenario(args.scenario)
+    result = margins(scenario)
+    print(f"{scenario.name}: position loop, broken at the position measurement")
+    for m in result:
+        print(
+            f"  {m.axis}: gain margin {m.gain_margin_db:.1f} dB at {m.phase_crossover_rad_s:.2f} rad/s,"
+            f" phase margin {m.phase_margin_deg:.1f} deg at crossover {m.crossover_rad_s:.2f} rad/s,"
+            f" delay margin {1000 * m.delay_margin_s:.0f} ms"
+        )
+    if args.out:
+        for path in plot_margins(scenario, Path(args.out)):
+            print(f"  wrote {path}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="hsvs", description="High-speed visual servoing of quadrotors, in Drake.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -88,6 +127,18 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--out", required=True, help="FILE.svg (Graphviz) or FILE.dot")
     p.set_defaults(func=cmd_diagram)
+    p = sub.add_parser("sweep", help="sweep one scalar scenario field over values and seeds")
+    p.add_argument("scenario")
+    p.add_argument("--param", required=True, help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--out", help="results directory (default results/sweeps/<scenario>_<field>)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask distributed scheduler")
+    p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("margins", help="gain, phase and delay margins of the position loop")
+    p.add_argument("scenario")
+    p.add_argument("--out", help="directory for the Bode and Nyquist plots")
+    p.set_defaults(func=cmd_margins)
     p = sub.add_parser("metrics", help="run a scenario and print its metrics as JSON")
     p.add_argument("scenario")
     p.set_defaults(func=cmd_metrics)

@@ -518,8 +518,8 @@ def validate(s: Scenario) -> None:
     _nonnegative("ekf.delay_horizon_s", e.delay_horizon_s)
     _nonnegative("ekf.target_accel_noise", e.target_accel_noise)
     _rate("ekf.reset_after_rejections", e.reset_after_rejections, 1, 1_000_000)
-    if e.delay_horizon_s > 0.5:
-        raise ConfigError(f"ekf.delay_horizon_s: {e.delay_horizon_s} is not allowed; must be <= 0.5 s")
+    if e.delay_horizon_s > 2.0:
+        raise ConfigError(f"ekf.delay_horizon_s: {e.delay_horizon_s} is not allowed; must be <= 2 s")
     for name in (
         "position_noise_m",
         "yaw_noise_rad",

@@ -1,0 +1,251 @@
+"""Stability margins of the position loop, per axis, from Drake's linearized plant.
+
+The plant (rigid body, propellers, motor lag) is linearized at hover with Drake's
+`Linearize`; the cascade is closed around it in the frequency domain, with every
+stage's zero-order hold, its rate, the hop between stages that update at the same tick,
+the moving average's FIR response and the latencies as exact e^{-jωτ} factors (python-
+control has no pure delay, so the loop is an `frd`). The loop is broken at the
+position measurement; `stability_margins` gives gain and phase margins, the delay
+margin is PM/ω_c.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.primitives import Linearize
+
+from hsvs_drake.config import Scenario
+from hsvs_drake.frames import GRAVITY
+from hsvs_drake.plant import (
+    allocation_matrix,
+    hover_thrust_per_rotor,
+    make_plant_diagram,
+    set_hover_context,
+)
+
+AXES = ("x", "y", "z")
+
+
+def zoh(s: np.ndarray, period: float) -> np.ndarray:
+    """Zero-order hold (1 - e^{-sT})/(sT): the hold's averaging, half a period of lag."""
+    return (1.0 - np.exp(-s * period)) / (s * period)
+
+
+def delay(s: np.ndarray, seconds: float) -> np.ndarray:
+    return np.exp(-s * seconds)
+
+
+def moving_average_response(s: np.ndarray, order: int, period: float) -> np.ndarray:
+    """Eq 5 as an FIR filter at the camera rate: mean of e^{-sjT}, j = 0..m."""
+    return np.mean([np.exp(-s * j * period) for j in range(order + 1)], axis=0)
+
+
+@dataclass
+class LinearPlant:
+    """Frequency responses of the hovering plant from Drake's linearization."""
+
+    pitch_from_torque: control.StateSpace  # τ_y → θ (rad per N·m)
+    x_from_torque: control.StateSpace  # τ_y → p_x
+    z_from_thrust: control.StateSpace  # collective thrust → p_z
+
+
+def linear_plant(scenario: Scenario) -> LinearPlant:
+    """Linearize the plant (Drake) at hover and pick the SISO channels the loops use."""
+    v = scenario.vehicle
+    diagram, quad = make_plant_diagram(v)
+    context = diagram.CreateDefaultContext()
+    set_hover_context(diagram, quad, context, RigidTransform([0.0, 0.0, 1.5]))
+    diagram.get_input_port().FixValue(context, np.full(4, hover_thrust_per_rotor(v)))
+    lin = Linearize(diagram, context)
+    A_inv = np.linalg.inv(allocation_matrix(v.arm_length_m, v.yaw_moment_ratio_m))
+    A, B = lin.A(), lin.B()
+    n = A.shape[0]
+    # Output rows: pitch ≈ 2 q_y about identity; p_x; p_z (state layout of the plant).
+    C_pitch = np.zeros((1, n))
+    C_pitch[0, 2] = 2.0
+    C_x = np.zeros((1, n))
+    C_x[0, 4] = 1.0
+    C_z = np.zeros((1, n))
+    C_z[0, 6] = 1.0
+    b_tau_y = B @ A_inv[:, 2:3]
+    b_thrust = B @ A_inv[:, 0:1]
+    return LinearPlant(
+        control.ss(A, b_tau_y, C_pitch, 0),
+        control.ss(A, b_tau_y, C_x, 0),
+        control.ss(A, b_thrust, C_z, 0),
+    )
+
+
+def _response(sys: control.StateSpace, omega: np.ndarray) -> np.ndarray:
+    return np.asarray(sys(1j * omega)).reshape(-1)
+
+
+@dataclass
+class LoopLatency:
+    """What sits between the UAV's true position and the position the controller uses."""
+
+    camera_rate_hz: float
+    moving_average_order: int
+    processing_s: float
+    transport_s: float  # estimator → link (vision.transport_delay_s)
+    link_rate_hz: float  # 0: no hold
+    link_delay_s: float
+    feedback_rate_hz: float  # the controller-side feedback sampler
+
+    @staticmethod
+    def from_scenario(s: Scenario) -> LoopLatency:
+        return LoopLatency(
+            s.camera.rate_hz,
+            s.vision.moving_average_order,
+            s.vision.processing_delay_s,
+            s.vision.transport_delay_s,
+            s.link.rate_hz if s.feedback == "vision_ekf" else 0,
+            s.link.delay_s if s.feedback == "vision_ekf" else 0.0,
+            s.controller.position_rate_hz,
+        )
+
+    def response(self, s: np.ndarray) -> np.ndarray:
+        T_cam = 1.0 / self.camera_rate_hz
+        m = zoh(s, T_cam) * moving_average_response(s, self.moving_average_order, T_cam)
+        m = m * delay(s, self.processing_s + self.transport_s + self.link_delay_s)
+        if self.link_rate_hz > 0:
+            m = m * zoh(s, 1.0 / self.link_rate_hz)
+        # The feedback sampler holds for a position period, read a tick later.
+        T_fb = 1.0 / self.feedback_rate_hz
+        return m * zoh(s, T_fb) * delay(s, T_fb)
+
+    @property
+    def pure_delay_s(self) -> float:
+        """The loop's latency as a single number: pure delays plus half of each hold."""
+        T_cam = 1.0 / self.camera_rate_hz
+        d = 0.5 * T_cam + 0.5 * self.moving_average_order * T_cam
+        d += self.processing_s + self.transport_s + self.link_delay_s
+        if self.link_rate_hz > 0:
+            d += 0.5 / self.link_rate_hz
+        return d + 1.5 / self.feedback_rate_hz
+
+
+def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: LinearPlant | None = None):
+    """The open position loop L(jω) of one axis (x, y or z) as a python-control FRD."""
+    plant = plant or linear_plant(scenario)
+    k, v = scenario.controller, scenario.vehicle
+    s = 1j * omega
+    i = AXES.index(axis)
+    T_pos, T_att, T_rate = 1 / k.position_rate_hz, 1 / k.attitude_rate_hz, 1 / k.rate_rate_hz
+    D_pos = zoh(s, T_pos)
+    wc = 2 * math.pi * k.velocity_derivative_cutoff_hz
+    F_d = 1.0 / (1.0 + s / wc)
+    if axis == "z":
+        # Collective thrust: position controller → (a tick later) attitude → rate → motors.
+        hop = delay(s, T_pos) * zoh(s, T_att) * delay(s, T_rate) * zoh(s, T_rate)
+        G_acc = v.mass_kg * _response(plant.z_from_thrust, omega) * s**2 * hop  # a_z / a_sp
+    else:
+        # Tilt: rate loop (1 kHz), attitude loop (250 Hz), then a = g θ.
+        J = v.inertia_kgm2[1 if axis == "x" else 0]
+        G_th = _response(plant.pitch_from_torque, omega) * (v.inertia_kgm2[1] / J)
+        G_w = s * G_th
+        D_rate = zoh(s, T_rate) * delay(s, T_rate)  # the rate loop reads the gyro each tick
+        kp_r, ki_r, kd_r = (k.kp_rate[1], k.ki_rate[1], k.kd_rate[1]) if axis == "x" else (
+            k.kp_rate[0], k.ki_rate[0], k.kd_rate[0]
+        )
+        L_pi = J * D_rate * G_w * (kp_r + ki_r / s)
+        T_r = L_pi / (1 + J * D_rate * G_w * (kp_r + ki_r / s + kd_r * s))
+        kp_a = k.kp_attitude[1] if axis == "x" else k.kp_attitude[0]
+        # The attitude estimate (EKF, 250 Hz) is read a tick late; the setpoint a tick
+        # after the position controller wrote it.
+        D_att = zoh(s, T_att) * delay(s, T_att)
+        T_a = kp_a * D_att * T_r / s / (1 + kp_a * D_att * T_r / s)
+        G_acc = GRAVITY * T_a * delay(s, T_pos) * (_response(plant.x_from_torque, omega) / (GRAVITY * G_th / s**2))
+    kv, ki, kd = k.kp_velocity[i], k.ki_velocity[i], k.kd_velocity[i]
+    G_vel = D_pos * G_acc / s  # v / a_sp, with the position controller's hold
+    T_v = G_vel * (kv + ki / s) / (1 + G_vel * (kv + ki / s + kd * s * F_d))
+    latency = LoopLatency.from_scenario(scenario).response(s)
+    L = k.kp_position[i] * T_v / s * latency
+    return control.frd(L, omega)
+
+
+@dataclass
+class AxisMargins:
+    axis: str
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_rad_s: float
+    phase_crossover_rad_s: float
+    delay_margin_s: float
+
+
+def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMargins]:
+    omega = omega if omega is not None else np.logspace(-2, 3, 4000)
+    plant = linear_plant(scenario)
+    out = []
+    for axis in AXES:
+        L = position_loop(scenario, axis, omega, plant)
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=False)
+        out.append(
+            AxisMargins(
+                axis,
+                20 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf,
+                float(pm),
+                float(wgc),
+                float(wpc),
+                math.radians(pm) / wgc if wgc > 0 and pm > 0 else 0.0,
+            )
+        )
+    return out
+
+
+def plot_margins(scenario: Scenario, out_dir, omega: np.ndarray | None = None) -> list:
+    """Bode and Nyquist plots of the three position loops; returns the paths."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    omega = omega if omega is not None else np.logspace(-2, 3, 4000)
+    plant = linear_plant(scenario)
+    loops = {a: position_loop(scenario, a, omega, plant) for a in AXES}
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for a, L in loops.items():
+        r = L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
+        ax_m.semilogx(omega, 20 * np.log10(np.abs(r)), label=a)
+        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(r))), label=a)
+    ax_m.axhline(0, color="k", lw=0.8)
+    ax_p.axhline(-180, color="k", lw=0.8)
+    ax_m.set_ylabel("|L| [dB]")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("ω [rad/s]")
+    ax_m.legend()
+    ax_m.set_title(f"{scenario.name}: position loop (exact delays, ZOHs, moving average)")
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    bode = out / "bode.png"
+    fig.savefig(bode, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for a, L in loops.items():
+        r = L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
+        keep = np.abs(r) < 10
+        ax.plot(r.real[keep], r.imag[keep], label=a)
+    ax.plot([-1], [0], "r+", ms=12)
+    ax.add_patch(plt.Circle((0, 0), 1, fill=False, ls=":", color="0.5"))
+    ax.set_xlim(-3, 1.5)
+    ax.set_ylim(-3, 1.5)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title("Nyquist (|L| < 10)")
+    fig.tight_layout()
+    nyq = out / "nyquist.png"
+    fig.savefig(nyq, dpi=110)
+    plt.close(fig)
+    return [bode, nyq]

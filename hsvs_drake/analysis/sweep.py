@@ -1,0 +1,286 @@
+"""Parameter sweeps: any scalar scenario field × seeds, on local processes or Dask.
+
+Each finished run is appended to `results.csv` at once (one line, flushed), so an
+interrupted sweep resumes without redoing or losing runs: on start, the (value, seed)
+pairs already in the table are skipped. Every run builds its own diagram in its worker
+process, and the worker collects garbage between runs (Drake's C++ memory is invisible
+to Python's GC otherwise).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses as dc
+import gc
+import io
+import math
+import multiprocessing
+import os
+import sys
+import time
+import typing
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+
+from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
+
+RESULTS_FILE = "results.csv"
+KEY_COLUMNS = ("param", "value", "seed")
+METRIC_COLUMNS = (
+    "pos_error_mean_x_mm",
+    "pos_error_mean_y_mm",
+    "pos_error_mean_z_mm",
+    "pos_error_std_x_mm",
+    "pos_error_std_y_mm",
+    "pos_error_std_z_mm",
+    "pos_error_max_mm",
+    "yaw_error_mean_deg",
+    "yaw_error_std_deg",
+    "est_error_rms_mm",
+    "frames",
+    "frames_rejected",
+    "settling_time_s",
+    "diverged",
+    "status",
+    "sim_time_s",
+    "wall_time_s",
+)
+COLUMNS = KEY_COLUMNS + METRIC_COLUMNS
+# A run counts as diverged when the UAV strays this far from its setpoint (m).
+DIVERGED_M = 0.5
+
+
+def parse_param(text: str) -> tuple[str, list[str]]:
+    """'camera.rate_hz=30,60,120' → ('camera.rate_hz', ['30', '60', '120'])."""
+    if "=" not in text:
+        raise ConfigError(f"--param {text!r}: expected FIELD=V1,V2,... (e.g. camera.rate_hz=30,120,350)")
+    field, values = text.split("=", 1)
+    items = [v.strip() for v in values.split(",") if v.strip()]
+    if not field.strip() or not items:
+        raise ConfigError(f"--param {text!r}: expected FIELD=V1,V2,... with at least one value")
+    return field.strip(), items
+
+
+def _field_type(scenario: Scenario, path: str) -> tuple[object, str, type]:
+    node: object = scenario
+    parts = path.split(".")
+    for part in parts[:-1]:
+        if not dc.is_dataclass(node) or part not in {f.name for f in dc.fields(node)}:
+            raise ConfigError(f"--param {path}: no such scenario section {part!r}")
+        node = getattr(node, part)
+    name = parts[-1]
+    if not dc.is_dataclass(node):
+        raise ConfigError(f"--param {path}: not a scenario field")
+    hints = typing.get_type_hints(type(node))
+    if name not in hints:
+        allowed = ", ".join(f.name for f in dc.fields(node))
+        raise ConfigError(f"--param {path}: unknown field {name!r}; fields here: {allowed}")
+    tp = hints[name]
+    if tp not in (int, float, bool, str):
+        raise ConfigError(f"--param {path}: is {tp}, not a scalar; sweeps take int, float, bool or str fields")
+    return node, name, tp
+
+
+def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
+    """A copy of the scenario with one field set from text, type- and range-checked."""
+    s = copy.deepcopy(scenario)
+    node, name, tp = _field_type(s, path)
+    try:
+        if tp is bool:
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(value)
+            v: object = value.lower() in ("true", "1")
+        elif tp is int:
+            v = int(value)
+        elif tp is float:
+            v = float(value)
+        else:
+            v = value
+    except ValueError:
+        raise ConfigError(f"--param {path}={value}: not a valid {tp.__name__}") from None
+    setattr(node, name, v)
+    try:
+        validate(s)
+    except ConfigError as e:
+        raise ConfigError(f"--param {path}={value}: {e}") from None
+    return s
+
+
+def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
+    """One sweep run → one table row (never raises: a failure is a row too)."""
+    from hsvs_drake.simulate import run
+
+    s = apply_value(scenario, param, value)
+    s.simulation.seed = seed
+    row = {"param": param, "value": value, "seed": seed}
+    try:
+        m = run(s).metrics
+        err_max = max(m["pos_error_max_mm"])
+        row.update(
+            {
+                **{f"pos_error_mean_{a}_mm": m["pos_error_mean_mm"][i] for i, a in enumerate("xyz")},
+                **{f"pos_error_std_{a}_mm": m["pos_error_std_mm"][i] for i, a in enumerate("xyz")},
+                "pos_error_max_mm": err_max,
+                "yaw_error_mean_deg": m["yaw_error_mean_deg"],
+                "yaw_error_std_deg": m["yaw_error_std_deg"],
+                "est_error_rms_mm": float(np.linalg.norm(m["est_error_rms_mm"])),
+                "frames": m["frames"],
+                "frames_rejected": m["frames_rejected"],
+                "settling_time_s": m["settling_time_s"],
+                "diverged": bool(not math.isfinite(err_max) or err_max > 1000 * DIVERGED_M),
+                "status": "ok",
+                "sim_time_s": m["sim_time_s"],
+                "wall_time_s": m["wall_time_s"],
+            }
+        )
+    except Exception as e:  # a diverged simulation can throw; record it and go on
+        row.update({"status": f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}", "diverged": True})
+    gc.collect()
+    return row
+
+
+def read_table(path: Path) -> list[dict]:
+    """Rows of a results table; a torn last line (interrupted mid-write) is dropped."""
+    if not path.exists():
+        return []
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]
+    rows = list(csv.DictReader(io.StringIO("".join(lines))))
+    return [r for r in rows if r.get("status")]
+
+
+def _append(path: Path, row: dict) -> None:
+    new = not path.exists() or path.stat().st_size == 0
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    if new:
+        writer.writeheader()
+    writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
+    with path.open("a", newline="") as f:
+        f.write(buf.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+class Progress:
+    """A one-line progress bar on stderr (no dependency; quiet when not a terminal)."""
+
+    def __init__(self, total: int, done: int, stream=sys.stderr):
+        self.total, self.done, self.stream = total, done, stream
+        self.start = time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def step(self) -> None:
+        self.done += 1
+        frac = self.done / max(self.total, 1)
+        bar = "#" * int(30 * frac)
+        elapsed = time.perf_counter() - self.start
+        line = f"\rsweep [{bar:<30}] {self.done}/{self.total} runs, {elapsed:.0f} s"
+        if self.tty:
+            self.stream.write(line)
+            self.stream.flush()
+            if self.done == self.total:
+                self.stream.write("\n")
+
+
+def sweep(
+    scenario_file: str | Path,
+    param: str,
+    values: list[str],
+    seeds: Iterable[int],
+    out_dir: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    stop_after: int | None = None,
+    on_row: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Run the sweep (resuming what `out_dir` already holds); return the whole table."""
+    scenario = load_scenario(scenario_file)
+    for v in values:
+        apply_value(scenario, param, v)  # every value is checked before anything runs
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = out / RESULTS_FILE
+    done = {(r["value"], int(r["seed"])) for r in read_table(table) if r["param"] == param}
+    todo = [(v, int(s)) for v in values for s in seeds if (v, int(s)) not in done]
+    if stop_after is not None:
+        todo = todo[:stop_after]
+    progress = Progress(len(done) + len(todo), len(done))
+
+    def record(row: dict) -> None:
+        _append(table, row)
+        progress.step()
+        if on_row:
+            on_row(row)
+
+    if scheduler:
+        from distributed import Client, as_completed
+
+        with Client(scheduler) as client:
+            futures = [client.submit(run_one, scenario, param, v, s, pure=False) for v, s in todo]
+            for fut in as_completed(futures):
+                record(fut.result())
+    elif todo:
+        n = workers or min(len(todo), os.cpu_count() or 1)
+        # spawn, not fork: the parent has pydrake (and maybe threads) loaded already.
+        with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
+            pending = {pool.submit(run_one, scenario, param, v, s) for v, s in todo}
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    record(fut.result())
+    return read_table(table)
+
+
+def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, float, float]]:
+    """Per value: (mean, std, min, max) of a metric over the seeds (ok runs only)."""
+    by_value: dict[str, list[float]] = {}
+    for r in rows:
+        if r["status"] == "ok" and r.get(metric) not in ("", None):
+            by_value.setdefault(r["value"], []).append(float(r[metric]))
+    return {v: (float(np.mean(x)), float(np.std(x)), float(np.min(x)), float(np.max(x))) for v, x in by_value.items()}
+
+
+def plot_sweep(rows: list[dict], param: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for axis in "xyz":
+        stats = summarize(rows, f"pos_error_mean_{axis}_mm")
+        if not stats:
+            continue
+        keys = sorted(stats, key=lambda v: float(v) if _is_number(v) else v)
+        xs = [float(k) if _is_number(k) else i for i, k in enumerate(keys)]
+        mean = np.array([stats[k][0] for k in keys])
+        lo = np.array([stats[k][2] for k in keys])
+        hi = np.array([stats[k][3] for k in keys])
+        ax.plot(xs, mean, "o-", label=f"{axis}: mean over seeds")
+        ax.fill_between(xs, lo, hi, alpha=0.2)
+    ax.set_xlabel(param)
+    ax.set_ylabel("mean |position error| [mm]")
+    if all(_is_number(r["value"]) and float(r["value"]) > 0 for r in rows):
+        ax.set_xscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title(f"error against {param} (band: seeds' min-max)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _is_number(v: str) -> bool:
+    try:
+        float(v)
+        return True
+    except (TypeError, ValueError):
+        return False
