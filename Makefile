@@ -18,9 +18,8 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(BIN)/hsvs simulate diagrams/position_hold_truth.yaml --out $(RESULTS)/position_hold_truth
-	$(BIN)/hsvs simulate diagrams/tracking_fast_truth.yaml --out $(RESULTS)/tracking_fast_truth
-	$(BIN)/hsvs diagram diagrams/position_hold_truth.yaml --out $(RESULTS)/diagram.svg
+	$(BIN)/hsvs reproduce --out $(RESULTS)
+	$(BIN)/hsvs diagram diagrams/position_hold.yaml --out $(RESULTS)/diagram.svg
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -35,6 +34,8 @@ format: $(STAMP)
 
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/realtime_truth.py
+	$(BIN)/python benchmarks/estimator.py
+	$(BIN)/python benchmarks/realtime_loop.py
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache .ruff_cache

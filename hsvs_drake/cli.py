@@ -78,6 +78,15 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from hsvs_drake.analysis.report import reproduce
+
+    start = time.perf_counter()
+    path = reproduce(args.out, workers=args.workers)
+    print(f"wrote {path} ({time.perf_counter() - start:.0f} s)")
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from hsvs_drake.analysis.sweep import parse_param, plot_sweep, summarize, sweep
 
@@ -127,9 +136,15 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--out", required=True, help="FILE.svg (Graphviz) or FILE.dot")
     p.set_defaults(func=cmd_diagram)
+    p = sub.add_parser("reproduce", help="the paper's experiments and studies; writes OUT/report.md")
+    p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("sweep", help="sweep one scalar scenario field over values and seeds")
     p.add_argument("scenario")
-    p.add_argument("--param", required=True, help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000")
+    p.add_argument(
+        "--param", required=True, help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000"
+    )
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--out", help="results directory (default results/sweeps/<scenario>_<field>)")
     p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")

@@ -150,8 +150,10 @@ def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: Linea
         G_th = _response(plant.pitch_from_torque, omega) * (v.inertia_kgm2[1] / J)
         G_w = s * G_th
         D_rate = zoh(s, T_rate) * delay(s, T_rate)  # the rate loop reads the gyro each tick
-        kp_r, ki_r, kd_r = (k.kp_rate[1], k.ki_rate[1], k.kd_rate[1]) if axis == "x" else (
-            k.kp_rate[0], k.ki_rate[0], k.kd_rate[0]
+        kp_r, ki_r, kd_r = (
+            (k.kp_rate[1], k.ki_rate[1], k.kd_rate[1])
+            if axis == "x"
+            else (k.kp_rate[0], k.ki_rate[0], k.kd_rate[0])
         )
         L_pi = J * D_rate * G_w * (kp_r + ki_r / s)
         T_r = L_pi / (1 + J * D_rate * G_w * (kp_r + ki_r / s + kd_r * s))
@@ -160,7 +162,12 @@ def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: Linea
         # after the position controller wrote it.
         D_att = zoh(s, T_att) * delay(s, T_att)
         T_a = kp_a * D_att * T_r / s / (1 + kp_a * D_att * T_r / s)
-        G_acc = GRAVITY * T_a * delay(s, T_pos) * (_response(plant.x_from_torque, omega) / (GRAVITY * G_th / s**2))
+        G_acc = (
+            GRAVITY
+            * T_a
+            * delay(s, T_pos)
+            * (_response(plant.x_from_torque, omega) / (GRAVITY * G_th / s**2))
+        )
     kv, ki, kd = k.kp_velocity[i], k.ki_velocity[i], k.kd_velocity[i]
     G_vel = D_pos * G_acc / s  # v / a_sp, with the position controller's hold
     T_v = G_vel * (kv + ki / s) / (1 + G_vel * (kv + ki / s + kd * s * F_d))
@@ -179,24 +186,24 @@ class AxisMargins:
     delay_margin_s: float
 
 
+def loop_margins(L: control.FrequencyResponseData, axis: str = "") -> AxisMargins:
+    """Gain, phase and delay margins of an open loop given as an FRD (python-control)."""
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    return AxisMargins(
+        axis,
+        20 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf,
+        float(pm),
+        float(wgc),
+        float(wpc),
+        math.radians(pm) / wgc if wgc > 0 and pm > 0 else 0.0,
+    )
+
+
 def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMargins]:
+    """Margins of the x, y and z position loops of a scenario."""
     omega = omega if omega is not None else np.logspace(-2, 3, 4000)
     plant = linear_plant(scenario)
-    out = []
-    for axis in AXES:
-        L = position_loop(scenario, axis, omega, plant)
-        gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=False)
-        out.append(
-            AxisMargins(
-                axis,
-                20 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf,
-                float(pm),
-                float(wgc),
-                float(wpc),
-                math.radians(pm) / wgc if wgc > 0 and pm > 0 else 0.0,
-            )
-        )
-    return out
+    return [loop_margins(position_loop(scenario, axis, omega, plant), axis) for axis in AXES]
 
 
 def plot_margins(scenario: Scenario, out_dir, omega: np.ndarray | None = None) -> list:

@@ -65,7 +65,16 @@ def parse_param(text: str) -> tuple[str, list[str]]:
     return field.strip(), items
 
 
-def _field_type(scenario: Scenario, path: str) -> tuple[object, str, type]:
+def _field_type(scenario: Scenario, path: str) -> tuple[object, str | int, type]:
+    """(container, key, type) of a scalar field; `a.b[i]` picks one entry of a list field
+    (a gain of one axis, say)."""
+    index = None
+    if path.endswith("]") and "[" in path:
+        path, _, idx = path[:-1].partition("[")
+        try:
+            index = int(idx)
+        except ValueError:
+            raise ConfigError(f"--param {path}[{idx}]: the index must be an integer") from None
     node: object = scenario
     parts = path.split(".")
     for part in parts[:-1]:
@@ -80,8 +89,17 @@ def _field_type(scenario: Scenario, path: str) -> tuple[object, str, type]:
         allowed = ", ".join(f.name for f in dc.fields(node))
         raise ConfigError(f"--param {path}: unknown field {name!r}; fields here: {allowed}")
     tp = hints[name]
+    if index is not None:
+        if typing.get_origin(tp) is not list:
+            raise ConfigError(f"--param {path}[{index}]: {path} is not a list")
+        values = getattr(node, name)
+        if not 0 <= index < len(values):
+            raise ConfigError(f"--param {path}[{index}]: index out of range 0..{len(values) - 1}")
+        return values, index, typing.get_args(tp)[0]
     if tp not in (int, float, bool, str):
-        raise ConfigError(f"--param {path}: is {tp}, not a scalar; sweeps take int, float, bool or str fields")
+        raise ConfigError(
+            f"--param {path}: is {tp}, not a scalar; sweeps take int, float, bool or str fields"
+        )
     return node, name, tp
 
 
@@ -102,7 +120,10 @@ def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
             v = value
     except ValueError:
         raise ConfigError(f"--param {path}={value}: not a valid {tp.__name__}") from None
-    setattr(node, name, v)
+    if isinstance(name, int):
+        node[name] = v
+    else:
+        setattr(node, name, v)
     try:
         validate(s)
     except ConfigError as e:
@@ -138,7 +159,9 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
             }
         )
     except Exception as e:  # a diverged simulation can throw; record it and go on
-        row.update({"status": f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}", "diverged": True})
+        row.update(
+            {"status": f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}", "diverged": True}
+        )
     gc.collect()
     return row
 
@@ -153,6 +176,17 @@ def read_table(path: Path) -> list[dict]:
         lines = lines[:-1]
     rows = list(csv.DictReader(io.StringIO("".join(lines))))
     return [r for r in rows if r.get("status")]
+
+
+def _drop_torn_tail(path: Path) -> None:
+    """Cut an unterminated last line (a run interrupted mid-write) off the table, so the
+    next row does not get glued to it."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with path.open("r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
 
 
 def _append(path: Path, row: dict) -> None:
@@ -207,6 +241,7 @@ def sweep(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = out / RESULTS_FILE
+    _drop_torn_tail(table)
     done = {(r["value"], int(r["seed"])) for r in read_table(table) if r["param"] == param}
     todo = [(v, int(s)) for v in values for s in seeds if (v, int(s)) not in done]
     if stop_after is not None:
@@ -244,7 +279,10 @@ def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, fl
     for r in rows:
         if r["status"] == "ok" and r.get(metric) not in ("", None):
             by_value.setdefault(r["value"], []).append(float(r[metric]))
-    return {v: (float(np.mean(x)), float(np.std(x)), float(np.min(x)), float(np.max(x))) for v, x in by_value.items()}
+    return {
+        v: (float(np.mean(x)), float(np.std(x)), float(np.min(x)), float(np.max(x)))
+        for v, x in by_value.items()
+    }
 
 
 def plot_sweep(rows: list[dict], param: str, path: Path) -> Path:

@@ -151,8 +151,8 @@ class VisionEkfFeedback(LeafSystem):
         - relative_state
         - target_lost
 
-    Runs at the position controller's rate. ``target_lost`` is 1 once no valid vision
-    has been captured for `timeout_s`, and 0 again with the next valid one; while lost
+    Runs at the position controller's rate. ``target_lost`` is 1 once no new valid
+    vision has arrived for `timeout_s`, and 0 again with the next valid one; while lost
     the position comes from the EKF (its prediction), which the position controller
     ignores as it brakes.
     """
@@ -167,7 +167,7 @@ class VisionEkfFeedback(LeafSystem):
         initial = np.zeros(RELATIVE_STATE_SIZE)
         initial[6] = 1.0
         self._output = self.DeclareDiscreteState(initial)
-        # [target lost (0/1), last valid capture time, last sequence seen]
+        # [target lost (0/1), arrival time of the last valid measurement, last sequence seen]
         self._lost = self.DeclareDiscreteState(np.array([0.0, 0.0, 0.0]))
         self.DeclareStateOutputPort("relative_state", self._output)
         self.DeclareStateOutputPort("target_lost", self._lost)
@@ -182,7 +182,7 @@ class VisionEkfFeedback(LeafSystem):
         if meas[MEAS_SEQ] != lost[2]:
             lost[2] = meas[MEAS_SEQ]
             if meas[MEAS_VALID] > 0.5:
-                lost[1] = meas[MEAS_TIME]
+                lost[1] = t  # when it arrived: a long but steady latency is not a loss
         lost[0] = 1.0 if t - lost[1] > self._timeout else 0.0
         out = discrete_state.get_mutable_value(self._output)
         use_vision = self._use_vision_position and meas[MEAS_SEQ] > 0 and not lost[0]

@@ -1,0 +1,212 @@
+"""Margins (known analytic loops, the plant model), sweeps (resume, Dask), and the
+margins-vs-simulation cross-check."""
+
+import csv
+import math
+
+import control
+import numpy as np
+import pytest
+
+from hsvs_drake.analysis.margins import (
+    GRAVITY,
+    delay,
+    linear_plant,
+    loop_margins,
+    margins,
+    moving_average_response,
+    zoh,
+)
+from hsvs_drake.analysis.studies import growth_ratio, predicted_critical_link_delay
+from hsvs_drake.analysis.sweep import RESULTS_FILE, apply_value, parse_param, read_table, sweep
+from hsvs_drake.cli import main
+from hsvs_drake.config import ConfigError, load_scenario
+
+from conftest import DIAGRAMS
+
+OMEGA = np.logspace(-3, 3, 20000)
+
+
+@pytest.mark.parametrize("k, tau", [(1.0, 0.1), (2.0, 0.2), (5.0, 0.05)])
+def test_integrator_with_pure_delay(k, tau):
+    """L = k e^{-sτ}/s: crossover k, PM = 90° - kτ, delay margin π/2k - τ, GM at π/2τ."""
+    s = 1j * OMEGA
+    m = loop_margins(control.frd(k * delay(s, tau) / s, OMEGA))
+    assert m.crossover_rad_s == pytest.approx(k, rel=1e-3)
+    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(k * tau), abs=0.05)
+    assert m.delay_margin_s == pytest.approx(math.pi / (2 * k) - tau, rel=2e-3)
+    assert m.phase_crossover_rad_s == pytest.approx(math.pi / (2 * tau), rel=1e-3)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(math.pi / (2 * k * tau)), abs=0.01)
+
+
+def test_zoh_and_moving_average_responses():
+    s = 1j * np.array([1e-6, 2 * math.pi * 350 / 8])
+    np.testing.assert_allclose(zoh(s[:1], 0.01), 1.0, atol=1e-6)
+    # ZOH: half a period of phase lag at low frequency.
+    w = 1.0
+    assert np.angle(zoh(np.array([1j * w]), 0.01))[0] == pytest.approx(-w * 0.005, rel=1e-4)
+    ma = moving_average_response(s, 7, 1 / 350)
+    assert ma[0] == pytest.approx(1.0, abs=1e-6)
+    assert abs(ma[1]) < 1e-12  # the 8-tap average nulls f_cam / 8
+
+
+def test_drake_plant_gives_g_over_s_squared():
+    """The linearized plant's x/θ is g/s² (the tilt model the loop assumes)."""
+    p = linear_plant(load_scenario(DIAGRAMS / "position_hold.yaml"))
+    w = np.array([0.3, 3.0, 30.0])
+    x = np.asarray(p.x_from_torque(1j * w)).ravel()
+    th = np.asarray(p.pitch_from_torque(1j * w)).ravel()
+    np.testing.assert_allclose(x / th, GRAVITY / (1j * w) ** 2, rtol=1e-9)
+
+
+def test_margins_fall_with_latency_and_rise_with_rate():
+    s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
+    base = min(m.phase_margin_deg for m in margins(s))
+    s_slow = load_scenario(DIAGRAMS / "tracking_fast_30hz.yaml")
+    s_late = load_scenario(DIAGRAMS / "tracking_fast.yaml")
+    s_late.link.delay_s = 0.1
+    assert min(m.phase_margin_deg for m in margins(s_slow)) < base
+    assert min(m.phase_margin_deg for m in margins(s_late)) < base
+    assert all(m.gain_margin_db > 6 for m in margins(s))
+
+
+def test_cli_margins_and_plots(tmp_path, capsys):
+    assert main(["margins", str(DIAGRAMS / "position_hold.yaml"), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "phase margin" in out and "delay margin" in out
+    assert (tmp_path / "bode.png").exists() and (tmp_path / "nyquist.png").exists()
+
+
+# --- sweeps ----------------------------------------------------------------------------
+
+
+def short_truth(tmp_path):
+    text = (DIAGRAMS / "position_hold_truth.yaml").read_text()
+    text = text.replace("duration_s: 15.0", "duration_s: 2.0").replace("start_s: 3.0", "start_s: 1.0")
+    path = tmp_path / "short.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_parse_and_apply_param():
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    assert parse_param("camera.rate_hz=30,60") == ("camera.rate_hz", ["30", "60"])
+    assert apply_value(s, "camera.rate_hz", "60").camera.rate_hz == 60
+    assert apply_value(s, "link.delay_s", "0.01").link.delay_s == 0.01
+    assert apply_value(s, "controller.kp_position[2]", "1.5").controller.kp_position == [2.0, 2.0, 1.5]
+    with pytest.raises(ConfigError, match="index out of range"):
+        apply_value(s, "controller.kp_position[3]", "1.5")
+    for bad, msg in [
+        ("camera.rate_hz", "expected FIELD=V1"),
+    ]:
+        with pytest.raises(ConfigError, match=msg):
+            parse_param(bad)
+    with pytest.raises(ConfigError, match="unknown field"):
+        apply_value(s, "camera.rate", "30")
+    with pytest.raises(ConfigError, match="not a valid int"):
+        apply_value(s, "camera.rate_hz", "fast")
+    with pytest.raises(ConfigError, match="camera.rate_hz: -5 is not allowed"):
+        apply_value(s, "camera.rate_hz", "-5")
+    with pytest.raises(ConfigError, match="not a scalar"):
+        apply_value(s, "setpoint.p_BT_m", "1")
+
+
+def test_cli_sweep_bad_param_exit_2(tmp_path, capsys):
+    code = main(
+        [
+            "sweep",
+            str(DIAGRAMS / "position_hold.yaml"),
+            "--param",
+            "camera.rate_hz=30,x",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a valid int" in err
+    assert not (tmp_path / RESULTS_FILE).exists()
+
+
+@pytest.mark.slow
+def test_interrupted_sweep_resumes_without_loss_or_repeat(tmp_path):
+    scenario = short_truth(tmp_path)
+    out = tmp_path / "sweep"
+    values = ["0.8", "0.88", "0.95"]
+    first = sweep(scenario, "vehicle.mass_kg", values, range(2), out, workers=2, stop_after=3)
+    assert len(first) == 3
+    # A crash mid-write leaves a torn line: it is dropped, not counted.
+    with (out / RESULTS_FILE).open("a") as f:
+        f.write("vehicle.mass_kg,0.95,1,0.1")
+    rows = sweep(scenario, "vehicle.mass_kg", values, range(2), out, workers=2)
+    keys = [(r["value"], int(r["seed"])) for r in rows]
+    assert sorted(keys) == sorted((v, s) for v in values for s in range(2))
+    assert len(set(keys)) == len(keys) == 6
+    assert all(r["status"] == "ok" for r in rows)
+    # The first three rows were not redone: they are still the first three lines.
+    assert [(r["value"], r["seed"]) for r in rows[:3]] == [(r["value"], r["seed"]) for r in first]
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_the_same_table(tmp_path):
+    from distributed import LocalCluster
+
+    scenario = short_truth(tmp_path)
+    values = ["0.8", "0.95"]
+    local = sweep(scenario, "vehicle.mass_kg", values, range(2), tmp_path / "local", workers=2)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        remote = sweep(
+            scenario,
+            "vehicle.mass_kg",
+            values,
+            range(2),
+            tmp_path / "dask",
+            scheduler=cluster.scheduler_address,
+        )
+
+    def table(rows):
+        skip = {"wall_time_s"}
+        return sorted(tuple((k, v) for k, v in r.items() if k not in skip) for r in rows)
+
+    assert table(local) == table(remote)
+    assert len(local) == 4
+
+
+@pytest.mark.slow
+def test_cli_sweep_writes_table_and_plot(tmp_path, capsys):
+    scenario = short_truth(tmp_path)
+    out = tmp_path / "cli"
+    assert (
+        main(
+            [
+                "sweep",
+                str(scenario),
+                "--param",
+                "truth_feedback.rate_hz=100,250",
+                "--seeds",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert (out / "sweep.png").exists()
+    with (out / RESULTS_FILE).open() as f:
+        assert len(list(csv.DictReader(f))) == 2
+    assert len(read_table(out / RESULTS_FILE)) == 2
+
+
+@pytest.mark.slow
+def test_margins_predict_the_simulated_instability_within_25_percent():
+    """The link delay at which the margins predict instability, τ*: the nonlinear loop
+    is still stable at 0.75 τ* and unstable at 1.25 τ*."""
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    s.simulation.initial_offset_m = [0.05, -0.05, 0.05]
+    s.simulation.initial_yaw_offset_deg = 0.0
+    tau = predicted_critical_link_delay(s)
+    assert 0.2 < tau < 2.0
+    assert growth_ratio(s, 0.75 * tau) < 1.0
+    assert growth_ratio(s, 1.25 * tau) > 1.0
