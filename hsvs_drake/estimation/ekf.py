@@ -22,6 +22,8 @@ import numpy as np
 
 from hsvs_drake.config import EkfConfig, ImuConfig
 from hsvs_drake.frames import GRAVITY
+from hsvs_drake.frames import quat_multiply as quat_mul
+from hsvs_drake.frames import quat_to_matrix as quat_R
 
 P_, V_, Q_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
 DP, DV, DTH, DBA, DBG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
@@ -33,19 +35,6 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
 def quat_exp(theta: np.ndarray) -> np.ndarray:
     """Unit quaternion of the rotation vector theta (rad)."""
     a = float(np.linalg.norm(theta))
@@ -53,17 +42,6 @@ def quat_exp(theta: np.ndarray) -> np.ndarray:
         return np.array([1.0, 0.5 * theta[0], 0.5 * theta[1], 0.5 * theta[2]])
     s = math.sin(0.5 * a) / a
     return np.array([math.cos(0.5 * a), s * theta[0], s * theta[1], s * theta[2]])
-
-
-def quat_R(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def yaw_of_quat(q: np.ndarray) -> float:
