@@ -81,6 +81,8 @@ def cmd_metrics(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from hsvs_drake.analysis.report import reproduce
 
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
     start = time.perf_counter()
     path = reproduce(args.out, workers=args.workers)
     print(f"wrote {path} ({time.perf_counter() - start:.0f} s)")
