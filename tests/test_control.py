@@ -373,3 +373,11 @@ def test_rate_controller_system():
     f = ctrl.GetOutputPort("rotor_thrust_cmd").Eval(ctx)
     tau_x = V.inertia_kgm2[0] * C.kp_rate[0] * 0.1
     np.testing.assert_allclose(A @ f, [MG, tau_x, 0.0, 0.0], atol=1e-12)
+
+
+@given(st.tuples(finite, finite, finite), angles)
+def test_float_quaternion_of_attitude_matches_numpy_path(t, yaw):
+    from hsvs_drake.control.position import _attitude_columns, _quat_from_columns
+
+    q = np.array(_quat_from_columns(*_attitude_columns(*t, yaw)))
+    np.testing.assert_allclose(q, quat_from_matrix(attitude_from_thrust(np.array(t), yaw)), atol=1e-12)

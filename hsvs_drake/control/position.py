@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_matrix
+from hsvs_drake.frames import GRAVITY, RELATIVE_STATE_SIZE
 
 
 def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
@@ -24,7 +24,12 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
     direction [cos yaw, sin yaw, 0] (PX4 ``bodyzToAttitude``, paper eq 9-12 in z-up).
     A zero thrust gives the level attitude at that yaw. Floats: runs at 250 Hz.
     """
-    tx, ty, tz = (float(v) for v in thrust)
+    xx, xy, xz, yx, yy, yz, zx, zy, zz = _attitude_columns(*(float(v) for v in thrust), float(yaw))
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+
+
+def _attitude_columns(tx: float, ty: float, tz: float, yaw: float) -> tuple[float, ...]:
+    """`attitude_from_thrust` as the 9 floats x_B, y_B, z_B (for the 250 Hz loop)."""
     n = math.sqrt(tx * tx + ty * ty + tz * tz)
     zx, zy, zz = (tx / n, ty / n, tz / n) if n > 1e-9 else (0.0, 0.0, 1.0)
     cy, sy = math.cos(yaw), math.sin(yaw)
@@ -41,7 +46,27 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
         # Upside-down thrust: PX4 flips x so the vehicle does not yaw by 180°.
         xx, xy, xz = -xx, -xy, -xz
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+    return xx, xy, xz, yx, yy, yz, zx, zy, zz
+
+
+def _quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float, float, float]:
+    """Unit quaternion (w >= 0) of the rotation with columns x, y, z (Shepperd, floats)."""
+    tr = xx + yy + zz
+    if tr > 0:
+        r = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * r, (yz - zy) / r, (zx - xz) / r, (xy - yx) / r)
+    elif xx > yy and xx > zz:
+        r = 2.0 * math.sqrt(1.0 + xx - yy - zz)
+        q = ((yz - zy) / r, 0.25 * r, (yx + xy) / r, (zx + xz) / r)
+    elif yy > zz:
+        r = 2.0 * math.sqrt(1.0 + yy - xx - zz)
+        q = ((zx - xz) / r, (yx + xy) / r, 0.25 * r, (zy + yz) / r)
+    else:
+        r = 2.0 * math.sqrt(1.0 + zz - xx - yy)
+        q = ((xy - yx) / r, (zx + xz) / r, (zy + yz) / r, 0.25 * r)
+    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    sign = 1.0 if q[0] >= 0 else -1.0
+    return tuple(sign * c / n for c in q)
 
 
 @dataclass(frozen=True)
@@ -143,8 +168,15 @@ def position_control_step(
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
     Floats inside: this runs at the position rate.
     """
-    v, vp, it, vd = (_floats(x) for x in (v_TB, v_prev, integral, vdot))
-    v_sp = [0.0, 0.0, 0.0] if brake else _velocity_setpoint(_floats(p_TB), _floats(p_TB_sp), g)
+    thrust, it, vd = _position_floats(
+        *(_floats(x) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)), g, dt, brake
+    )
+    return np.array(thrust), np.array(it), np.array(vd)
+
+
+def _position_floats(p, v, p_sp, it, vp, vd, g: PositionGains, dt: float, brake: bool):
+    """`position_control_step` on lists of floats, returning lists (the 250 Hz path)."""
+    v_sp = [0.0, 0.0, 0.0] if brake else _velocity_setpoint(p, p_sp, g)
     alpha = g.derivative_alpha
     vd = [vd[i] + alpha * ((v[i] - vp[i]) / dt - vd[i]) for i in range(3)]
     e_v = [v_sp[i] - v[i] for i in range(3)]
@@ -162,7 +194,7 @@ def position_control_step(
         e_v[i] -= arw * (acc[i] - limited)
     if not brake:
         it = [it[i] + ki[i] * e_v[i] * dt for i in range(3)]
-    return np.array(thrust), np.array(it), np.array(vd)
+    return thrust, it, vd
 
 
 class PositionController(LeafSystem):
@@ -203,21 +235,19 @@ class PositionController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
     def _update(self, context, discrete_state) -> None:
-        x = self._relative_state.Eval(context)
-        sp = self._setpoint.Eval(context)
-        mem = discrete_state.get_mutable_value(self._memory)
-        v_TB = x[REL_V_TB]
-        if not mem[9]:
-            mem[3:6] = v_TB
-            mem[9] = 1.0
+        x = self._relative_state.Eval(context).tolist()
+        sp = self._setpoint.Eval(context).tolist()
+        mem_vector = discrete_state.get_mutable_value(self._memory)
+        mem = mem_vector.tolist()
+        v_TB = x[3:6]
+        v_prev = mem[3:6] if mem[9] else v_TB
         brake = self._target_lost.HasValue(context) and self._target_lost.Eval(context)[0] > 0.5
-        thrust, integral, vdot = position_control_step(
-            -x[REL_P_BT], v_TB, -sp[0:3], mem[0:3], mem[3:6], mem[6:9], self._gains, self._dt, brake
+        p_TB = [-x[0], -x[1], -x[2]]
+        p_sp = [-sp[0], -sp[1], -sp[2]]
+        thrust, integral, vdot = _position_floats(
+            p_TB, v_TB, p_sp, mem[0:3], v_prev, mem[6:9], self._gains, self._dt, brake
         )
-        att = discrete_state.get_mutable_value(self._att_sp)
-        att[0:4] = quat_from_matrix(attitude_from_thrust(thrust, float(sp[3])))
-        att[4] = math.sqrt(thrust @ thrust)
+        q = _quat_from_columns(*_attitude_columns(thrust[0], thrust[1], thrust[2], sp[3]))
+        discrete_state.get_mutable_value(self._att_sp)[:] = (*q, math.sqrt(sum(t * t for t in thrust)))
         discrete_state.get_mutable_value(self._thrust)[:] = thrust
-        mem[0:3] = integral
-        mem[3:6] = v_TB
-        mem[6:9] = vdot
+        mem_vector[:] = integral + v_TB + vdot + [1.0]
