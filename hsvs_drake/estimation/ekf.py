@@ -96,15 +96,58 @@ def initial_covariance(ekf: EkfConfig) -> np.ndarray:
 
 
 def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
-    """Nominal state through one IMU sample (state only: the output predictor's step)."""
-    out = x.copy()
-    q = x[Q_]
-    a = quat_R(q) @ (f_B - x[BA_]) + G_T
-    out[P_] = x[P_] + x[V_] * dt + 0.5 * a * dt * dt
-    out[V_] = x[V_] + a * dt
-    qn = quat_mul(q, quat_exp((w_B - x[BG_]) * dt))
-    out[Q_] = qn / np.linalg.norm(qn)
-    return out
+    """Nominal state through one IMU sample (state only: the output predictor's step).
+
+    Written in floats: it runs horizon + 1 times per IMU tick.
+    """
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
+    fx, fy, fz = f_B[0] - bax, f_B[1] - bay, f_B[2] - baz
+    # a = R(q) f + g
+    ax = (1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy - qw * qz) * fy + 2 * (qx * qz + qw * qy) * fz
+    ay = 2 * (qx * qy + qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy + 2 * (qy * qz - qw * qx) * fz
+    az = (
+        2 * (qx * qz - qw * qy) * fx
+        + 2 * (qy * qz + qw * qx) * fy
+        + (1 - 2 * (qx * qx + qy * qy)) * fz
+        - GRAVITY
+    )
+    h = 0.5 * dt * dt
+    # q ⊗ exp((w - b_g) dt)
+    tx, ty, tz = (w_B[0] - bgx) * dt, (w_B[1] - bgy) * dt, (w_B[2] - bgz) * dt
+    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle < 1e-12:
+        ew, k = 1.0, 0.5
+    else:
+        ew, k = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle
+    ex, ey, ez = k * tx, k * ty, k * tz
+    nw = qw * ew - qx * ex - qy * ey - qz * ez
+    nx = qw * ex + qx * ew + qy * ez - qz * ey
+    ny = qw * ey - qx * ez + qy * ew + qz * ex
+    nz = qw * ez + qx * ey - qy * ex + qz * ew
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return np.array(
+        [
+            px + vx * dt + h * ax,
+            py + vy * dt + h * ay,
+            pz + vz * dt + h * az,
+            vx + ax * dt,
+            vy + ay * dt,
+            vz + az * dt,
+            nw / n,
+            nx / n,
+            ny / n,
+            nz / n,
+            bax,
+            bay,
+            baz,
+            bgx,
+            bgy,
+            bgz,
+        ]
+    )
+
+
+_Q_SLICES = (DV, DTH, DBA, DBG)
 
 
 def ekf_predict(
@@ -115,19 +158,20 @@ def ekf_predict(
     f = f_B - x[BA_]
     w = w_B - x[BG_]
     F = np.eye(ERROR_SIZE)
-    F[DP, DV] = np.eye(3) * dt
-    F[DV, DTH] = -R @ skew(f) * dt
+    F[0, 3] = F[1, 4] = F[2, 5] = dt
+    F[DV, DTH] = -(R @ skew(f)) * dt
     F[DV, DBA] = -R * dt
     F[DTH, DTH] = quat_R(quat_exp(-w * dt))
-    F[DTH, DBG] = -np.eye(3) * dt
-    Qd = np.zeros(ERROR_SIZE)
-    Qd[DV] = (noise.accel**2 + noise.target_accel**2) * dt
-    Qd[DTH] = noise.gyro**2 * dt
-    Qd[DBA] = noise.accel_bias**2 * dt
-    Qd[DBG] = noise.gyro_bias**2 * dt
+    F[6, 12] = F[7, 13] = F[8, 14] = -dt
     P = F @ P @ F.T
-    P[np.diag_indices(ERROR_SIZE)] += Qd
-    return propagate_state(x, f_B, w_B, dt), 0.5 * (P + P.T)
+    d = np.einsum("ii->i", P)  # a view of the diagonal
+    d[3:6] += (noise.accel**2 + noise.target_accel**2) * dt
+    d[6:9] += noise.gyro**2 * dt
+    d[9:12] += noise.accel_bias**2 * dt
+    d[12:15] += noise.gyro_bias**2 * dt
+    P += P.T
+    P *= 0.5
+    return propagate_state(x, f_B, w_B, dt), P
 
 
 def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:

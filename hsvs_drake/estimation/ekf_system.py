@@ -116,7 +116,9 @@ class EkfSystem(LeafSystem):
         context.get_mutable_discrete_state(self._estimate).SetFromVector(x0)
 
     def _update(self, context, state) -> None:
-        box: _FilterBox = copy.deepcopy(context.get_abstract_state(int(self._box)).get_value())
+        # `state` already holds Drake's copy of the filter (via _FilterBox.__deepcopy__):
+        # update that one in place.
+        box: _FilterBox = state.get_mutable_abstract_state(int(self._box)).get_value()
         filt = box.filt
         if filt is None:
             return
@@ -129,7 +131,6 @@ class EkfSystem(LeafSystem):
         box.last_seq = float(meas[MEAS_SEQ])
         imu = self._imu.Eval(context)
         filt.push_imu(t, imu[0:3].copy(), imu[3:6].copy(), self._dt)
-        state.get_mutable_abstract_state(int(self._box)).set_value(box)
         state.get_mutable_discrete_state(self._estimate).SetFromVector(filt.current(self._dt))
         state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
         state.get_mutable_discrete_state(self._stats).SetFromVector(
