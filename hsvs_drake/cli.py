@@ -121,6 +121,24 @@ def cmd_margins(args: argparse.Namespace) -> int:
             f" phase margin {m.phase_margin_deg:.1f} deg at crossover {m.crossover_rad_s:.2f} rad/s,"
             f" delay margin {1000 * m.delay_margin_s:.0f} ms"
         )
+    for field, text in (("camera.rate_hz", args.rates), ("link.delay_s", args.delays)):
+        if not text:
+            continue
+        from hsvs_drake.analysis.sweep import apply_value
+
+        print(f"  against {field}:")
+        for value in [v.strip() for v in text.split(",") if v.strip()]:
+            try:
+                varied = apply_value(scenario, field, value)
+            except ConfigError as e:
+                option = "--rates" if field == "camera.rate_hz" else "--delays"
+                raise ConfigError(str(e).replace("--param", option, 1)) from None
+            rows = margins(varied)
+            cells = ", ".join(
+                f"{m.axis} PM {m.phase_margin_deg:.1f} deg @ {m.crossover_rad_s:.2f} rad/s, DM {1000 * m.delay_margin_s:.0f} ms"
+                for m in rows
+            )
+            print(f"    {field}={value}: {cells}")
     if args.out:
         for path in plot_margins(scenario, Path(args.out)):
             print(f"  wrote {path}")
@@ -155,6 +173,8 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("margins", help="gain, phase and delay margins of the position loop")
     p.add_argument("scenario")
     p.add_argument("--out", help="directory for the Bode and Nyquist plots")
+    p.add_argument("--rates", help="also against recognition rate, e.g. 30,60,120,350,1000")
+    p.add_argument("--delays", help="also against link delay (s), e.g. 0.004,0.05,0.1,0.2")
     p.set_defaults(func=cmd_margins)
     p = sub.add_parser("metrics", help="run a scenario and print its metrics as JSON")
     p.add_argument("scenario")

@@ -203,7 +203,7 @@ def _append(path: Path, row: dict) -> None:
 
 
 class Progress:
-    """A one-line progress bar on stderr (no dependency; quiet when not a terminal)."""
+    """A one-line progress bar on stderr (no dependency); in a log, a line per tenth."""
 
     def __init__(self, total: int, done: int, stream=sys.stderr):
         self.total, self.done, self.stream = total, done, stream
@@ -215,12 +215,12 @@ class Progress:
         frac = self.done / max(self.total, 1)
         bar = "#" * int(30 * frac)
         elapsed = time.perf_counter() - self.start
-        line = f"\rsweep [{bar:<30}] {self.done}/{self.total} runs, {elapsed:.0f} s"
+        line = f"sweep [{bar:<30}] {self.done}/{self.total} runs, {elapsed:.0f} s"
         if self.tty:
-            self.stream.write(line)
-            self.stream.flush()
-            if self.done == self.total:
-                self.stream.write("\n")
+            self.stream.write("\r" + line + ("\n" if self.done == self.total else ""))
+        elif self.done == self.total or int(10 * frac) > int(10 * (self.done - 1) / max(self.total, 1)):
+            self.stream.write(line + "\n")  # a log: one line per tenth, not per run
+        self.stream.flush()
 
 
 def sweep(
