@@ -77,7 +77,11 @@ def pattern_rotation(points: np.ndarray) -> float:
     return math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
 
 
-def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_dn: float = 3.0):  # noqa: D401
+# DN above the window's background below which a pixel gets no centroid weight.
+_FLOOR_DN = 3.0
+
+
+def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_dn: float = _FLOOR_DN):
     """Background-subtracted intensity centroid (m10/m00, m01/m00) in a window; None if empty.
 
     The background is the mean of the window's border; pixels within `floor_dn` of it
@@ -215,9 +219,6 @@ def locate_batch(image: np.ndarray, seeds: np.ndarray, config: VisionConfig) -> 
     out[ok, 0] = cx[ok]
     out[ok, 1] = cy[ok]
     return out
-
-
-_FLOOR_DN = 3.0
 
 
 def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
