@@ -162,12 +162,10 @@ def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: Linea
         # after the position controller wrote it.
         D_att = zoh(s, T_att) * delay(s, T_att)
         T_a = kp_a * D_att * T_r / s / (1 + kp_a * D_att * T_r / s)
-        G_acc = (
-            GRAVITY
-            * T_a
-            * delay(s, T_pos)
-            * (_response(plant.x_from_torque, omega) / (GRAVITY * G_th / s**2))
-        )
+        # a_x = g θ and θ_sp = a_sp / g (the linearized attitude_from_thrust), so a / a_sp
+        # is T_a; Drake's x/θ (which is g/s²) stands in for the g.
+        x_per_theta = _response(plant.x_from_torque, omega) / G_th
+        G_acc = T_a * delay(s, T_pos) * x_per_theta * s**2 / GRAVITY
     kv, ki, kd = k.kp_velocity[i], k.ki_velocity[i], k.kd_velocity[i]
     G_vel = D_pos * G_acc / s  # v / a_sp, with the position controller's hold
     T_v = G_vel * (kv + ki / s) / (1 + G_vel * (kv + ki / s + kd * s * F_d))
