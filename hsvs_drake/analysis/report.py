@@ -57,6 +57,16 @@ def _run_sweep_point(args: tuple[str, str, str]) -> dict:
     return run_one(s, param, value, 1)
 
 
+def _growth_at(args: tuple[float]) -> float:
+    from hsvs_drake.analysis.studies import growth_ratio
+
+    (delay_s,) = args
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    s.simulation.initial_offset_m = [0.05, -0.05, 0.05]
+    s.simulation.initial_yaw_offset_deg = 0.0
+    return growth_ratio(s, delay_s)
+
+
 def error_propagation(scenario: Scenario) -> dict:
     """Eq 16-17 at the hold pose: predicted position spread for our pixel noise, and the
     pixel noise that would give the paper's Δp."""
@@ -91,19 +101,24 @@ def _fmt(v, nd=1) -> str:
 
 def reproduce(out_dir: str | Path, workers: int = 2) -> Path:
     from hsvs_drake.analysis.margins import margins, plot_margins
-    from hsvs_drake.analysis.studies import latency_figure
+    from hsvs_drake.analysis.studies import latency_figure, predicted_critical_link_delay
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     ctx = get_context("spawn")
+    hold_small = load_scenario(DIAGRAMS / "position_hold.yaml")
+    hold_small.simulation.initial_offset_m = [0.05, -0.05, 0.05]
+    tau = predicted_critical_link_delay(hold_small)
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        growth = pool.map(_growth_at, [(0.75 * tau,), (1.25 * tau,)])
         metrics = dict(pool.map(_run_experiment, [(n, str(out)) for n, _ in EXPERIMENTS]))
         rates = ["30", "60", "120", "240", "350", "1000"]
         delays = ["0.004", "0.05", "0.1", "0.2", "0.3"]
         fast = str(DIAGRAMS / "tracking_fast.yaml")
         rate_rows = list(pool.map(_run_sweep_point, [(fast, "camera.rate_hz", r) for r in rates]))
         delay_rows = list(pool.map(_run_sweep_point, [(fast, "link.delay_s", d) for d in delays]))
+        crosscheck = (tau, *growth)
     hold = load_scenario(DIAGRAMS / "position_hold.yaml")
     prop = error_propagation(hold)
     margin_rows = margins(hold)
@@ -114,7 +129,7 @@ def reproduce(out_dir: str | Path, workers: int = 2) -> Path:
         json.dumps({"experiments": metrics, "error_propagation": prop}, indent=2, default=str) + "\n"
     )
     text = _report_text(
-        metrics, prop, margin_rows, margin_plots, latency_png, rate_rows, delay_rows, elapsed, out
+        metrics, prop, margin_rows, margin_plots, latency_png, rate_rows, delay_rows, crosscheck, elapsed, out
     )
     path = out / "report.md"
     path.write_text(text)
@@ -122,7 +137,7 @@ def reproduce(out_dir: str | Path, workers: int = 2) -> Path:
 
 
 def _report_text(
-    metrics, prop, margin_rows, margin_plots, latency_png, rate_rows, delay_rows, elapsed, out
+    metrics, prop, margin_rows, margin_plots, latency_png, rate_rows, delay_rows, crosscheck, elapsed, out
 ) -> str:
     rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731
     L = []
@@ -219,7 +234,14 @@ def _report_text(
             f"| {m.axis} | {_fmt(m.gain_margin_db)} | {_fmt(m.phase_crossover_rad_s, 2)} | "
             f"{_fmt(m.phase_margin_deg)} | {_fmt(m.crossover_rad_s, 2)} | {1000 * m.delay_margin_s:.0f} |"
         )
-    L.append("")
+    tau, g_lo, g_hi = crosscheck
+    verdict = "agree" if g_lo < 1.0 < g_hi else "DISAGREE"
+    L.append(
+        f"\nCross-check with the nonlinear simulation: the margins put the critical link delay at "
+        f"τ* = {1000 * tau:.0f} ms (today's delay plus the smallest delay margin). Simulated with a small "
+        f"initial offset, the largest per-axis growth of the oscillation from 4-10 s to the last 6 s is "
+        f"{g_lo:.2f} at 0.75 τ* and {g_hi:.2f} at 1.25 τ* (above 1: growing): the two {verdict} within 25%.\n"
+    )
     for p in margin_plots:
         L.append(f"![{Path(p).stem}]({rel(p)})\n")
     L.append("## Recognition rate and latency\n")
