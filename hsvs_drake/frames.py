@@ -29,11 +29,6 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def yaw_of(R: np.ndarray) -> float:
-    """Yaw (rotation about z of a z-up frame) of the body x axis, in rad."""
-    return float(np.arctan2(R[1, 0], R[0, 0]))
-
-
 def R_WO_from_yaw(yaw_WT: float) -> np.ndarray:
     """Orientation of an upright plate whose normal O_z points along yaw_WT in W."""
     return rot_z(yaw_WT) @ R_TO
@@ -56,12 +51,6 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def quat_z_axis(q: np.ndarray) -> np.ndarray:
-    """Third column of the rotation matrix of a unit quaternion."""
-    w, x, y, z = q
-    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
-
-
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -73,10 +62,6 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             aw * bz + ax * by - ay * bx + az * bw,
         ]
     )
-
-
-def quat_conjugate(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:

@@ -6,7 +6,6 @@ so the measurement of frame k is available at t_k + processing delay and carries
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,7 +177,3 @@ class VisionEstimator(LeafSystem):
 
 def frames_summary(counters: np.ndarray) -> dict[str, int]:
     return {name: int(round(v)) for name, v in zip(COUNTER_NAMES, counters)}
-
-
-def measurement_age(measurement: np.ndarray, t: float) -> float:
-    return t - float(measurement[MEAS_TIME]) if measurement[MEAS_SEQ] > 0 else math.inf
