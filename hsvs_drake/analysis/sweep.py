@@ -257,7 +257,11 @@ def sweep(
     if scheduler:
         from distributed import Client, as_completed
 
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
+        with client:
             futures = [client.submit(run_one, scenario, param, v, s, pure=False) for v, s in todo]
             for fut in as_completed(futures):
                 record(fut.result())
