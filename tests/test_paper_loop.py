@@ -77,3 +77,21 @@ def test_hidden_target_is_survived_and_logged():
     lost = log["target_lost"] > 0.5
     assert lost.any() and not lost[-1]
     assert m["frames_detail"]["no_detection"] >= 0.5 * 350 * 0.9
+
+
+def test_cli_simulate_vision_ekf_writes_ekf_and_loss_columns(tmp_path):
+    from hsvs_drake.cli import main
+
+    text = (DIAGRAMS / "target_hidden.yaml").read_text().replace("duration_s: 10.0", "duration_s: 7.0")
+    text = text.replace("mode: image", "mode: features")
+    scenario = tmp_path / "hidden_short.yaml"
+    scenario.write_text(text)
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "out")]) == 0
+    header = (tmp_path / "out" / "log.csv").read_text().splitlines()[0].split(",")
+    for col in ("target_lost", "p_BT_ekf_x", "v_TB_ekf_z", "p_BT_est_y"):
+        assert col in header
+    import json
+
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["feedback"] == "vision_ekf" and len(m["target_lost_episodes_s"]) == 1
+    assert m["ekf"]["vision_fused"] > 0
