@@ -147,8 +147,10 @@ class EkfConfig:
 
     # s, fusion horizon: the filter runs this far in the past so that measurements of
     # known capture time are fused when they were taken (PX4 EKF2_EV_DELAY); 0 fuses
-    # every measurement as if it were current.
-    delay_horizon_s: float = 0.02
+    # every measurement as if it were current; negative: automatic, the scenario's
+    # worst vision age on arrival (processing + transport + link hold and delay) plus
+    # one IMU period, so a latency study needs no second knob.
+    delay_horizon_s: float = -1.0
     # m/s²/√Hz: the target's own acceleration, which the IMU does not see (T is treated
     # as inertial), as process noise on the relative velocity. 0 for a static target.
     target_accel_noise: float = 0.1
@@ -408,6 +410,21 @@ def _choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
         raise ConfigError(f"{where}: {value!r} is not allowed; must be one of {', '.join(allowed)}")
 
 
+def vision_age_on_arrival_s(s: Scenario) -> float:
+    """Worst age (s) of a vision measurement when it reaches the EKF."""
+    age = s.vision.processing_delay_s + s.vision.transport_delay_s + s.link.delay_s
+    if s.link.rate_hz > 0:
+        age += 1.0 / s.link.rate_hz
+    return age
+
+
+def ekf_horizon_s(s: Scenario) -> float:
+    """The EKF's fusion horizon (s): as configured, or automatic when negative."""
+    if s.ekf.delay_horizon_s >= 0:
+        return s.ekf.delay_horizon_s
+    return vision_age_on_arrival_s(s) + 1.0 / s.imu.rate_hz
+
+
 def validate(s: Scenario) -> None:
     """Range-check a Scenario; raise ConfigError naming the first bad field."""
     _choice("feedback", s.feedback, FEEDBACK_MODES)
@@ -515,7 +532,7 @@ def validate(s: Scenario) -> None:
     _positive("imu.accel_saturation", im.accel_saturation)
     _positive("imu.gyro_saturation", im.gyro_saturation)
     e = s.ekf
-    _nonnegative("ekf.delay_horizon_s", e.delay_horizon_s)
+    _finite("ekf.delay_horizon_s", e.delay_horizon_s)
     _nonnegative("ekf.target_accel_noise", e.target_accel_noise)
     _rate("ekf.reset_after_rejections", e.reset_after_rejections, 1, 1_000_000)
     if e.delay_horizon_s > 2.0:

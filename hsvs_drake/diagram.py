@@ -19,7 +19,7 @@ from pydrake.systems.primitives import (
 )
 
 from hsvs_drake.camera import Camera
-from hsvs_drake.config import Scenario
+from hsvs_drake.config import Scenario, ekf_horizon_s
 from hsvs_drake.control import AttitudeController, PositionController, RateController
 from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
 from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
@@ -165,7 +165,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
         measurement = hold.get_output_port()
     measurement = _delay(builder, "link_delay", measurement, link.delay_s)
     imu = add_imu(builder, quad, scenario.imu, scenario.simulation.duration_s, scenario.simulation.seed)
-    ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf))
+    ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf, ekf_horizon_s(scenario)))
     builder.Connect(imu.GetOutputPort("imu"), ekf.GetInputPort("imu"))
     builder.Connect(measurement, ekf.GetInputPort("vision"))
     feedback = builder.AddNamedSystem(

@@ -90,7 +90,9 @@ def simulate_run(
     x0[6:10] = q / np.linalg.norm(q)
     x0[10:13] = b_a + e0[9:12]
     x0[13:16] = b_g + e0[12:15]
-    horizon = int(math.ceil(ekf.delay_horizon_s * imu.rate_hz)) if compensate_delay else 0
+    # Automatic horizon (negative): the latency plus one IMU period, as the diagram does.
+    horizon_s = ekf.delay_horizon_s if ekf.delay_horizon_s >= 0 else latency_s + dt
+    horizon = int(math.ceil(horizon_s * imu.rate_hz - 1e-9)) if compensate_delay else 0
     filt = DelayedEkf(x0, P0, noise, horizon)
 
     # Vision: capture times on its own clock, delivered `latency_s` later.

@@ -51,8 +51,6 @@ def _run_sweep_point(args: tuple[str, str, str]) -> dict:
     s = load_scenario(scenario_file)
     s.camera.mode = "features"  # the pixel noise of the image pipeline, at a fraction of the cost
     if param == "link.delay_s":
-        # A designer sets the EKF's fusion horizon to the measured latency (EKF2_EV_DELAY).
-        s.ekf.delay_horizon_s = float(value) + 0.02
         s.target_lost.timeout_s = max(s.target_lost.timeout_s, 0.2)
     return run_one(s, param, value, 1)
 
@@ -257,8 +255,8 @@ def _report_text(
         cb = f"{b['value']} | {_fmt(b.get('pos_error_mean_z_mm'))}" if b else " | "
         L.append(f"| {ca} | | {cb} |")
     L.append(
-        "\n(feature-level camera with the image pipeline's pixel noise, seed 1; for the latency "
-        "points the EKF's fusion horizon is set to the delay + 20 ms, as EKF2_EV_DELAY would be.)\n"
+        "\n(feature-level camera with the image pipeline's pixel noise, seed 1; the EKF's fusion "
+        "horizon is automatic, so it covers each latency, as EKF2_EV_DELAY would be set.)\n"
     )
 
     L.append("## Differences from the paper, and their likely causes\n")

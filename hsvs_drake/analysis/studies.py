@@ -31,13 +31,13 @@ def predicted_critical_link_delay(scenario: Scenario) -> float:
 def growth_ratio(scenario: Scenario, link_delay_s: float, duration_s: float = 20.0) -> float:
     """Largest over the axes of (peak |error| in the last 6 s) / (peak |error| in 4-10 s):
     above 1 the oscillation grows (unstable), below it decays. Feature-level camera, the
-    EKF's horizon stretched to cover the delay so that velocity stays compensated."""
+    EKF's horizon automatic (it covers the delay, so velocity stays compensated)."""
     from hsvs_drake.simulate import run
 
     s = copy.deepcopy(scenario)
     s.camera.mode = "features"
     s.link.delay_s = link_delay_s
-    s.ekf.delay_horizon_s = link_delay_s + 0.02
+    s.ekf.delay_horizon_s = -1.0
     s.simulation.duration_s = duration_s
     s.evaluation.start_s = 4.0
     s.target_lost.timeout_s = max(s.target_lost.timeout_s, 0.2)

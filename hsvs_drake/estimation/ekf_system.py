@@ -90,12 +90,15 @@ class EkfSystem(LeafSystem):
     of the delayed filter. Call `set_initial_state` before simulating.
     """
 
-    def __init__(self, imu: ImuConfig, ekf: EkfConfig):
+    def __init__(self, imu: ImuConfig, ekf: EkfConfig, horizon_s: float | None = None):
+        """`horizon_s` overrides `ekf.delay_horizon_s` (the diagram passes the resolved
+        automatic value)."""
         super().__init__()
         self._dt = 1.0 / imu.rate_hz
         self._noise = EkfNoise.from_config(imu, ekf)
         self._P0 = initial_covariance(ekf)
-        self._horizon = int(math.ceil(ekf.delay_horizon_s * imu.rate_hz - 1e-9))
+        h = ekf.delay_horizon_s if horizon_s is None else horizon_s
+        self._horizon = int(math.ceil(max(h, 0.0) * imu.rate_hz - 1e-9))
         self._imu = self.DeclareVectorInputPort("imu", IMU_SIZE)
         self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT_SIZE)
         self._box = self.DeclareAbstractState(AbstractValue.Make(_FilterBox(None)))
