@@ -150,11 +150,15 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     out = {"camera": camera, "estimator": estimator}
     if scenario.feedback == "vision":
         feedback = builder.AddNamedSystem(
-            "vision_feedback", VisionFeedback(scenario.controller.position_rate_hz, vis.velocity_filter_hz)
+            "vision_feedback",
+            VisionFeedback(
+                scenario.controller.position_rate_hz, vis.velocity_filter_hz, scenario.target_lost.timeout_s
+            ),
         )
         builder.Connect(measurement, feedback.GetInputPort("measurement"))
         builder.Connect(truth.output, feedback.GetInputPort("truth_state"))
         out["relative_state"] = feedback.GetOutputPort("relative_state")
+        out["target_lost"] = feedback.GetOutputPort("target_lost")
         return out
 
     # vision_ekf: the serial link (ZOH at its rate, then its delay), the IMU and the EKF.

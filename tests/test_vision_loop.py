@@ -107,3 +107,14 @@ def test_transport_delay_is_in_the_diagram():
     assert "transport_delay" in names and "camera" in names and "vision_estimator" in names
     m = run(s).metrics
     assert m["frames_rejected"] == 0
+
+
+def test_vision_mode_survives_a_hidden_target():
+    """Without the EKF: the target hidden for 0.5 s, the vehicle levels and holds, then
+    re-acquires (no run-away on the last measurement)."""
+    s = shortened(DIAGRAMS / "position_hold_vision.yaml", duration=8.0, mode="features")
+    s.camera.occlusions = [OcclusionConfig(led=i, start_s=5.0, end_s=5.5) for i in (1, 2, 3, 4)]
+    m = run(s).metrics
+    assert len(m["target_lost_episodes_s"]) == 1 and m["target_reacquired"]
+    assert m["target_lost_max_distance_m"] < 0.5
+    assert max(m["pos_error_max_mm"]) < 100.0

@@ -34,17 +34,21 @@ class VisionFeedback(LeafSystem):
         - truth_state
         output_ports:
         - relative_state
+        - target_lost
 
     Runs at `rate_hz` (the position controller's rate). A new measurement (its sequence
     number changed) updates a critically damped alpha-beta filter of bandwidth
     `velocity_filter_hz` with the time between captures;
     until the first one arrives the truth state is passed through (the take-off phase
-    the paper flies by hand).
+    the paper flies by hand). With no new measurement for `timeout_s`, ``target_lost``
+    goes to 1 and the velocity is reported as 0: without an EKF nothing knows it, so the
+    braking position controller just holds a level hover until vision returns.
     """
 
-    def __init__(self, rate_hz: int, velocity_filter_hz: float):
+    def __init__(self, rate_hz: int, velocity_filter_hz: float, timeout_s: float = 0.1):
         super().__init__()
         self._bandwidth = velocity_filter_hz
+        self._timeout = timeout_s
         self._measurement = self.DeclareVectorInputPort("measurement", MEASUREMENT_SIZE)
         self._truth = self.DeclareVectorInputPort("truth_state", RELATIVE_STATE_SIZE)
         initial = np.zeros(RELATIVE_STATE_SIZE)
@@ -52,7 +56,10 @@ class VisionFeedback(LeafSystem):
         self._output = self.DeclareDiscreteState(initial)
         # [p_BT filter (3), d/dt p_BT (3), last sequence, last capture time]
         self._memory = self.DeclareDiscreteState(np.array([0, 0, 0, 0, 0, 0, 0.0, -1.0]))
+        # [target lost (0/1), arrival time of the last measurement, its sequence number]
+        self._lost = self.DeclareDiscreteState(3)
         self.DeclareStateOutputPort("relative_state", self._output)
+        self.DeclareStateOutputPort("target_lost", self._lost)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
@@ -61,6 +68,11 @@ class VisionFeedback(LeafSystem):
         truth = self._truth.Eval(context)
         out = discrete_state.get_mutable_value(self._output)
         mem = discrete_state.get_mutable_value(self._memory)
+        lost = discrete_state.get_mutable_value(self._lost)
+        t = context.get_time()
+        if meas[MEAS_SEQ] != lost[2]:
+            lost[1], lost[2] = t, meas[MEAS_SEQ]
+        lost[0] = 1.0 if t - lost[1] > self._timeout else 0.0
         if meas[MEAS_SEQ] < 1:
             out[:] = truth
             return
@@ -77,5 +89,5 @@ class VisionFeedback(LeafSystem):
             mem[6], mem[7] = meas[MEAS_SEQ], meas[MEAS_TIME]
         out[:] = truth
         out[REL_P_BT] = meas[MEAS_P]
-        out[REL_V_TB] = -mem[3:6]  # v_TB = -d/dt p_BT: T is treated as inertial
+        out[REL_V_TB] = 0.0 if lost[0] else -mem[3:6]  # v_TB = -d/dt p_BT: T treated as inertial
         out[REL_Q_TB] = replace_yaw(truth[REL_Q_TB], float(meas[MEAS_YAW]))
