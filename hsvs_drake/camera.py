@@ -265,7 +265,8 @@ class Camera(LeafSystem):
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
         # What the shutter saw: the plant and target states at the capture. The image is
         # rendered from it only when asked (and cached), so the state stays small.
-        self._snapshot = self.DeclareDiscreteState(PLANT_STATE_SIZE + TARGET_STATE_SIZE)
+        # [plant state, target state, LEDs in C (4 × 3, m)]
+        self._snapshot = self.DeclareDiscreteState(PLANT_STATE_SIZE + TARGET_STATE_SIZE + 12)
         self._features = self.DeclareDiscreteState(FEATURES_SIZE)
         self._info = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0]))
         self.DeclareAbstractOutputPort(
@@ -289,7 +290,7 @@ class Camera(LeafSystem):
             return
         x = self._plant_state.Eval(context)
         tgt = self._target_state.Eval(context)
-        uv, visible, _ = self._project(t, x, tgt)
+        uv, visible, p_CL = self._project(t, x, tgt)
         features = discrete_state.get_mutable_value(self._features)
         if self._image_mode:
             features[0:8] = uv.ravel()
@@ -299,7 +300,8 @@ class Camera(LeafSystem):
         features[8:12] = visible
         snapshot = discrete_state.get_mutable_value(self._snapshot)
         snapshot[:PLANT_STATE_SIZE] = x
-        snapshot[PLANT_STATE_SIZE:] = tgt
+        snapshot[PLANT_STATE_SIZE : PLANT_STATE_SIZE + TARGET_STATE_SIZE] = tgt
+        snapshot[PLANT_STATE_SIZE + TARGET_STATE_SIZE :] = p_CL.ravel()
         info[:] = (t, index, 1.0)
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
@@ -319,13 +321,16 @@ class Camera(LeafSystem):
             image[:] = 0
             return
         snapshot = context.get_discrete_state(self._snapshot).value()
-        x, tgt = snapshot[:PLANT_STATE_SIZE], snapshot[PLANT_STATE_SIZE:]
+        n = PLANT_STATE_SIZE + TARGET_STATE_SIZE
+        x, tgt, p_CL = snapshot[:PLANT_STATE_SIZE], snapshot[PLANT_STATE_SIZE:n], snapshot[n:].reshape(4, 3)
+        features = context.get_discrete_state(self._features).value()
+        uv, visible = features[0:8].reshape(4, 2), features[8:12] > 0.5
         rng = np.random.default_rng([self._seed, int(info[1]), 2])
-        image[:, :, 0] = self._render(float(info[0]), x, tgt, rng)
+        image[:, :, 0] = self._render(x, tgt, p_CL, uv, visible, rng)
 
-    def _render(self, t: float, x: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _render(self, x, tgt, p_CL, uv, visible, rng: np.random.Generator) -> np.ndarray:
+        """The frame from what the shutter saw (the capture's projection is reused)."""
         c, m = self._config, self.model
-        uv, visible, p_CL = self._project(t, x, tgt)
         if c.motion_blur and c.exposure_s > 0:
             # Where the LEDs were at the start of the exposure (constant-velocity rewind).
             dt = c.exposure_s
