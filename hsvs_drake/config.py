@@ -15,6 +15,8 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from hsvs_drake.frames import GRAVITY
+
 FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
 POSITION_SOURCES = ("vision", "ekf")
 CAMERA_MODES = ("image", "features")
@@ -436,7 +438,7 @@ def validate(s: Scenario) -> None:
     _nonnegative("vehicle.thrust_min_per_rotor_n", v.thrust_min_per_rotor_n)
     if v.thrust_min_per_rotor_n >= v.thrust_max_per_rotor_n:
         raise ConfigError("vehicle.thrust_min_per_rotor_n: must be below vehicle.thrust_max_per_rotor_n")
-    hover = v.mass_kg * 9.81 / 4
+    hover = v.mass_kg * GRAVITY / 4
     if not (v.thrust_min_per_rotor_n < hover < v.thrust_max_per_rotor_n):
         raise ConfigError(
             f"vehicle.thrust_max_per_rotor_n: hover needs {hover:.3f} N per rotor, "

@@ -64,11 +64,11 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         R_WT,
         scenario.truth_feedback.rate_hz,
     )
-    relative_state = truth.output
+    feedback_port = truth.output
     vision = {}
     if scenario.feedback in ("vision", "vision_ekf"):
         vision = _add_vision(builder, scenario, quad, target, target_pose, truth)
-        relative_state = vision["relative_state"]
+        feedback_port = vision["relative_state"]
 
     sp = scenario.setpoint
     setpoint = builder.AddNamedSystem(
@@ -78,12 +78,12 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     position = builder.AddNamedSystem("position_controller", PositionController(k, v))
     attitude = builder.AddNamedSystem("attitude_controller", AttitudeController(k, v.mass_kg * GRAVITY))
     rate = builder.AddNamedSystem("rate_controller", RateController(k, v))
-    builder.Connect(relative_state, position.GetInputPort("relative_state"))
+    builder.Connect(feedback_port, position.GetInputPort("relative_state"))
     builder.Connect(setpoint.get_output_port(), position.GetInputPort("setpoint"))
     if "target_lost" in vision:
         builder.Connect(vision["target_lost"], position.GetInputPort("target_lost"))
     builder.Connect(position.GetOutputPort("attitude_setpoint"), attitude.GetInputPort("attitude_setpoint"))
-    builder.Connect(relative_state, attitude.GetInputPort("relative_state"))
+    builder.Connect(feedback_port, attitude.GetInputPort("relative_state"))
     builder.Connect(attitude.GetOutputPort("rate_setpoint"), rate.GetInputPort("rate_setpoint"))
     builder.Connect(quad.gyro.get_measurement_output_port(), rate.GetInputPort("body_rates"))
     builder.Connect(rate.GetOutputPort("rotor_thrust_cmd"), quad.motor_lag.get_input_port())
@@ -94,7 +94,7 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         [
             ("plant_state", quad.plant.get_state_output_port()),
             ("target_state", target.get_output_port()),
-            ("feedback", relative_state),
+            ("feedback", feedback_port),
             ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
             ("thrust_T", position.GetOutputPort("thrust_T")),
             ("rotor_thrust_cmd", rate.GetOutputPort("rotor_thrust_cmd")),

@@ -24,7 +24,7 @@ P_WO = np.array([0.0, 0.0, 1.5])
 def pose(p_BT=(0.6, 0.1, 0.1), roll=0.0, pitch=0.0, yaw=0.0):
     """(R_WB, p_WB) with T = W (target yaw 0): the UAV at p_TB = -p_BT."""
     R_WB = RotationMatrix(RollPitchYaw(roll, pitch, yaw)).matrix()
-    p_WB = P_WO - R_WB @ np.zeros(3) - np.asarray(p_BT)
+    p_WB = P_WO - np.asarray(p_BT)
     return R_WB, p_WB
 
 

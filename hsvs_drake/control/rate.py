@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.plant import allocation_matrix
+from hsvs_drake.plant import allocation_matrix, hover_thrust_per_rotor
 
 _I_FACTOR_RATE = math.radians(400.0)  # rad/s, PX4: integrate less when the error is large
 
@@ -160,7 +160,7 @@ class RateController(LeafSystem):
         self._gains = RateGains.from_config(controller, vehicle)
         self._mixer = Mixer.from_vehicle(vehicle)
         self._dt = 1.0 / controller.rate_rate_hz
-        hover = vehicle.mass_kg * 9.81 / 4.0
+        hover = hover_thrust_per_rotor(vehicle)
         self._rate_setpoint = self.DeclareVectorInputPort("rate_setpoint", 4)
         self._body_rates = self.DeclareVectorInputPort("body_rates", 3)
         self._cmd = self.DeclareDiscreteState(np.full(4, hover))
