@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(BIN)/hsvs reproduce --out $(RESULTS)
+	$(BIN)/python -m analysis.reproduce --out $(RESULTS) --diagrams diagrams
 	$(BIN)/hsvs diagram diagrams/position_hold.yaml --out $(RESULTS)/diagram.svg
 
 lint: $(STAMP)

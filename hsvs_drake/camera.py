@@ -16,13 +16,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from pydrake.common.value import Value
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex
 from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.frames import quat_to_matrix
 from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.target import TARGET_STATE_SIZE
+from hsvs_drake.vectors import VectorLayout
 
 # LED positions in O (m), the paper's §3.2 numbering 1..4.
 LED_POSITIONS_O = np.array([[0.0, 0.0, 0.0], [0.21, 0.0, 0.0], [0.0, 0.15, 0.0], [0.21, 0.15, 0.0]])
@@ -105,13 +106,7 @@ class CameraModel:
         uv0 = uv if p_CL_start is None else self.project(p_CL_start)
         if visible is None:
             visible = self.in_view(uv) & (p_CL[:, 2] > 0.05)
-        blobs = list(extra)
-        for i in np.flatnonzero(visible):
-            depth = float(p_CL[i, 2])
-            sigma = led_blob_sigma(depth, config, self.fx)
-            blobs.append(
-                Blob(tuple(uv0[i]), tuple(uv[i]), sigma, led_blob_peak(depth, sigma, config, self.fx))
-            )
+        blobs = [*extra, *led_blobs(p_CL, uv0, uv, visible, config, self.fx)]
         bank = _noise_bank(self.width, self.height, config.black_level_dn, config.read_noise_dn, seed)
         return render_blobs(
             bank.background(rng), blobs, rng, config.conversion_gain_e_per_dn, config.motion_blur
@@ -148,6 +143,18 @@ def led_blob_peak(depth_m: float, sigma: float, c: CameraConfig, f_px: float) ->
     """Peak DN: the LED's flux falls as 1/depth², spread over the blob's area."""
     ref_sigma = led_blob_sigma(c.led_ref_depth_m, c, f_px)
     return c.led_peak_dn * (c.led_ref_depth_m / depth_m) ** 2 * (ref_sigma / sigma) ** 2
+
+
+def led_blobs(
+    p_CL: np.ndarray, uv_start: np.ndarray, uv_end: np.ndarray, visible, c: CameraConfig, f_px: float
+) -> list[Blob]:
+    """The visible LEDs' blobs: where each is over the exposure, its size and brightness."""
+    blobs = []
+    for i in np.flatnonzero(visible):
+        depth = float(p_CL[i, 2])
+        sigma = led_blob_sigma(depth, c, f_px)
+        blobs.append(Blob(tuple(uv_start[i]), tuple(uv_end[i]), sigma, led_blob_peak(depth, sigma, c, f_px)))
+    return blobs
 
 
 class NoiseBank:
@@ -220,10 +227,14 @@ def led_positions_C(
     return (p_WL - p_WC) @ R_WC  # rows: R_CW (p_WL - p_WC)
 
 
-# Frame info vector: [capture time (s), frame index, new frame (1) or dropped (0)].
-FRAME_INFO_SIZE = 3
+# Frame info: [capture time (s), frame index, new frame (1) or dropped (0)].
+FRAME_INFO = VectorLayout("frame_info", time=1, index=1, new=1)
 # Feature-mode output: [u1, v1, ..., u4, v4 (px), visible1..4 (0/1)].
-FEATURES_SIZE = 12
+FEATURES = VectorLayout("features", uv=8, visible=4)
+# What the shutter saw: the plant and target states at the capture, and the LEDs in C.
+SNAPSHOT = VectorLayout(
+    "camera_snapshot", plant_state=PLANT_STATE_SIZE, target_state=TARGET_STATE_SIZE, p_CL=12
+)
 
 
 class Camera(LeafSystem):
@@ -243,8 +254,9 @@ class Camera(LeafSystem):
     ``image`` is an ImageGrey8U (mode "image"); ``features`` the noisy LED pixels with
     visibility flags (mode "features"; in "image" mode the noise-free projection, useful
     as ground truth); ``frame_info`` [capture time (s), frame index, new (1) / dropped (0)].
-    Randomness comes from a generator seeded by (seed, frame index): nothing random is
-    kept on the system, and a given scenario and seed give the same frames.
+    Randomness comes from a generator seeded by (seed, frame index), the seed being a
+    numeric parameter in the Context (`set_seed`): nothing random is kept on the system,
+    and one built diagram gives, for a given seed, the frames a rebuilt one would.
     """
 
     def __init__(self, config: CameraConfig, R_WO: np.ndarray, seed: int):
@@ -253,55 +265,63 @@ class Camera(LeafSystem):
         self.model = CameraModel.from_config(config)
         self._R_WO = np.asarray(R_WO, dtype=float)
         self._p_BC = np.asarray(config.p_BC_m, dtype=float)
-        self._seed = int(seed)
         self._period = 1.0 / config.rate_hz
         self._image_mode = config.mode == "image"
-        self._bank = (
-            _noise_bank(config.width_px, config.height_px, config.black_level_dn, config.read_noise_dn, seed)
-            if self._image_mode
-            else None
-        )
+        self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
-        # What the shutter saw: the plant and target states at the capture. The image is
-        # rendered from it only when asked (and cached), so the state stays small.
-        # [plant state, target state, LEDs in C (4 × 3, m)]
-        self._snapshot = self.DeclareDiscreteState(PLANT_STATE_SIZE + TARGET_STATE_SIZE + 12)
-        self._features = self.DeclareDiscreteState(FEATURES_SIZE)
+        # The image is rendered from the snapshot only when asked (and cached), so the
+        # state stays small.
+        self._snapshot = self.DeclareDiscreteState(SNAPSHOT.size)
+        self._features = self.DeclareDiscreteState(FEATURES.size)
         self._info = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0]))
         self.DeclareAbstractOutputPort(
             "image",
             lambda: Value(ImageGrey8U(config.width_px, config.height_px)),
             self._calc_image,
-            {self.discrete_state_ticket(self._snapshot), self.discrete_state_ticket(self._info)},
+            {
+                self.discrete_state_ticket(self._snapshot),
+                self.discrete_state_ticket(self._info),
+                self.numeric_parameter_ticket(NumericParameterIndex(self._seed)),
+            },
         )
         self.DeclareStateOutputPort("features", self._features)
         self.DeclareStateOutputPort("frame_info", self._info)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._capture)
 
+    def set_seed(self, context, seed: int) -> None:
+        """Seed this camera's frames in `context` (its own context or the root's)."""
+        self.GetMyMutableContextFromRoot(context).get_mutable_numeric_parameter(self._seed).SetAtIndex(
+            0, float(seed)
+        )
+
+    def _seed_of(self, context) -> int:
+        return int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
+
     def _capture(self, context, discrete_state) -> None:
         t = context.get_time()
         index = int(round(t / self._period))
-        rng = np.random.default_rng([self._seed, index])
+        seed = self._seed_of(context)
+        rng = np.random.default_rng([seed, index])
         c = self._config
         info = discrete_state.get_mutable_value(self._info)
         if c.frame_drop_probability > 0 and rng.random() < c.frame_drop_probability:
-            info[2] = 0.0  # keep the last frame's time and index: nothing new arrived
+            info[FRAME_INFO.new] = 0.0  # keep the last frame's time and index: nothing new arrived
             return
         x = self._plant_state.Eval(context)
         tgt = self._target_state.Eval(context)
         uv, visible, p_CL = self._project(t, x, tgt)
         features = discrete_state.get_mutable_value(self._features)
         if self._image_mode:
-            features[0:8] = uv.ravel()
+            features[FEATURES.uv] = uv.ravel()
         else:
             noisy = uv + c.feature_noise_px * rng.standard_normal(uv.shape)
-            features[0:8] = np.where(visible[:, None], noisy, np.nan).ravel()
-        features[8:12] = visible
+            features[FEATURES.uv] = np.where(visible[:, None], noisy, np.nan).ravel()
+        features[FEATURES.visible] = visible
         snapshot = discrete_state.get_mutable_value(self._snapshot)
-        snapshot[:PLANT_STATE_SIZE] = x
-        snapshot[PLANT_STATE_SIZE : PLANT_STATE_SIZE + TARGET_STATE_SIZE] = tgt
-        snapshot[PLANT_STATE_SIZE + TARGET_STATE_SIZE :] = p_CL.ravel()
+        snapshot[SNAPSHOT.plant_state] = x
+        snapshot[SNAPSHOT.target_state] = tgt
+        snapshot[SNAPSHOT.p_CL] = p_CL.ravel()
         info[:] = (t, index, 1.0)
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
@@ -317,18 +337,19 @@ class Camera(LeafSystem):
     def _calc_image(self, context, output) -> None:
         info = context.get_discrete_state(self._info).value()
         image = output.get_mutable_value().mutable_data
-        if not self._image_mode or info[1] < 0:
+        if not self._image_mode or info[FRAME_INFO.index] < 0:
             image[:] = 0
             return
         snapshot = context.get_discrete_state(self._snapshot).value()
-        n = PLANT_STATE_SIZE + TARGET_STATE_SIZE
-        x, tgt, p_CL = snapshot[:PLANT_STATE_SIZE], snapshot[PLANT_STATE_SIZE:n], snapshot[n:].reshape(4, 3)
+        x, tgt = snapshot[SNAPSHOT.plant_state], snapshot[SNAPSHOT.target_state]
+        p_CL = snapshot[SNAPSHOT.p_CL].reshape(4, 3)
         features = context.get_discrete_state(self._features).value()
-        uv, visible = features[0:8].reshape(4, 2), features[8:12] > 0.5
-        rng = np.random.default_rng([self._seed, int(info[1]), 2])
-        image[:, :, 0] = self._render(x, tgt, p_CL, uv, visible, rng)
+        uv, visible = features[FEATURES.uv].reshape(4, 2), features[FEATURES.visible] > 0.5
+        seed = self._seed_of(context)
+        rng = np.random.default_rng([seed, int(info[FRAME_INFO.index]), 2])
+        image[:, :, 0] = self._render(x, tgt, p_CL, uv, visible, rng, seed)
 
-    def _render(self, x, tgt, p_CL, uv, visible, rng: np.random.Generator) -> np.ndarray:
+    def _render(self, x, tgt, p_CL, uv, visible, rng: np.random.Generator, seed: int) -> np.ndarray:
         """The frame from what the shutter saw (the capture's projection is reused)."""
         c, m = self._config, self.model
         if c.motion_blur and c.exposure_s > 0:
@@ -340,15 +361,10 @@ class Camera(LeafSystem):
             uv0 = m.project(led_positions_C(X_WB0, tgt[0:3] - tgt[3:6] * dt, self._R_WO, self._p_BC))
         else:
             uv0 = uv
-        blobs = []
-        for i in range(4):
-            if not visible[i]:
-                continue
-            depth = float(p_CL[i, 2])
-            sigma = led_blob_sigma(depth, c, m.fx)
-            blobs.append(Blob(tuple(uv0[i]), tuple(uv[i]), sigma, led_blob_peak(depth, sigma, c, m.fx)))
+        blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)
         if c.spurious_spots_per_frame > 0:
             for _ in range(rng.poisson(c.spurious_spots_per_frame)):
                 u, v = rng.uniform(0, m.width - 1), rng.uniform(0, m.height - 1)
                 blobs.append(Blob((u, v), (u, v), rng.uniform(1.0, 2.5), c.spurious_peak_dn))
-        return render_blobs(self._bank.background(rng), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)
+        bank = _noise_bank(c.width_px, c.height_px, c.black_level_dn, c.read_noise_dn, seed)
+        return render_blobs(bank.background(rng), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)

@@ -1,4 +1,6 @@
-"""The `hsvs` command: simulate a scenario, draw its diagram.
+"""The `hsvs` command: `simulate` a scenario, print its `metrics`, draw its `diagram`,
+read its `margins`, and `sweep` a field over values and seeds. (The paper reproduction
+is `analysis/reproduce.py` in the repository, which `make reproduce` runs.)
 
 Bad input (a scenario file, an argument) gives one line on stderr naming what is wrong
 and what is allowed, and exit code 2; no traceback.
@@ -78,19 +80,8 @@ def cmd_metrics(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_reproduce(args: argparse.Namespace) -> int:
-    from hsvs_drake.analysis.report import reproduce
-
-    if args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
-    start = time.perf_counter()
-    path = reproduce(args.out, workers=args.workers)
-    print(f"wrote {path} ({time.perf_counter() - start:.0f} s)")
-    return 0
-
-
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from hsvs_drake.analysis.sweep import parse_param, plot_sweep, summarize, sweep
+    from hsvs_drake.studies.sweep import parse_param, plot_sweep, summarize, sweep
 
     if args.seeds < 1:
         raise ConfigError(f"--seeds {args.seeds}: must be a positive integer")
@@ -110,7 +101,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_margins(args: argparse.Namespace) -> int:
-    from hsvs_drake.analysis.margins import margins, plot_margins
+    from hsvs_drake.studies.margins import margins, plot_margins
 
     scenario = load_scenario(args.scenario)
     result = margins(scenario)
@@ -124,7 +115,7 @@ def cmd_margins(args: argparse.Namespace) -> int:
     for field, text in (("camera.rate_hz", args.rates), ("link.delay_s", args.delays)):
         if not text:
             continue
-        from hsvs_drake.analysis.sweep import apply_value
+        from hsvs_drake.studies.sweep import apply_value
 
         print(f"  against {field}:")
         for value in [v.strip() for v in text.split(",") if v.strip()]:
@@ -156,10 +147,6 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--out", required=True, help="FILE.svg (Graphviz) or FILE.dot")
     p.set_defaults(func=cmd_diagram)
-    p = sub.add_parser("reproduce", help="the paper's experiments and studies; writes OUT/report.md")
-    p.add_argument("--out", default="results", help="output directory (default results/)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("sweep", help="sweep one scalar scenario field over values and seeds")
     p.add_argument("scenario")
     p.add_argument(

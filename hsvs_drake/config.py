@@ -2,7 +2,9 @@
 
 Files are read with `pydrake.common.yaml.yaml_load_typed`; before that, the raw YAML is
 walked against the schema so that an unknown key or a wrong type is reported with its
-full dotted path, and after it `validate` applies the range checks. Every problem is a
+full dotted path. Each field carries its own range check (`checked(default, rule)`),
+beside its unit; `validate` walks them generically and then applies the few rules that
+relate fields of different sections (`Scenario.check_together`). Every problem is a
 `ConfigError` whose message is one line naming the field and what is allowed.
 """
 
@@ -10,6 +12,7 @@ full dotted path, and after it `validate` applies the range checks. Every proble
 import dataclasses as dc
 import math
 import typing
+from collections.abc import Callable
 from pathlib import Path
 
 import yaml
@@ -21,6 +24,7 @@ FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
 POSITION_SOURCES = ("vision", "ekf")
 CAMERA_MODES = ("image", "features")
 YAW_FILTERS = ("average", "none")
+SMOOTHING_FILTERS = ("moving_average", "low_pass", "none")
 TARGET_MOTIONS = ("static", "arm")
 INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
 
@@ -29,100 +33,221 @@ class ConfigError(ValueError):
     """A scenario that cannot be used; the message is one line naming the field."""
 
 
+# --- Range rules, carried by each field ------------------------------------------------
+
+
+@dc.dataclass(frozen=True)
+class Rule:
+    """A range rule: `test(value)` is true for allowed values; `allowed` says which are,
+    as the end of "must be ..."."""
+
+    test: Callable[[object], bool]
+    allowed: str
+
+    def check(self, where: str, value: object) -> None:
+        if not self.test(value):
+            raise ConfigError(f"{where}: {value!r} is not allowed; must be {self.allowed}")
+
+
+@dc.dataclass(frozen=True)
+class VectorRule:
+    """A list of `length` entries, each obeying `item`."""
+
+    length: int
+    item: Rule
+
+    def check(self, where: str, value: list) -> None:
+        if len(value) != self.length:
+            raise ConfigError(f"{where}: has {len(value)} entries; must have {self.length}")
+        for i, v in enumerate(value):
+            self.item.check(f"{where}[{i}]", v)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+FINITE = Rule(lambda v: _is_number(v) and math.isfinite(v), "finite")
+POSITIVE = Rule(lambda v: _is_number(v) and math.isfinite(v) and v > 0, "a positive finite number")
+NONNEGATIVE = Rule(lambda v: _is_number(v) and math.isfinite(v) and v >= 0, "finite and >= 0")
+
+
+def between(lo: float, hi: float, closed: str = "[]") -> Rule:
+    """A number in [lo, hi] (or half-open with closed="[)", "(]", "()")."""
+    left = (lambda v: v >= lo) if closed[0] == "[" else (lambda v: v > lo)
+    right = (lambda v: v <= hi) if closed[1] == "]" else (lambda v: v < hi)
+    return Rule(
+        lambda v: _is_number(v) and math.isfinite(v) and left(v) and right(v),
+        f"in {closed[0]}{lo}, {hi}{closed[1]}",
+    )
+
+
+def integer(lo: int, hi: int, kind: str) -> Rule:
+    """An integer `kind` (e.g. "rate in Hz", "pixel count") in lo..hi."""
+    return Rule(
+        lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
+        f"an integer {kind}, {lo}..{hi}",
+    )
+
+
+def one_of(*options) -> Rule:
+    return Rule(lambda v: v in options, "one of " + ", ".join(str(o) for o in options))
+
+
+def vector(length: int, item: Rule = FINITE) -> VectorRule:
+    return VectorRule(length, item)
+
+
+def checked(default, rule: Rule | VectorRule):
+    """A dataclass field with its range rule; a callable default is a default factory."""
+    if callable(default):
+        return dc.field(default_factory=default, metadata={"rule": rule})
+    return dc.field(default=default, metadata={"rule": rule})
+
+
+RATE_HZ = integer(1, 100_000, "rate in Hz")
+
+
 @dc.dataclass
 class VehicleConfig:
     """The quadrotor: a QAV250 racing frame carrying a Jetson TX2 and a high-speed camera."""
 
-    mass_kg: float = 0.88  # kg, paper Table 1 (with battery)
+    mass_kg: float = checked(0.88, POSITIVE)  # kg, paper Table 1 (with battery)
     # kg·m², principal moments about FLU body axes. Assumption: a 0.88 kg, 250 mm
     # class frame with the battery and TX2 stacked on the centre plate.
-    inertia_kgm2: list[float] = dc.field(default_factory=lambda: [0.0045, 0.0045, 0.0075])
-    arm_length_m: float = 0.125  # m, centre to motor axis (250 mm motor to motor)
+    inertia_kgm2: list[float] = checked(lambda: [0.0045, 0.0045, 0.0075], vector(3, POSITIVE))
+    arm_length_m: float = checked(0.125, POSITIVE)  # m, centre to motor axis (250 mm motor to motor)
     # N, per rotor. Assumption: 2205-class motor on 5" props at 4S, thrust/weight ~2.5.
-    thrust_max_per_rotor_n: float = 5.5
-    thrust_min_per_rotor_n: float = 0.1  # N, idle thrust per rotor (assumption)
+    thrust_max_per_rotor_n: float = checked(5.5, POSITIVE)
+    thrust_min_per_rotor_n: float = checked(0.1, NONNEGATIVE)  # N, idle thrust per rotor (assumption)
     # m, rotor drag torque per newton of thrust (assumption, 5" props).
-    yaw_moment_ratio_m: float = 0.016
-    motor_time_constant_s: float = 0.02  # s, first-order thrust lag (assumption)
+    yaw_moment_ratio_m: float = checked(0.016, NONNEGATIVE)
+    motor_time_constant_s: float = checked(0.02, POSITIVE)  # s, first-order thrust lag (assumption)
+
+    def hover_thrust_n(self) -> float:
+        """Collective thrust (N) that holds the vehicle's weight."""
+        return self.mass_kg * GRAVITY
+
+    def hover_thrust_per_rotor_n(self) -> float:
+        """Per-rotor thrust (N) at hover."""
+        return self.hover_thrust_n() / 4.0
+
+    def check_together(self, where: str) -> None:
+        if self.thrust_min_per_rotor_n >= self.thrust_max_per_rotor_n:
+            raise ConfigError(f"{where}thrust_min_per_rotor_n: must be below {where}thrust_max_per_rotor_n")
+        hover = self.hover_thrust_per_rotor_n()
+        if not (self.thrust_min_per_rotor_n < hover < self.thrust_max_per_rotor_n):
+            raise ConfigError(
+                f"{where}thrust_max_per_rotor_n: hover needs {hover:.3f} N per rotor, "
+                "which must lie strictly between the per-rotor thrust limits"
+            )
 
 
 @dc.dataclass
 class TargetConfig:
     """The 4-LED plate and how the robot arm moves it."""
 
-    motion: str = "static"  # "static" or "arm" (back and forth, trapezoidal velocity)
-    p_WO_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.5])  # m, LED 1 in W
-    yaw_deg: float = 0.0  # deg, heading in W of the plate normal O_z (= T_x)
-    stroke_m: list[float] = dc.field(default_factory=lambda: [0.2, 0.4, 0.4])  # m, in W (|.| = 0.6)
-    v_max_mps: float = 0.5  # m/s, arm cruise speed (paper §6.3)
-    a_max_mps2: float = 1.0  # m/s², arm acceleration (paper: 0.1 or 1.0)
-    dwell_s: float = 1.0  # s, pause at each end of the stroke
-    start_s: float = 3.0  # s, time the arm starts its first leg
+    motion: str = checked("static", one_of(*TARGET_MOTIONS))  # "static" or "arm" (back and forth)
+    p_WO_m: list[float] = checked(lambda: [0.0, 0.0, 1.5], vector(3))  # m, LED 1 in W
+    yaw_deg: float = checked(0.0, FINITE)  # deg, heading in W of the plate normal O_z (= T_x)
+    stroke_m: list[float] = checked(lambda: [0.2, 0.4, 0.4], vector(3))  # m, in W (|.| = 0.6)
+    v_max_mps: float = checked(0.5, POSITIVE)  # m/s, arm cruise speed (paper §6.3)
+    a_max_mps2: float = checked(1.0, POSITIVE)  # m/s², arm acceleration (paper: 0.1 or 1.0)
+    dwell_s: float = checked(1.0, NONNEGATIVE)  # s, pause at each end of the stroke
+    start_s: float = checked(3.0, NONNEGATIVE)  # s, time the arm starts its first leg
 
 
 @dc.dataclass
 class OcclusionConfig:
     """One LED hidden from the camera for a while (fault injection)."""
 
-    led: int = 1  # 1..4, the paper's LED numbering
-    start_s: float = 0.0  # s
-    end_s: float = 0.0  # s
+    led: int = checked(1, integer(1, 4, "LED number"))  # 1..4, the paper's LED numbering
+    start_s: float = checked(0.0, NONNEGATIVE)  # s
+    end_s: float = checked(0.0, NONNEGATIVE)  # s
+
+    def check_together(self, where: str) -> None:
+        if self.end_s < self.start_s:
+            raise ConfigError(f"{where}end_s: {self.end_s!r} is not allowed; must be >= start_s")
 
 
 @dc.dataclass
 class CameraConfig:
     """The forward-looking global-shutter camera (XIMEA MQ003CG-CM, Theia SY110M)."""
 
-    rate_hz: int = 350  # Hz, recognition rate (paper: ~350, study: 30)
-    mode: str = "image"  # "image": render and detect; "features": project + pixel noise
-    width_px: int = 648  # px, paper Table 1
-    height_px: int = 488  # px, paper Table 1
-    focal_length_mm: float = 1.7  # mm, paper Table 1
-    pixel_pitch_um: float = 7.4  # µm, sensor datasheet (assumption)
-    distortion_k1: float = 0.0  # -, OpenCV radial coefficient (0: the lens is rectified)
-    distortion_k2: float = 0.0  # -
-    p_BC_m: list[float] = dc.field(default_factory=lambda: [0.08, 0.0, 0.02])  # m, in B
+    rate_hz: int = checked(
+        350, integer(1, 10_000, "rate in Hz")
+    )  # Hz, recognition rate (paper: ~350, study: 30)
+    mode: str = checked(
+        "image", one_of(*CAMERA_MODES)
+    )  # "image": render and detect; "features": project + noise
+    width_px: int = checked(648, integer(8, 100_000, "pixel count"))  # px, paper Table 1
+    height_px: int = checked(488, integer(8, 100_000, "pixel count"))  # px, paper Table 1
+    focal_length_mm: float = checked(1.7, POSITIVE)  # mm, paper Table 1
+    pixel_pitch_um: float = checked(7.4, POSITIVE)  # µm, sensor datasheet (assumption)
+    distortion_k1: float = checked(0.0, FINITE)  # -, OpenCV radial coefficient (0: the lens is rectified)
+    distortion_k2: float = checked(0.0, FINITE)  # -
+    p_BC_m: list[float] = checked(lambda: [0.08, 0.0, 0.02], vector(3))  # m, in B
     # LED rendering (assumptions: 5 mm diffused LEDs, a small optical blur).
-    led_radius_m: float = 0.004  # m, radius of the glowing disc
-    psf_sigma_px: float = 0.8  # px, optical blur (Gaussian sigma)
-    led_peak_dn: float = 200.0  # DN, peak brightness of an LED blob at led_ref_depth_m
-    led_ref_depth_m: float = 0.6  # m
-    exposure_s: float = 0.0005  # s; motion blur integrates the LED path over it
+    led_radius_m: float = checked(0.004, POSITIVE)  # m, radius of the glowing disc
+    psf_sigma_px: float = checked(0.8, POSITIVE)  # px, optical blur (Gaussian sigma)
+    led_peak_dn: float = checked(200.0, POSITIVE)  # DN, peak brightness of an LED blob at led_ref_depth_m
+    led_ref_depth_m: float = checked(0.6, POSITIVE)  # m
+    exposure_s: float = checked(0.0005, NONNEGATIVE)  # s; motion blur integrates the LED path over it
     motion_blur: bool = True
-    black_level_dn: float = 8.0  # DN, dark background
-    read_noise_dn: float = 1.5  # DN, Gaussian read noise (sigma)
-    conversion_gain_e_per_dn: float = 4.0  # e-/DN; shot noise sigma = sqrt(signal / gain)
+    black_level_dn: float = checked(8.0, NONNEGATIVE)  # DN, dark background
+    read_noise_dn: float = checked(1.5, NONNEGATIVE)  # DN, Gaussian read noise (sigma)
+    conversion_gain_e_per_dn: float = checked(4.0, POSITIVE)  # e-/DN; shot noise sigma = sqrt(signal / gain)
     # Faults.
-    frame_drop_probability: float = 0.0  # -, per frame
+    frame_drop_probability: float = checked(0.0, between(0.0, 1.0, "[)"))  # -, per frame
     occlusions: list[OcclusionConfig] = dc.field(default_factory=list)
-    spurious_spots_per_frame: float = 0.0  # -, mean count of reflections (Poisson)
-    spurious_peak_dn: float = 220.0  # DN
+    spurious_spots_per_frame: float = checked(0.0, NONNEGATIVE)  # -, mean count of reflections (Poisson)
+    spurious_peak_dn: float = checked(220.0, POSITIVE)  # DN
     # Feature-level mode: pixel noise sigma. Default measured from the image pipeline
     # (tests/test_vision.py::test_feature_noise_matches_image_pipeline).
-    feature_noise_px: float = 0.016  # px
+    feature_noise_px: float = checked(0.016, NONNEGATIVE)  # px
+
+    def check_together(self, where: str) -> None:
+        if self.exposure_s >= 1.0 / self.rate_hz:
+            raise ConfigError(
+                f"{where}exposure_s: {self.exposure_s!r} is not allowed; must be shorter than 1/rate_hz"
+            )
 
 
 @dc.dataclass
 class VisionConfig:
-    """LED detector (eq 1-3), PnP (eq 4), moving average (eq 5) and latencies."""
+    """LED detector (eq 1-3), PnP (eq 4), smoothing (eq 5) and latencies."""
 
-    bright_threshold_dn: float = 40.0  # DN, pre-screen for LED pixels
-    harris_block_size: int = 3  # px, odd: an even block shifts the response half a pixel
-    harris_aperture: int = 3  # px, Sobel aperture
-    harris_k: float = 0.04  # -, eq 1
-    harris_relative_threshold: float = 0.01  # -, of the strongest response in a section
-    window_half_px: int = 6  # px, centroid window half-size around a feature
+    bright_threshold_dn: float = checked(40.0, POSITIVE)  # DN, pre-screen for LED pixels
+    # px, odd: an even block shifts the response half a pixel
+    harris_block_size: int = checked(3, one_of(3, 5, 7))
+    harris_aperture: int = checked(3, one_of(3, 5, 7))  # px, Sobel aperture
+    harris_k: float = checked(0.04, POSITIVE)  # -, eq 1
+    # -, of the strongest response in a section
+    harris_relative_threshold: float = checked(0.01, between(0.0, 1.0, "()"))
+    window_half_px: int = checked(6, integer(1, 100, "pixel count"))  # px, centroid window half-size
     tracking: bool = True  # search windows around the previous points; full frame when lost
-    tracking_window_half_px: int = 16  # px
-    max_bright_pixels: int = 5000  # more than this in a frame: glare, reject
-    reprojection_rms_max_px: float = 1.5  # px, PnP residual above which a frame is rejected
-    moving_average_order: int = 7  # m of eq 5 (averages m + 1 samples)
-    yaw_filter: str = "average"  # "average" (same window as position) or "none"
-    processing_delay_s: float = 0.0005  # s, capture to estimate; must be < 1/rate_hz
-    transport_delay_s: float = 0.0  # s, estimator to flight controller (1 ms resolution)
-    # Hz, bandwidth of the critically damped alpha-beta filter that gives velocity from
-    # the vision position until the EKF lands; set in Hz so it means the same at any rate.
-    velocity_filter_hz: float = 4.0
+    tracking_window_half_px: int = checked(16, integer(2, 500, "pixel count"))  # px
+    max_bright_pixels: int = checked(5000, integer(4, 10_000_000, "pixel count"))  # more: glare, reject
+    reprojection_rms_max_px: float = checked(
+        1.5, POSITIVE
+    )  # px, PnP residual above which a frame is rejected
+    # "moving_average" (eq 5, the paper's), "low_pass" (first order) or "none".
+    smoothing: str = checked("moving_average", one_of(*SMOOTHING_FILTERS))
+    moving_average_order: int = checked(
+        7, integer(0, 100, "filter order")
+    )  # m of eq 5 (averages m + 1 samples)
+    # Hz, cutoff of the low-pass; 15 Hz lags like the m = 7 average at 350 Hz (about 10 ms).
+    low_pass_cutoff_hz: float = checked(15.0, POSITIVE)
+    yaw_filter: str = checked(
+        "average", one_of(*YAW_FILTERS)
+    )  # "average": yaw smoothed like position; "none"
+    processing_delay_s: float = checked(0.0005, NONNEGATIVE)  # s, capture to estimate; must be < 1/rate_hz
+    transport_delay_s: float = checked(
+        0.0, NONNEGATIVE
+    )  # s, estimator to flight controller (1 ms resolution)
+    # Hz, bandwidth of the critically damped alpha-beta filter that gives `feedback: vision`
+    # its velocity; set in Hz so it means the same at any rate.
+    velocity_filter_hz: float = checked(4.0, POSITIVE)
 
 
 @dc.dataclass
@@ -132,15 +257,15 @@ class ImuConfig:
     Values are assumptions for a Pixhawk 2.1-class MEMS IMU (ICM-20xxx family).
     """
 
-    rate_hz: int = 250  # Hz, paper §6.4
-    accel_noise_density: float = 0.003  # m/s²/√Hz, white noise
-    gyro_noise_density: float = 0.0003  # rad/s/√Hz, white noise
-    accel_bias_random_walk: float = 0.0004  # m/s³/√Hz
-    gyro_bias_random_walk: float = 0.00002  # rad/s²/√Hz
-    accel_turn_on_bias: float = 0.05  # m/s², sigma of the bias drawn at start
-    gyro_turn_on_bias: float = 0.002  # rad/s, sigma of the bias drawn at start
-    accel_saturation: float = 156.9  # m/s², ±16 g
-    gyro_saturation: float = 34.9  # rad/s, ±2000 deg/s
+    rate_hz: int = checked(250, RATE_HZ)  # Hz, paper §6.4
+    accel_noise_density: float = checked(0.003, NONNEGATIVE)  # m/s²/√Hz, white noise
+    gyro_noise_density: float = checked(0.0003, NONNEGATIVE)  # rad/s/√Hz, white noise
+    accel_bias_random_walk: float = checked(0.0004, NONNEGATIVE)  # m/s³/√Hz
+    gyro_bias_random_walk: float = checked(0.00002, NONNEGATIVE)  # rad/s²/√Hz
+    accel_turn_on_bias: float = checked(0.05, NONNEGATIVE)  # m/s², sigma of the bias drawn at start
+    gyro_turn_on_bias: float = checked(0.002, NONNEGATIVE)  # rad/s, sigma of the bias drawn at start
+    accel_saturation: float = checked(156.9, POSITIVE)  # m/s², ±16 g
+    gyro_saturation: float = checked(34.9, POSITIVE)  # rad/s, ±2000 deg/s
 
 
 @dc.dataclass
@@ -152,34 +277,36 @@ class EkfConfig:
     # every measurement as if it were current; negative: automatic, the scenario's
     # worst vision age on arrival (processing + transport + link hold and delay) plus
     # one IMU period, so a latency study needs no second knob.
-    delay_horizon_s: float = -1.0
+    delay_horizon_s: float = checked(-1.0, Rule(lambda v: FINITE.test(v) and v <= 2.0, "finite and <= 2 s"))
     # m/s²/√Hz: the target's own acceleration, which the IMU does not see (T is treated
     # as inertial), as process noise on the relative velocity. 0 for a static target.
-    target_accel_noise: float = 0.1
-    reset_after_rejections: int = 10  # consecutive gated vision samples before a reset to vision
-    position_noise_m: float = 0.001  # m, per axis, of one unsmoothed vision position
-    yaw_noise_rad: float = 0.002  # rad, of one vision yaw
-    innovation_gate_sigma: float = 5.0  # -, Mahalanobis gate (EKF2_EV_POS_GATE)
-    initial_position_sigma_m: float = 0.05  # m
-    initial_velocity_sigma_mps: float = 0.1  # m/s
-    initial_attitude_sigma_rad: float = 0.05  # rad
-    initial_accel_bias_sigma: float = 0.1  # m/s²
-    initial_gyro_bias_sigma: float = 0.005  # rad/s
+    target_accel_noise: float = checked(0.1, NONNEGATIVE)
+    # consecutive gated vision samples before a reset to vision
+    reset_after_rejections: int = checked(10, integer(1, 1_000_000, "sample count"))
+    position_noise_m: float = checked(0.001, POSITIVE)  # m, per axis, of one unsmoothed vision position
+    yaw_noise_rad: float = checked(0.002, POSITIVE)  # rad, of one vision yaw
+    innovation_gate_sigma: float = checked(5.0, POSITIVE)  # -, Mahalanobis gate (EKF2_EV_POS_GATE)
+    initial_position_sigma_m: float = checked(0.05, POSITIVE)  # m
+    initial_velocity_sigma_mps: float = checked(0.1, POSITIVE)  # m/s
+    initial_attitude_sigma_rad: float = checked(0.05, POSITIVE)  # rad
+    initial_accel_bias_sigma: float = checked(0.1, POSITIVE)  # m/s²
+    initial_gyro_bias_sigma: float = checked(0.005, POSITIVE)  # rad/s
 
 
 @dc.dataclass
 class LinkConfig:
     """The companion-computer → flight-controller serial link (MAVLink, paper §6.4)."""
 
-    rate_hz: int = 120  # Hz, zero-order hold at the link rate (0 or the camera rate: no throttle)
-    delay_s: float = 0.004  # s, serial transport (1 ms resolution)
+    # Hz, zero-order hold at the link rate (0: no hold, every sample passes)
+    rate_hz: int = checked(120, integer(0, 100_000, "rate in Hz (0: no hold)"))
+    delay_s: float = checked(0.004, NONNEGATIVE)  # s, serial transport (1 ms resolution)
 
 
 @dc.dataclass
 class TargetLostConfig:
     """What the vehicle does when vision stops arriving."""
 
-    timeout_s: float = 0.1  # s without a valid measurement before braking
+    timeout_s: float = checked(0.1, POSITIVE)  # s without a valid measurement before braking
 
 
 @dc.dataclass
@@ -191,84 +318,84 @@ class ControllerConfig:
     normalised torque, ours are angular accelerations (torque = inertia * output).
     """
 
-    position_rate_hz: int = 250  # Hz, position and velocity loop
-    attitude_rate_hz: int = 250  # Hz, attitude loop
-    rate_rate_hz: int = 1000  # Hz, body-rate loop and mixer
-    kp_position: list[float] = dc.field(default_factory=lambda: [2.0, 2.0, 2.0])  # 1/s, MPC_XY_P, MPC_Z_P
-    kp_velocity: list[float] = dc.field(
-        default_factory=lambda: [5.0, 5.0, 6.0]
-    )  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
-    ki_velocity: list[float] = dc.field(
-        default_factory=lambda: [3.0, 3.0, 4.0]
-    )  # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
-    kd_velocity: list[float] = dc.field(
-        default_factory=lambda: [0.2, 0.2, 0.0]
-    )  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
-    velocity_derivative_cutoff_hz: float = 20.0  # Hz, low-pass on the D term's velocity derivative
-    max_velocity_xy_mps: float = 5.0  # m/s, MPC_XY_VEL_MAX
-    max_velocity_up_mps: float = 3.0  # m/s, MPC_Z_VEL_MAX_UP
-    max_velocity_down_mps: float = 1.5  # m/s, MPC_Z_VEL_MAX_DN
-    max_tilt_deg: float = 45.0  # deg, MPC_TILTMAX_AIR
-    thrust_min_fraction: float = 0.12  # of full collective thrust, MPC_THR_MIN
-    thrust_max_fraction: float = 0.9  # of full collective thrust, MPC_THR_MAX
-    kp_attitude: list[float] = dc.field(
-        default_factory=lambda: [8.0, 8.0, 4.0]
-    )  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
-    yaw_weight: float = 0.4  # -, MC_YAW_WEIGHT: yaw error weight against tilt
-    max_rate_deg_s: list[float] = dc.field(
-        default_factory=lambda: [220.0, 220.0, 200.0]
-    )  # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
-    kp_rate: list[float] = dc.field(
-        default_factory=lambda: [25.0, 25.0, 12.0]
-    )  # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
-    ki_rate: list[float] = dc.field(
-        default_factory=lambda: [20.0, 20.0, 10.0]
-    )  # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
-    kd_rate: list[float] = dc.field(
-        default_factory=lambda: [0.15, 0.15, 0.0]
-    )  # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
-    rate_integrator_limit: list[float] = dc.field(
-        default_factory=lambda: [30.0, 30.0, 10.0]
-    )  # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    position_rate_hz: int = checked(250, RATE_HZ)  # Hz, position and velocity loop
+    attitude_rate_hz: int = checked(250, RATE_HZ)  # Hz, attitude loop
+    rate_rate_hz: int = checked(1000, RATE_HZ)  # Hz, body-rate loop and mixer
+    # 1/s, MPC_XY_P, MPC_Z_P
+    kp_position: list[float] = checked(lambda: [2.0, 2.0, 2.0], vector(3, NONNEGATIVE))
+    # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    kp_velocity: list[float] = checked(lambda: [5.0, 5.0, 6.0], vector(3, NONNEGATIVE))
+    # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    ki_velocity: list[float] = checked(lambda: [3.0, 3.0, 4.0], vector(3, NONNEGATIVE))
+    # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
+    kd_velocity: list[float] = checked(lambda: [0.2, 0.2, 0.0], vector(3, NONNEGATIVE))
+    # Hz, low-pass on the D term's velocity derivative
+    velocity_derivative_cutoff_hz: float = checked(20.0, POSITIVE)
+    max_velocity_xy_mps: float = checked(5.0, POSITIVE)  # m/s, MPC_XY_VEL_MAX
+    max_velocity_up_mps: float = checked(3.0, POSITIVE)  # m/s, MPC_Z_VEL_MAX_UP
+    max_velocity_down_mps: float = checked(1.5, POSITIVE)  # m/s, MPC_Z_VEL_MAX_DN
+    max_tilt_deg: float = checked(45.0, between(0.0, 90.0, "()"))  # deg, MPC_TILTMAX_AIR
+    thrust_min_fraction: float = checked(0.12, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MIN
+    thrust_max_fraction: float = checked(0.9, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MAX
+    # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    kp_attitude: list[float] = checked(lambda: [8.0, 8.0, 4.0], vector(3, NONNEGATIVE))
+    yaw_weight: float = checked(0.4, between(0.0, 1.0))  # -, MC_YAW_WEIGHT: yaw error weight against tilt
+    # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    max_rate_deg_s: list[float] = checked(lambda: [220.0, 220.0, 200.0], vector(3, POSITIVE))
+    # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    kp_rate: list[float] = checked(lambda: [25.0, 25.0, 12.0], vector(3, NONNEGATIVE))
+    # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    ki_rate: list[float] = checked(lambda: [20.0, 20.0, 10.0], vector(3, NONNEGATIVE))
+    # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
+    kd_rate: list[float] = checked(lambda: [0.15, 0.15, 0.0], vector(3, NONNEGATIVE))
+    # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    rate_integrator_limit: list[float] = checked(lambda: [30.0, 30.0, 10.0], vector(3, NONNEGATIVE))
+
+    def check_together(self, where: str) -> None:
+        if not self.thrust_min_fraction < self.thrust_max_fraction:
+            raise ConfigError(
+                f"{where}thrust_min_fraction/thrust_max_fraction: must satisfy 0 <= min < max <= 1"
+            )
 
 
 @dc.dataclass
 class TruthFeedbackConfig:
     """`feedback: truth`: the true relative state, sampled."""
 
-    rate_hz: int = 250  # Hz
+    rate_hz: int = checked(250, RATE_HZ)  # Hz
 
 
 @dc.dataclass
 class SetpointConfig:
     """Where the UAV holds itself relative to the target (paper §6.2)."""
 
-    p_BT_m: list[float] = dc.field(default_factory=lambda: [0.6, 0.1, 0.1])  # m, LED 1 from B, in T
-    yaw_deg: float = 0.0  # deg, relative yaw of B in T
+    p_BT_m: list[float] = checked(lambda: [0.6, 0.1, 0.1], vector(3))  # m, LED 1 from B, in T
+    yaw_deg: float = checked(0.0, FINITE)  # deg, relative yaw of B in T
 
 
 @dc.dataclass
 class SimulationConfig:
     """How long and how the diagram is integrated, and the initial condition."""
 
-    duration_s: float = 15.0  # s
+    duration_s: float = checked(15.0, POSITIVE)  # s
     # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m).
-    initial_offset_m: list[float] = dc.field(default_factory=lambda: [0.2, -0.2, 0.1])
-    initial_yaw_offset_deg: float = 10.0  # deg
-    integration_scheme: str = "runge_kutta2"  # fixed step between the periodic events
-    max_step_s: float = 0.001  # s, at most the fastest controller period
-    log_rate_hz: int = 250  # Hz, VectorLogSink publish rate
-    seed: int = 0  # seeds every random source of the run
+    initial_offset_m: list[float] = checked(lambda: [0.2, -0.2, 0.1], vector(3))
+    initial_yaw_offset_deg: float = checked(10.0, FINITE)  # deg
+    # fixed step between the periodic events
+    integration_scheme: str = checked("runge_kutta2", one_of(*INTEGRATION_SCHEMES))
+    max_step_s: float = checked(0.001, POSITIVE)  # s, at most the fastest controller period
+    log_rate_hz: int = checked(250, RATE_HZ)  # Hz, VectorLogSink publish rate
+    seed: int = checked(0, integer(0, 2**63 - 1, "seed"))  # seeds every random source of the run
 
 
 @dc.dataclass
 class EvaluationConfig:
     """The window over which errors are reported."""
 
-    start_s: float = 3.0  # s
-    end_s: float = 0.0  # s; 0 means the end of the simulation
-    settle_tolerance_mm: float = 5.0  # mm, per axis, for the settling time
-    settle_tolerance_deg: float = 0.5  # deg, yaw, for the settling time
+    start_s: float = checked(3.0, NONNEGATIVE)  # s
+    end_s: float = checked(0.0, NONNEGATIVE)  # s; 0 means the end of the simulation
+    settle_tolerance_mm: float = checked(5.0, POSITIVE)  # mm, per axis, for the settling time
+    settle_tolerance_deg: float = checked(0.5, POSITIVE)  # deg, yaw, for the settling time
 
 
 @dc.dataclass
@@ -276,7 +403,7 @@ class Scenario:
     """One experiment: every component's configuration."""
 
     name: str = ""  # defaults to the file's stem
-    feedback: str = "truth"  # "truth", "vision" or "vision_ekf"
+    feedback: str = checked("truth", one_of(*FEEDBACK_MODES))  # "truth", "vision" or "vision_ekf"
     vehicle: VehicleConfig = dc.field(default_factory=VehicleConfig)
     target: TargetConfig = dc.field(default_factory=TargetConfig)
     camera: CameraConfig = dc.field(default_factory=CameraConfig)
@@ -285,14 +412,35 @@ class Scenario:
     ekf: EkfConfig = dc.field(default_factory=EkfConfig)
     link: LinkConfig = dc.field(default_factory=LinkConfig)
     target_lost: TargetLostConfig = dc.field(default_factory=TargetLostConfig)
-    # "vision": the position controller takes the (moving-averaged) vision position, as
-    # the paper; "ekf": the EKF's position. Velocity and attitude come from the EKF.
-    position_source: str = "vision"
+    # "vision": the position controller takes the smoothed vision position, as the
+    # paper; "ekf": the EKF's position. Velocity and attitude come from the EKF.
+    position_source: str = checked("vision", one_of(*POSITION_SOURCES))
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     truth_feedback: TruthFeedbackConfig = dc.field(default_factory=TruthFeedbackConfig)
     setpoint: SetpointConfig = dc.field(default_factory=SetpointConfig)
     simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
     evaluation: EvaluationConfig = dc.field(default_factory=EvaluationConfig)
+
+    def check_together(self, where: str = "") -> None:
+        """The rules that relate fields of different sections."""
+        c, vi, m, e = self.camera, self.vision, self.simulation, self.evaluation
+        if vi.processing_delay_s >= 1.0 / c.rate_hz:
+            raise ConfigError(
+                f"vision.processing_delay_s: {vi.processing_delay_s!r} is not allowed; must be < 1/camera.rate_hz "
+                f"({1.0 / c.rate_hz:.6f} s); put the rest in vision.transport_delay_s"
+            )
+        fastest = max(
+            self.controller.rate_rate_hz, self.controller.attitude_rate_hz, self.controller.position_rate_hz
+        )
+        if m.max_step_s > 1.0 / fastest + 1e-12:
+            raise ConfigError(
+                f"simulation.max_step_s: {m.max_step_s!r} is not allowed; must be at most the fastest controller "
+                f"period ({1.0 / fastest:g} s)"
+            )
+        if e.start_s >= m.duration_s or (e.end_s and e.end_s <= e.start_s):
+            raise ConfigError(
+                "evaluation.start_s: the window must start before it ends and before simulation.duration_s"
+            )
 
 
 # --- Loading -------------------------------------------------------------------------
@@ -377,39 +525,7 @@ def load_scenario(filename: str | Path) -> Scenario:
     return scenario
 
 
-# --- Range checks --------------------------------------------------------------------
-
-
-def _finite(where: str, value: float) -> None:
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: {value} is not allowed; must be finite")
-
-
-def _positive(where: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{where}: {value} is not allowed; must be a positive finite number")
-
-
-def _nonnegative(where: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0):
-        raise ConfigError(f"{where}: {value} is not allowed; must be finite and >= 0")
-
-
-def _rate(where: str, value: int, lo: int = 1, hi: int = 100_000) -> None:
-    if not (isinstance(value, int) and lo <= value <= hi):
-        raise ConfigError(f"{where}: {value} is not allowed; must be an integer rate in Hz, {lo}..{hi}")
-
-
-def _vector(where: str, value: list[float], n: int, check=_finite) -> None:
-    if len(value) != n:
-        raise ConfigError(f"{where}: has {len(value)} entries; must have {n}")
-    for i, v in enumerate(value):
-        check(f"{where}[{i}]", v)
-
-
-def _choice(where: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ConfigError(f"{where}: {value!r} is not allowed; must be one of {', '.join(allowed)}")
+# --- Validation ----------------------------------------------------------------------
 
 
 def vision_age_on_arrival_s(s: Scenario) -> float:
@@ -427,179 +543,23 @@ def ekf_horizon_s(s: Scenario) -> float:
     return vision_age_on_arrival_s(s) + 1.0 / s.imu.rate_hz
 
 
+def check_fields(obj: object, where: str = "") -> None:
+    """Apply every field's own rule, depth first, then the section's `check_together`."""
+    for f in dc.fields(obj):
+        value = getattr(obj, f.name)
+        path = f"{where}{f.name}"
+        if dc.is_dataclass(value):
+            check_fields(value, path + ".")
+        elif isinstance(value, list) and value and dc.is_dataclass(value[0]):
+            for i, item in enumerate(value):
+                check_fields(item, f"{path}[{i}].")
+        elif "rule" in f.metadata:
+            f.metadata["rule"].check(path, value)
+    together = getattr(obj, "check_together", None)
+    if together is not None:
+        together(where)
+
+
 def validate(s: Scenario) -> None:
     """Range-check a Scenario; raise ConfigError naming the first bad field."""
-    _choice("feedback", s.feedback, FEEDBACK_MODES)
-    v = s.vehicle
-    _positive("vehicle.mass_kg", v.mass_kg)
-    _vector("vehicle.inertia_kgm2", v.inertia_kgm2, 3, _positive)
-    _positive("vehicle.arm_length_m", v.arm_length_m)
-    _positive("vehicle.thrust_max_per_rotor_n", v.thrust_max_per_rotor_n)
-    _nonnegative("vehicle.thrust_min_per_rotor_n", v.thrust_min_per_rotor_n)
-    if v.thrust_min_per_rotor_n >= v.thrust_max_per_rotor_n:
-        raise ConfigError("vehicle.thrust_min_per_rotor_n: must be below vehicle.thrust_max_per_rotor_n")
-    hover = v.mass_kg * GRAVITY / 4
-    if not (v.thrust_min_per_rotor_n < hover < v.thrust_max_per_rotor_n):
-        raise ConfigError(
-            f"vehicle.thrust_max_per_rotor_n: hover needs {hover:.3f} N per rotor, "
-            "which must lie strictly between the per-rotor thrust limits"
-        )
-    _nonnegative("vehicle.yaw_moment_ratio_m", v.yaw_moment_ratio_m)
-    _positive("vehicle.motor_time_constant_s", v.motor_time_constant_s)
-
-    t = s.target
-    _choice("target.motion", t.motion, TARGET_MOTIONS)
-    _vector("target.p_WO_m", t.p_WO_m, 3)
-    _finite("target.yaw_deg", t.yaw_deg)
-    _vector("target.stroke_m", t.stroke_m, 3)
-    _positive("target.v_max_mps", t.v_max_mps)
-    _positive("target.a_max_mps2", t.a_max_mps2)
-    _nonnegative("target.dwell_s", t.dwell_s)
-    _nonnegative("target.start_s", t.start_s)
-
-    c = s.camera
-    _rate("camera.rate_hz", c.rate_hz, 1, 10_000)
-    _choice("camera.mode", c.mode, CAMERA_MODES)
-    _finite("camera.distortion_k1", c.distortion_k1)
-    _finite("camera.distortion_k2", c.distortion_k2)
-    _positive("camera.led_radius_m", c.led_radius_m)
-    _positive("camera.psf_sigma_px", c.psf_sigma_px)
-    _positive("camera.led_peak_dn", c.led_peak_dn)
-    _positive("camera.led_ref_depth_m", c.led_ref_depth_m)
-    _nonnegative("camera.exposure_s", c.exposure_s)
-    if c.exposure_s >= 1.0 / c.rate_hz:
-        raise ConfigError(f"camera.exposure_s: {c.exposure_s} is not allowed; must be shorter than 1/rate_hz")
-    _nonnegative("camera.black_level_dn", c.black_level_dn)
-    _nonnegative("camera.read_noise_dn", c.read_noise_dn)
-    _positive("camera.conversion_gain_e_per_dn", c.conversion_gain_e_per_dn)
-    if not (0.0 <= c.frame_drop_probability < 1.0):
-        raise ConfigError(
-            f"camera.frame_drop_probability: {c.frame_drop_probability} is not allowed; must be in [0, 1)"
-        )
-    for i, o in enumerate(c.occlusions):
-        if o.led not in (1, 2, 3, 4):
-            raise ConfigError(f"camera.occlusions[{i}].led: {o.led} is not allowed; must be 1, 2, 3 or 4")
-        _nonnegative(f"camera.occlusions[{i}].start_s", o.start_s)
-        if not (math.isfinite(o.end_s) and o.end_s >= o.start_s):
-            raise ConfigError(f"camera.occlusions[{i}].end_s: must be finite and >= start_s")
-    _nonnegative("camera.spurious_spots_per_frame", c.spurious_spots_per_frame)
-    _positive("camera.spurious_peak_dn", c.spurious_peak_dn)
-    _nonnegative("camera.feature_noise_px", c.feature_noise_px)
-    _rate("camera.width_px", c.width_px, 8, 100_000)
-    _rate("camera.height_px", c.height_px, 8, 100_000)
-    _positive("camera.focal_length_mm", c.focal_length_mm)
-    _positive("camera.pixel_pitch_um", c.pixel_pitch_um)
-    _vector("camera.p_BC_m", c.p_BC_m, 3)
-
-    vi = s.vision
-    _positive("vision.bright_threshold_dn", vi.bright_threshold_dn)
-    if vi.harris_block_size not in (3, 5, 7):
-        raise ConfigError(
-            f"vision.harris_block_size: {vi.harris_block_size} is not allowed; must be 3, 5 or 7"
-        )
-    if vi.harris_aperture not in (3, 5, 7):
-        raise ConfigError(f"vision.harris_aperture: {vi.harris_aperture} is not allowed; must be 3, 5 or 7")
-    _positive("vision.harris_k", vi.harris_k)
-    if not (0 < vi.harris_relative_threshold < 1):
-        raise ConfigError("vision.harris_relative_threshold: must be in (0, 1)")
-    _rate("vision.window_half_px", vi.window_half_px, 1, 100)
-    _rate("vision.tracking_window_half_px", vi.tracking_window_half_px, 2, 500)
-    _rate("vision.max_bright_pixels", vi.max_bright_pixels, 4, 10_000_000)
-    _positive("vision.reprojection_rms_max_px", vi.reprojection_rms_max_px)
-    if not (isinstance(vi.moving_average_order, int) and 0 <= vi.moving_average_order <= 100):
-        raise ConfigError(
-            f"vision.moving_average_order: {vi.moving_average_order} is not allowed; must be an integer 0..100"
-        )
-    _choice("vision.yaw_filter", vi.yaw_filter, YAW_FILTERS)
-    _nonnegative("vision.processing_delay_s", vi.processing_delay_s)
-    if vi.processing_delay_s >= 1.0 / c.rate_hz:
-        raise ConfigError(
-            f"vision.processing_delay_s: {vi.processing_delay_s} is not allowed; must be < 1/camera.rate_hz "
-            f"({1.0 / c.rate_hz:.6f} s); put the rest in vision.transport_delay_s"
-        )
-    _nonnegative("vision.transport_delay_s", vi.transport_delay_s)
-    _positive("vision.velocity_filter_hz", vi.velocity_filter_hz)
-
-    im = s.imu
-    _rate("imu.rate_hz", im.rate_hz)
-    for name in (
-        "accel_noise_density",
-        "gyro_noise_density",
-        "accel_bias_random_walk",
-        "gyro_bias_random_walk",
-        "accel_turn_on_bias",
-        "gyro_turn_on_bias",
-    ):
-        _nonnegative(f"imu.{name}", getattr(im, name))
-    _positive("imu.accel_saturation", im.accel_saturation)
-    _positive("imu.gyro_saturation", im.gyro_saturation)
-    e = s.ekf
-    _finite("ekf.delay_horizon_s", e.delay_horizon_s)
-    _nonnegative("ekf.target_accel_noise", e.target_accel_noise)
-    _rate("ekf.reset_after_rejections", e.reset_after_rejections, 1, 1_000_000)
-    if e.delay_horizon_s > 2.0:
-        raise ConfigError(f"ekf.delay_horizon_s: {e.delay_horizon_s} is not allowed; must be <= 2 s")
-    for name in (
-        "position_noise_m",
-        "yaw_noise_rad",
-        "innovation_gate_sigma",
-        "initial_position_sigma_m",
-        "initial_velocity_sigma_mps",
-        "initial_attitude_sigma_rad",
-        "initial_accel_bias_sigma",
-        "initial_gyro_bias_sigma",
-    ):
-        _positive(f"ekf.{name}", getattr(e, name))
-    if not (isinstance(s.link.rate_hz, int) and 0 <= s.link.rate_hz <= 100_000):
-        raise ConfigError(
-            f"link.rate_hz: {s.link.rate_hz} is not allowed; must be an integer 0..100000 (0: no hold)"
-        )
-    _nonnegative("link.delay_s", s.link.delay_s)
-    _positive("target_lost.timeout_s", s.target_lost.timeout_s)
-    _choice("position_source", s.position_source, POSITION_SOURCES)
-
-    k = s.controller
-    _rate("controller.position_rate_hz", k.position_rate_hz)
-    _rate("controller.attitude_rate_hz", k.attitude_rate_hz)
-    _rate("controller.rate_rate_hz", k.rate_rate_hz)
-    for name in ("kp_position", "kp_velocity", "kp_attitude", "kp_rate"):
-        _vector(f"controller.{name}", getattr(k, name), 3, _nonnegative)
-    for name in ("ki_velocity", "kd_velocity", "ki_rate", "kd_rate", "rate_integrator_limit"):
-        _vector(f"controller.{name}", getattr(k, name), 3, _nonnegative)
-    _positive("controller.velocity_derivative_cutoff_hz", k.velocity_derivative_cutoff_hz)
-    _positive("controller.max_velocity_xy_mps", k.max_velocity_xy_mps)
-    _positive("controller.max_velocity_up_mps", k.max_velocity_up_mps)
-    _positive("controller.max_velocity_down_mps", k.max_velocity_down_mps)
-    if not (0 < k.max_tilt_deg < 90):
-        raise ConfigError(f"controller.max_tilt_deg: {k.max_tilt_deg} is not allowed; must be in (0, 90)")
-    if not (0 <= k.thrust_min_fraction < k.thrust_max_fraction <= 1):
-        raise ConfigError(
-            "controller.thrust_min_fraction/thrust_max_fraction: must satisfy 0 <= min < max <= 1"
-        )
-    if not (0 <= k.yaw_weight <= 1):
-        raise ConfigError(f"controller.yaw_weight: {k.yaw_weight} is not allowed; must be in [0, 1]")
-    _vector("controller.max_rate_deg_s", k.max_rate_deg_s, 3, _positive)
-
-    _rate("truth_feedback.rate_hz", s.truth_feedback.rate_hz)
-    _vector("setpoint.p_BT_m", s.setpoint.p_BT_m, 3)
-    _finite("setpoint.yaw_deg", s.setpoint.yaw_deg)
-
-    m = s.simulation
-    _positive("simulation.duration_s", m.duration_s)
-    _vector("simulation.initial_offset_m", m.initial_offset_m, 3)
-    _finite("simulation.initial_yaw_offset_deg", m.initial_yaw_offset_deg)
-    _choice("simulation.integration_scheme", m.integration_scheme, INTEGRATION_SCHEMES)
-    _positive("simulation.max_step_s", m.max_step_s)
-    _rate("simulation.log_rate_hz", m.log_rate_hz)
-    if m.seed < 0:
-        raise ConfigError(f"simulation.seed: {m.seed} is not allowed; must be >= 0")
-
-    e = s.evaluation
-    _nonnegative("evaluation.start_s", e.start_s)
-    _nonnegative("evaluation.end_s", e.end_s)
-    if e.start_s >= m.duration_s or (e.end_s and e.end_s <= e.start_s):
-        raise ConfigError(
-            "evaluation.start_s: the window must start before it ends and before simulation.duration_s"
-        )
-    _positive("evaluation.settle_tolerance_mm", e.settle_tolerance_mm)
-    _positive("evaluation.settle_tolerance_deg", e.settle_tolerance_deg)
+    check_fields(s)

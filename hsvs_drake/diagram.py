@@ -22,13 +22,18 @@ from hsvs_drake.camera import Camera
 from hsvs_drake.config import Scenario, ekf_horizon_s
 from hsvs_drake.control import AttitudeController, PositionController, RateController
 from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
+from hsvs_drake.estimation.ekf import NOMINAL_SIZE
+from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
+from hsvs_drake.estimation.ekf import Q_ as EKF_Q_TB
+from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
 from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
 from hsvs_drake.estimation.vision_feedback import VisionFeedback
-from hsvs_drake.frames import GRAVITY, R_WT_from_R_WO, relative_state, rot_z
-from hsvs_drake.imu import add_imu
-from hsvs_drake.plant import Quadrotor, add_quadrotor, hover_thrust_per_rotor
-from hsvs_drake.target import TargetPose, add_target, target_kinematics
-from hsvs_drake.vision.estimator import MEASUREMENT_SIZE, VisionEstimator
+from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, R_WT_from_R_WO, relative_state, rot_z
+from hsvs_drake.imu import ImuSampler, add_imu
+from hsvs_drake.plant import Quadrotor, add_quadrotor
+from hsvs_drake.target import TARGET_STATE, TargetPose, add_target, target_kinematics
+from hsvs_drake.vision.estimator import VisionEstimator
+from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 
 # The transport delay is a C++ DiscreteTimeDelay clocked at 1 kHz: 1 ms resolution.
 TRANSPORT_TICK_S = 0.001
@@ -47,10 +52,14 @@ class BuiltDiagram:
     loggers: dict[str, VectorLogSink]
     camera: Camera | None = None
     estimator: VisionEstimator | None = None
+    smoothing: SmoothingFilter | None = None
+    imu: ImuSampler | None = None
     ekf: EkfSystem | None = None
 
 
 def build_diagram(scenario: Scenario) -> BuiltDiagram:
+    """The closed loop of `scenario`: plant, target, feedback (truth, vision or vision +
+    EKF), the cascade, and a logger per signal of the log, each system added by name."""
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, scenario.vehicle)
     target, target_pose = add_target(builder, scenario.target, scenario.simulation.duration_s)
@@ -64,19 +73,45 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         R_WT,
         scenario.truth_feedback.rate_hz,
     )
-    feedback_port = truth.output
-    vision = {}
+    vision = {"relative_state": truth.output}
     if scenario.feedback in ("vision", "vision_ekf"):
         vision = _add_vision(builder, scenario, quad, target, target_pose, truth)
-        feedback_port = vision["relative_state"]
+    position, rate = _add_cascade(builder, scenario, quad, vision)
 
+    signals = [
+        ("plant_state", quad.plant.get_state_output_port()),
+        ("target_state", target.get_output_port()),
+        ("feedback", vision["relative_state"]),
+        ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
+        ("thrust_T", position.GetOutputPort("thrust_T")),
+        ("rotor_thrust_cmd", rate.GetOutputPort("rotor_thrust_cmd")),
+    ]
+    if "target_lost" in vision:
+        signals.append(("target_lost", vision["target_lost"]))
+    if "ekf" in vision:
+        signals.append(("ekf_estimate", vision["ekf"].GetOutputPort("estimate")))
+    period = 1.0 / scenario.simulation.log_rate_hz
+    loggers = {}
+    for name, port in signals:
+        loggers[name] = LogVectorOutput(port, builder, period)
+        loggers[name].set_name(f"log_{name}")
+
+    diagram = builder.Build()
+    diagram.set_name(scenario.name or "hsvs")
+    handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf")}
+    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers, **handles)
+
+
+def _add_cascade(builder, scenario: Scenario, quad: Quadrotor, vision: dict):
+    """Setpoint, position, attitude and rate controllers on the feedback port."""
     sp = scenario.setpoint
     setpoint = builder.AddNamedSystem(
         "setpoint", ConstantVectorSource(np.array([*sp.p_BT_m, math.radians(sp.yaw_deg)]))
     )
     k, v = scenario.controller, scenario.vehicle
+    feedback_port = vision["relative_state"]
     position = builder.AddNamedSystem("position_controller", PositionController(k, v))
-    attitude = builder.AddNamedSystem("attitude_controller", AttitudeController(k, v.mass_kg * GRAVITY))
+    attitude = builder.AddNamedSystem("attitude_controller", AttitudeController(k, v.hover_thrust_n()))
     rate = builder.AddNamedSystem("rate_controller", RateController(k, v))
     builder.Connect(feedback_port, position.GetInputPort("relative_state"))
     builder.Connect(setpoint.get_output_port(), position.GetInputPort("setpoint"))
@@ -87,39 +122,7 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     builder.Connect(attitude.GetOutputPort("rate_setpoint"), rate.GetInputPort("rate_setpoint"))
     builder.Connect(quad.gyro.get_measurement_output_port(), rate.GetInputPort("body_rates"))
     builder.Connect(rate.GetOutputPort("rotor_thrust_cmd"), quad.motor_lag.get_input_port())
-
-    period = 1.0 / scenario.simulation.log_rate_hz
-    loggers = {}
-    for name, port in (
-        [
-            ("plant_state", quad.plant.get_state_output_port()),
-            ("target_state", target.get_output_port()),
-            ("feedback", feedback_port),
-            ("attitude_setpoint", position.GetOutputPort("attitude_setpoint")),
-            ("thrust_T", position.GetOutputPort("thrust_T")),
-            ("rotor_thrust_cmd", rate.GetOutputPort("rotor_thrust_cmd")),
-        ]
-        + ([("target_lost", vision["target_lost"])] if "target_lost" in vision else [])
-        + ([("ekf_estimate", vision["ekf"].GetOutputPort("estimate"))] if "ekf" in vision else [])
-    ):
-        logger = LogVectorOutput(port, builder, period)
-        logger.set_name(f"log_{name}")
-        loggers[name] = logger
-
-    diagram = builder.Build()
-    diagram.set_name(scenario.name or "hsvs")
-    return BuiltDiagram(
-        diagram,
-        quad,
-        target,
-        target_pose,
-        truth,
-        R_WT,
-        loggers,
-        vision.get("camera"),
-        vision.get("estimator"),
-        vision.get("ekf"),
-    )
+    return position, rate
 
 
 def _delay(builder, name: str, port, delay_s: float):
@@ -132,8 +135,8 @@ def _delay(builder, name: str, port, delay_s: float):
     return delay.get_output_port()
 
 
-def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -> dict:
-    """Camera → VisionEstimator → link → VisionFeedback (vision) or EKF + VisionEkfFeedback."""
+def _add_vision_chain(builder, scenario: Scenario, quad, target, target_pose) -> dict:
+    """Camera → VisionEstimator → SmoothingFilter → transport delay."""
     cam_cfg, vis = scenario.camera, scenario.vision
     camera = builder.AddNamedSystem("camera", Camera(cam_cfg, target_pose.R_WO, scenario.simulation.seed))
     builder.Connect(quad.plant.get_state_output_port(), camera.GetInputPort("plant_state"))
@@ -144,15 +147,25 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     else:
         builder.Connect(camera.GetOutputPort("features"), estimator.GetInputPort("features"))
     builder.Connect(camera.GetOutputPort("frame_info"), estimator.GetInputPort("frame_info"))
+    smoothing = builder.AddNamedSystem("smoothing_filter", SmoothingFilter(vis, cam_cfg.rate_hz))
+    builder.Connect(estimator.GetOutputPort("sample"), smoothing.GetInputPort("sample"))
     measurement = _delay(
-        builder, "transport_delay", estimator.GetOutputPort("measurement"), vis.transport_delay_s
+        builder, "transport_delay", smoothing.GetOutputPort("measurement"), vis.transport_delay_s
     )
-    out = {"camera": camera, "estimator": estimator}
+    return {"camera": camera, "estimator": estimator, "smoothing": smoothing, "measurement": measurement}
+
+
+def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -> dict:
+    """The vision chain, then VisionFeedback (vision) or link + IMU + EKF + VisionEkfFeedback."""
+    out = _add_vision_chain(builder, scenario, quad, target, target_pose)
+    measurement = out.pop("measurement")
     if scenario.feedback == "vision":
         feedback = builder.AddNamedSystem(
             "vision_feedback",
             VisionFeedback(
-                scenario.controller.position_rate_hz, vis.velocity_filter_hz, scenario.target_lost.timeout_s
+                scenario.controller.position_rate_hz,
+                scenario.vision.velocity_filter_hz,
+                scenario.target_lost.timeout_s,
             ),
         )
         builder.Connect(measurement, feedback.GetInputPort("measurement"))
@@ -164,7 +177,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     # vision_ekf: the serial link (ZOH at its rate, then its delay), the IMU and the EKF.
     link = scenario.link
     if link.rate_hz > 0:
-        hold = builder.AddNamedSystem("link_hold", ZeroOrderHold(1.0 / link.rate_hz, MEASUREMENT_SIZE))
+        hold = builder.AddNamedSystem("link_hold", ZeroOrderHold(1.0 / link.rate_hz, MEASUREMENT.size))
         builder.Connect(measurement, hold.get_input_port())
         measurement = hold.get_output_port()
     measurement = _delay(builder, "link_delay", measurement, link.delay_s)
@@ -182,6 +195,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     builder.Connect(ekf.GetOutputPort("estimate"), feedback.GetInputPort("estimate"))
     builder.Connect(imu.GetOutputPort("imu"), feedback.GetInputPort("imu"))
     out.update(
+        imu=imu,
         ekf=ekf,
         relative_state=feedback.GetOutputPort("relative_state"),
         target_lost=feedback.GetOutputPort("target_lost"),
@@ -189,9 +203,18 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     return out
 
 
+def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
+    """Seed every random source of the run in `context` (the root context): the camera's
+    frames and the IMU's errors. The diagram is not rebuilt; the IMU draws its errors at
+    the simulator's initialization."""
+    for system in (built.camera, built.imu):
+        if system is not None:
+            system.set_seed(context, seed)
+
+
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:
     """The UAV's start pose: the setpoint, offset by the scenario's initial offsets."""
-    p_WT = target_kinematics(0.0, scenario.target)[0:3]
+    p_WT = target_kinematics(0.0, scenario.target)[TARGET_STATE.p_WO]
     p_TB = -np.asarray(scenario.setpoint.p_BT_m) + np.asarray(scenario.simulation.initial_offset_m)
     yaw = math.radians(scenario.setpoint.yaw_deg + scenario.simulation.initial_yaw_offset_deg)
     return RigidTransform(RotationMatrix(R_WT @ rot_z(yaw)), p_WT + R_WT @ p_TB)
@@ -208,26 +231,23 @@ def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Con
     X_WB = initial_X_WB(scenario, built.R_WT)
     quad.plant.SetFreeBodyPose(plant_context, quad.body, X_WB)
     tgt = target_kinematics(0.0, scenario.target)
-    quad.plant.SetFreeBodySpatialVelocity(plant_context, quad.body, SpatialVelocity(np.zeros(3), tgt[3:6]))
+    p_WT, v_WT = tgt[TARGET_STATE.p_WO], tgt[TARGET_STATE.v_WO]
+    quad.plant.SetFreeBodySpatialVelocity(plant_context, quad.body, SpatialVelocity(np.zeros(3), v_WT))
     rel = relative_state(
-        X_WB.rotation().ToQuaternion().wxyz(),
-        X_WB.translation(),
-        np.zeros(3),
-        tgt[3:6],
-        tgt[0:3],
-        tgt[3:6],
-        built.R_WT,
+        X_WB.rotation().ToQuaternion().wxyz(), X_WB.translation(), np.zeros(3), v_WT, p_WT, v_WT, built.R_WT
     )
     hold_context = built.truth.hold.GetMyMutableContextFromRoot(context)
     built.truth.hold.SetVectorState(hold_context, rel)
     if built.ekf is not None:
         # The EKF takes over at the hand-over state (the paper switches to position hold
         # once the target is in view); its biases start at zero.
-        x0 = np.zeros(16)
-        x0[0:3], x0[3:6], x0[6:10] = -rel[0:3], rel[3:6], rel[6:10]
-        built.ekf.set_initial_state(built.ekf.GetMyMutableContextFromRoot(context), x0)
+        x0 = np.zeros(NOMINAL_SIZE)
+        x0[EKF_P_TB], x0[EKF_V_TB], x0[EKF_Q_TB] = -rel[REL_P_BT], rel[REL_V_TB], rel[REL_Q_TB]
+        built.ekf.set_initial_state(context, x0)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
-    quad.motor_lag.set_initial_output_value(lag_context, np.full(4, hover_thrust_per_rotor(scenario.vehicle)))
+    quad.motor_lag.set_initial_output_value(
+        lag_context, np.full(4, scenario.vehicle.hover_thrust_per_rotor_n())
+    )
 
 
 def _dot_escape(text: str) -> str:

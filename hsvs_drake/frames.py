@@ -44,24 +44,39 @@ def R_WT_from_R_WO(R_WO: np.ndarray) -> np.ndarray:
     return rot_z(float(np.arctan2(x[1], x[0])))
 
 
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors; np.cross costs ~20 µs of axis handling, this ~1 µs."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+def wrap_angle(a):
+    """Angle(s) wrapped into [-π, π); works on floats and arrays alike."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def yaw_of_quat(q) -> float | np.ndarray:
+    """Yaw (rad, about z, z-up frames) of a quaternion [w, x, y, z], or of each row of an
+    (N, 4) array: atan2(R_10, R_00)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return float(yaw) if yaw.ndim == 0 else yaw
+
+
+# --- Quaternion algebra. Each formula is written once, on floats (the per-tick paths
+# call it directly: Python floats beat numpy on 4-vectors); the numpy functions wrap it.
+
+
+def quat_multiply_floats(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product a ⊗ b of two [w, x, y, z] sequences, as a tuple of floats."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    """Hamilton product a ⊗ b (numpy)."""
+    return np.array(quat_multiply_floats(a, b))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -75,41 +90,56 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion with w >= 0 (Shepperd's method, stable for any rotation)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+def quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float, float, float]:
+    """Unit quaternion (w >= 0) of the rotation whose columns are x, y and z (Shepperd's
+    method, stable for any rotation), as a tuple of floats."""
+    tr = xx + yy + zz
     if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+        r = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * r, (yz - zy) / r, (zx - xz) / r, (xy - yx) / r)
+    elif xx > yy and xx > zz:
+        r = 2.0 * math.sqrt(1.0 + xx - yy - zz)
+        q = ((yz - zy) / r, 0.25 * r, (yx + xy) / r, (zx + xz) / r)
+    elif yy > zz:
+        r = 2.0 * math.sqrt(1.0 + yy - xx - zz)
+        q = ((zx - xz) / r, (yx + xy) / r, 0.25 * r, (zy + yz) / r)
     else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+        r = 2.0 * math.sqrt(1.0 + zz - xx - yy)
+        q = ((xy - yx) / r, (zx + xz) / r, (zy + yz) / r, 0.25 * r)
+    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    sign = 1.0 if q[0] >= 0 else -1.0
+    return tuple(sign * c / n for c in q)
 
 
-def quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Shortest-arc rotation taking unit vector src onto unit vector dst.
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] with w >= 0 of a rotation matrix (numpy)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
+    return np.array(quat_from_columns(r00, r10, r20, r01, r11, r21, r02, r12, r22))
+
+
+def quat_from_two_vectors_floats(src, dst) -> tuple[float, float, float, float]:
+    """Shortest-arc rotation taking unit vector src onto unit vector dst, as floats.
 
     Uses the half-way vector h = (src + dst)/|src + dst|, q = [src·h, src × h], which stays
     accurate as the two approach antiparallel (1 + src·dst loses all its digits there).
     """
-    h = np.asarray(src, dtype=float) + dst
-    n = math.sqrt(h @ h)
+    sx, sy, sz = src
+    hx, hy, hz = sx + dst[0], sy + dst[1], sz + dst[2]
+    n = math.sqrt(hx * hx + hy * hy + hz * hz)
     if n < 1e-12:
         # Exactly antiparallel: any perpendicular axis is a shortest arc.
-        perp = cross3(src, [1.0, 0.0, 0.0])
-        if perp @ perp < 1e-12:
-            perp = cross3(src, [0.0, 1.0, 0.0])
-        return np.array([0.0, *(perp / math.sqrt(perp @ perp))])
-    h /= n
-    return np.array([float(np.dot(src, h)), *cross3(src, h)])
+        px, py, pz = 0.0, sz, -sy  # src × x̂
+        if px * px + py * py + pz * pz < 1e-12:
+            px, py, pz = -sz, 0.0, sx  # src × ŷ
+        m = math.sqrt(px * px + py * py + pz * pz)
+        return (0.0, px / m, py / m, pz / m)
+    hx, hy, hz = hx / n, hy / n, hz / n
+    return (sx * hx + sy * hy + sz * hz, sy * hz - sz * hy, sz * hx - sx * hz, sx * hy - sy * hx)
+
+
+def quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Shortest-arc rotation taking unit vector src onto unit vector dst (numpy)."""
+    return np.array(quat_from_two_vectors_floats(src, dst))
 
 
 def relative_state(

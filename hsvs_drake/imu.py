@@ -1,9 +1,10 @@
 """The IMU: Drake's Accelerometer and Gyroscope on the body, sampled with noise.
 
 `ImuSampler` adds, to the ideal signals, white noise, a bias random walk and a turn-on
-bias, and saturates. All random draws for the run are made at construction from the
-seed and looked up by sample index, so the system holds no random state and a scenario
-with a seed always gives the same IMU samples.
+bias, and saturates. The seed is a numeric parameter in the Context; an initialization
+event draws the whole run's errors from it into the Context's abstract state, where the
+output looks them up by sample index. So the system keeps nothing on `self`, and one
+built diagram gives, for a seed, the IMU samples a rebuilt one would.
 """
 
 from __future__ import annotations
@@ -11,14 +12,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.sensors import Accelerometer
 
 from hsvs_drake.config import ImuConfig
 from hsvs_drake.frames import GRAVITY
+from hsvs_drake.vectors import VectorLayout
 
-IMU_SIZE = 6  # [specific force f_B (m/s²), body rate w_B (rad/s)]
+IMU = VectorLayout("imu", f_B=3, w_B=3)  # [specific force (m/s²), body rate (rad/s)], in B
 
 
 def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndarray:
@@ -60,17 +63,34 @@ class ImuSampler(LeafSystem):
 
     def __init__(self, imu: ImuConfig, duration_s: float, seed: int):
         super().__init__()
+        self._config = imu
+        self._duration = duration_s
         self._rate = imu.rate_hz
-        self._errors = imu_noise_sequences(imu, duration_s, seed)
         self._limit = np.repeat([imu.accel_saturation, imu.gyro_saturation], 3)
+        self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._errors = self.DeclareAbstractState(AbstractValue.Make(np.zeros((1, IMU.size))))
         self._force = self.DeclareVectorInputPort("specific_force", 3)
         self._rates = self.DeclareVectorInputPort("angular_velocity", 3)
-        self.DeclareVectorOutputPort("imu", BasicVector(IMU_SIZE), self._calc)
+        self.DeclareVectorOutputPort("imu", BasicVector(IMU.size), self._calc)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_errors)
+
+    def set_seed(self, context, seed: int) -> None:
+        """Seed this IMU's errors in `context` (its own or the root's); takes effect at
+        the simulator's initialization."""
+        self.GetMyMutableContextFromRoot(context).get_mutable_numeric_parameter(self._seed).SetAtIndex(
+            0, float(seed)
+        )
+
+    def _draw_errors(self, context, state) -> None:
+        seed = int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
+        errors = imu_noise_sequences(self._config, self._duration, seed)
+        state.get_mutable_abstract_state(int(self._errors)).set_value(errors)
 
     def _calc(self, context, output) -> None:
-        k = min(int(round(context.get_time() * self._rate)), len(self._errors) - 1)
+        errors = context.get_abstract_state(int(self._errors)).get_value()
+        k = min(int(round(context.get_time() * self._rate)), len(errors) - 1)
         ideal = np.concatenate([self._force.Eval(context), self._rates.Eval(context)])
-        output.SetFromVector(np.clip(ideal + self._errors[k], -self._limit, self._limit))
+        output.SetFromVector(np.clip(ideal + errors[k], -self._limit, self._limit))
 
 
 def add_imu(builder: DiagramBuilder, quad, imu: ImuConfig, duration_s: float, seed: int) -> ImuSampler:

@@ -18,7 +18,6 @@ from pydrake.systems.primitives import FirstOrderLowPassFilter
 from pydrake.systems.sensors import Gyroscope
 
 from hsvs_drake.config import VehicleConfig
-from hsvs_drake.frames import GRAVITY
 
 # Unit vectors (x, y) of the rotors in FLU and their spin (+1 CCW seen from above).
 ROTOR_DIRECTIONS = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / np.sqrt(2.0)
@@ -48,10 +47,6 @@ def allocation_matrix(arm_length_m: float, yaw_moment_ratio_m: float) -> np.ndar
             -yaw_moment_ratio_m * ROTOR_SPIN,  # a CCW rotor's drag yaws the body CW
         ]
     )
-
-
-def hover_thrust_per_rotor(vehicle: VehicleConfig) -> float:
-    return vehicle.mass_kg * GRAVITY / 4.0
 
 
 @dataclass
@@ -111,14 +106,22 @@ def make_plant_diagram(vehicle: VehicleConfig) -> tuple[Diagram, Quadrotor]:
     return diagram, quad
 
 
-def set_hover_context(diagram: Diagram, quad: Quadrotor, context, X_WB: RigidTransform) -> None:
-    """Put the plant at rest at X_WB with every motor producing hover thrust."""
-    hover = hover_thrust_per_rotor_from_plant(quad)
+def set_hover_context(quad: Quadrotor, vehicle: VehicleConfig, context, X_WB: RigidTransform) -> None:
+    """Put the plant at rest at X_WB with every motor producing hover thrust.
+
+    Parameters
+    ----------
+    quad : Quadrotor
+        Handles from `add_quadrotor`.
+    vehicle : VehicleConfig
+        The vehicle the plant was built from (its hover thrust).
+    context : Context
+        The root context of the diagram holding `quad`.
+    X_WB : RigidTransform
+        The body's pose in W (m).
+    """
+    hover = vehicle.hover_thrust_per_rotor_n()
     plant_context = quad.plant.GetMyMutableContextFromRoot(context)
     quad.plant.SetFreeBodyPose(plant_context, quad.body, X_WB)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
     quad.motor_lag.set_initial_output_value(lag_context, np.full(4, hover))
-
-
-def hover_thrust_per_rotor_from_plant(quad: Quadrotor) -> float:
-    return quad.body.default_mass() * GRAVITY / 4.0

@@ -1,24 +1,40 @@
-"""Paper-style figures: x, y, z and yaw against setpoint and target (paper Fig 12, 15-17)."""
+"""Figures, drawn with matplotlib's object API (no pyplot state, no backend switched at
+import): the paper-style run figures (paper Fig 12, 15-17) and the helpers the studies use.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import matplotlib
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from hsvs_drake.results import SimulationResult
 
-if TYPE_CHECKING:
-    from hsvs_drake.simulate import SimulationResult
+
+def new_figure(**kwargs) -> Figure:
+    """A Figure not registered with pyplot, so nothing needs closing and any backend works."""
+    return Figure(layout="tight", **kwargs)
+
+
+def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
+    """Write the figure (PNG by the path's suffix); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def _title(text: str) -> str:
+    """Scenario names are text, not mathtext: escape the dollar signs."""
+    return text.replace("$", r"\$")
 
 
 def plot_trajectory(result: SimulationResult, path: Path) -> Path:
     """World-frame trajectory per axis (UAV, its setpoint, the target) and relative yaw."""
     log = result.log
     t = log["time"]
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    fig = new_figure(figsize=(11, 7))
+    axes = fig.subplots(2, 2, sharex=True)
     for ax, a in zip(axes.flat[:3], "xyz"):
         ax.plot(t, log[f"p_WB_{a}"], label=f"UAV {a}")
         ax.plot(t, log[f"p_WB_sp_{a}"], "--", label=f"{a} setpoint")
@@ -35,11 +51,8 @@ def plot_trajectory(result: SimulationResult, path: Path) -> Path:
     ax.legend(loc="best", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle(f"{result.scenario.name} ({result.scenario.feedback} feedback)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    fig.suptitle(_title(f"{result.scenario.name} ({result.scenario.feedback} feedback)"))
+    return save_figure(fig, path)
 
 
 def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
@@ -47,7 +60,8 @@ def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
     log = result.log
     t = log["time"]
     ev = result.metrics["evaluation_window_s"]
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    fig = new_figure(figsize=(9, 9))
+    axes = fig.subplots(4, 1, sharex=True)
     for ax, a in zip(axes[:3], "xyz"):
         ax.plot(t, 1000 * (log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"]))
         ax.set_ylabel(f"{a} error [mm]")
@@ -57,8 +71,5 @@ def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
     for ax in axes:
         ax.axvspan(ev[0], ev[1], color="0.9", zorder=0)
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"{result.scenario.name}: relative pose error (shaded: evaluation window)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    fig.suptitle(_title(f"{result.scenario.name}: relative pose error (shaded: evaluation window)"))
+    return save_figure(fig, path)

@@ -21,9 +21,11 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from hsvs_drake.config import TargetConfig
 from hsvs_drake.frames import R_WO_from_yaw
+from hsvs_drake.vectors import VectorLayout
 
-# Layout of the target_state output: [p_WO (3), v_WO (3), a_WO (3)].
-TARGET_STATE_SIZE = 9
+# Layout of the target_state output: [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
+TARGET_STATE = VectorLayout("target_state", p_WO=3, v_WO=3, a_WO=3)
+TARGET_STATE_SIZE = TARGET_STATE.size
 
 
 @dataclass(frozen=True)
@@ -95,12 +97,12 @@ def arm_offset(t: float, target: TargetConfig) -> tuple[np.ndarray, np.ndarray, 
 def target_kinematics(t: float, target: TargetConfig) -> np.ndarray:
     """The target_state vector [p_WO, v_WO, a_WO] at time t."""
     out = np.zeros(TARGET_STATE_SIZE)
-    out[0:3] = target.p_WO_m
+    out[TARGET_STATE.p_WO] = target.p_WO_m
     if target.motion == "arm":
         dp, v, a = arm_offset(t, target)
-        out[0:3] += dp
-        out[3:6] = v
-        out[6:9] = a
+        out[TARGET_STATE.p_WO] += dp
+        out[TARGET_STATE.v_WO] = v
+        out[TARGET_STATE.a_WO] = a
     return out
 
 
@@ -131,7 +133,7 @@ def target_trajectory(target: TargetConfig, duration: float) -> PiecewisePolynom
     """
     breaks = phase_times(target, duration)
     kin = np.array([target_kinematics(t, target) for t in breaks])
-    return PiecewisePolynomial.CubicHermite(breaks, kin[:, 0:3].T, kin[:, 3:6].T)
+    return PiecewisePolynomial.CubicHermite(breaks, kin[:, TARGET_STATE.p_WO].T, kin[:, TARGET_STATE.v_WO].T)
 
 
 def add_target(
@@ -175,5 +177,5 @@ class TargetPose(LeafSystem):
         return self._R_WO.matrix()
 
     def _calc_X_WO(self, context, output) -> None:
-        p = self._target_state.Eval(context)[0:3]
+        p = self._target_state.Eval(context)[TARGET_STATE.p_WO]
         output.set_value(RigidTransform(self._R_WO, p))

@@ -376,8 +376,15 @@ def test_rate_controller_system():
 
 
 @given(st.tuples(finite, finite, finite), angles)
-def test_float_quaternion_of_attitude_matches_numpy_path(t, yaw):
-    from hsvs_drake.control.position import _attitude_columns, _quat_from_columns
+def test_float_quaternion_of_attitude_matches_drake(t, yaw):
+    """The 250 Hz path's quaternion of the attitude setpoint against Drake's own
+    RotationMatrix → Quaternion (an independent implementation), sign made w >= 0."""
+    from pydrake.math import RotationMatrix
 
-    q = np.array(_quat_from_columns(*_attitude_columns(*t, yaw)))
-    np.testing.assert_allclose(q, quat_from_matrix(attitude_from_thrust(np.array(t), yaw)), atol=1e-12)
+    from hsvs_drake.control.position import _attitude_columns
+    from hsvs_drake.frames import quat_from_columns
+
+    q = np.array(quat_from_columns(*_attitude_columns(*t, yaw)))
+    ref = RotationMatrix(attitude_from_thrust(np.array(t), yaw)).ToQuaternion().wxyz()
+    ref = ref if ref[0] >= 0 else -ref
+    np.testing.assert_allclose(q, ref, atol=1e-12)

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hsvs_drake.analysis.consistency import nees_bounds, simulate_run
+from hsvs_drake.studies.consistency import nees_bounds, simulate_run
 from hsvs_drake.config import EkfConfig, ImuConfig
 from hsvs_drake.estimation.ekf import (
     G_T,

@@ -1,7 +1,7 @@
 """Rotation helpers and the truth relative state, checked against Drake's own math."""
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -62,8 +62,7 @@ def test_quat_multiply_composes_rotations(a, b, c, d, e, f):
 
 @given(vec3, vec3)
 def test_shortest_arc(a, b):
-    if np.linalg.norm(a) < 1e-3 or np.linalg.norm(b) < 1e-3:
-        return
+    assume(np.linalg.norm(a) >= 1e-3 and np.linalg.norm(b) >= 1e-3)
     a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
     q = quat_from_two_vectors(a, b)
     # Near antiparallel the inputs' own rounding (~1e-16) is amplified by 1/|a + b|.

@@ -9,7 +9,6 @@ from hsvs_drake.config import VehicleConfig
 from hsvs_drake.frames import GRAVITY
 from hsvs_drake.plant import (
     allocation_matrix,
-    hover_thrust_per_rotor,
     make_plant_diagram,
     rotor_positions,
     set_hover_context,
@@ -21,8 +20,8 @@ def hover():
     vehicle = VehicleConfig()
     diagram, quad = make_plant_diagram(vehicle)
     context = diagram.CreateDefaultContext()
-    set_hover_context(diagram, quad, context, RigidTransform([0.0, 0.0, 1.5]))
-    diagram.get_input_port().FixValue(context, np.full(4, hover_thrust_per_rotor(vehicle)))
+    set_hover_context(quad, vehicle, context, RigidTransform([0.0, 0.0, 1.5]))
+    diagram.get_input_port().FixValue(context, np.full(4, vehicle.hover_thrust_per_rotor_n()))
     return vehicle, diagram, quad, context
 
 
@@ -34,7 +33,7 @@ def test_hover_is_an_equilibrium(hover):
 
 def test_hover_thrust_is_weight():
     v = VehicleConfig()
-    assert 4 * hover_thrust_per_rotor(v) == pytest.approx(v.mass_kg * GRAVITY)
+    assert 4 * v.hover_thrust_per_rotor_n() == pytest.approx(v.mass_kg * GRAVITY)
 
 
 def test_linearized_eigenvalues(hover):

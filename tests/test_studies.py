@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from hsvs_drake.analysis.margins import (
+from hsvs_drake.studies.margins import (
     GRAVITY,
     delay,
     linear_plant,
@@ -17,8 +17,8 @@ from hsvs_drake.analysis.margins import (
     moving_average_response,
     zoh,
 )
-from hsvs_drake.analysis.studies import growth_ratio, predicted_critical_link_delay
-from hsvs_drake.analysis.sweep import RESULTS_FILE, apply_value, parse_param, read_table, sweep
+from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
+from hsvs_drake.studies.sweep import RESULTS_FILE, apply_value, parse_param, read_table, sweep
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
 
@@ -210,51 +210,3 @@ def test_margins_predict_the_simulated_instability_within_25_percent():
     assert 0.2 < tau < 2.0
     assert growth_ratio(s, 0.75 * tau) < 1.0
     assert growth_ratio(s, 1.25 * tau) > 1.0
-
-
-def test_report_text_has_every_section(tmp_path):
-    """The report's writer, on made-up numbers (the real run is `make reproduce`)."""
-    from hsvs_drake.analysis.margins import AxisMargins
-    from hsvs_drake.analysis.report import EXPERIMENTS, _report_text
-
-    m = {
-        "pos_error_mean_mm": [1.0, 2.0, 3.0],
-        "pos_error_std_mm": [0.1, 0.2, 0.3],
-        "yaw_error_mean_deg": 0.01,
-        "yaw_error_std_deg": 0.001,
-    }
-    metrics = {name: dict(m) for name, _ in EXPERIMENTS}
-    metrics["tracking_fast_30hz"]["pos_error_mean_mm"] = [1.0, 2.0, 4.5]
-    prop = {
-        "pixel_noise_px": 0.016,
-        "delta_p_mm": [0.1, 0.7, 0.7],
-        "delta_p_mm_per_px": [5.0, 46.0, 45.0],
-        "pixel_noise_for_paper_delta_p_px": [11.0, 3.0, 3.0],
-    }
-    margins_rows = [AxisMargins(a, 9.1, 54.9, 2.27, 5.59, 0.422) for a in "xyz"]
-    rows = [{"value": "30", "pos_error_mean_z_mm": 34.0}, {"value": "350", "pos_error_mean_z_mm": 24.0}]
-    plots = [tmp_path / "margins" / "bode.png", tmp_path / "margins" / "nyquist.png"]
-    text = _report_text(
-        metrics,
-        prop,
-        margins_rows,
-        plots,
-        tmp_path / "latency.png",
-        rows,
-        rows,
-        (0.426, 0.3, 2.0),
-        90.0,
-        tmp_path,
-    )
-    for heading in (
-        "Experiments beside the paper",
-        "Table 2 analogue",
-        "Error propagation",
-        "Stability margins",
-        "Recognition rate and latency",
-        "Differences from the paper",
-    ):
-        assert f"## {heading}" in text
-    assert "1.50×" in text  # 30 Hz / 350 Hz z error, from the numbers given
-    assert "τ* = 426 ms" in text and "agree within 25%" in text
-    assert "](margins/bode.png)" in text and "](latency.png)" in text

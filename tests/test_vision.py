@@ -168,21 +168,23 @@ def test_occluded_led_rejects_the_frame():
     assert det.found.sum() <= 3 or not np.all(np.isfinite(det.points))
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_spurious_spot_is_rejected_or_harmless(seed):
-    """A reflection anywhere in the frame: the frame is rejected or the pose still right."""
-    rng = np.random.default_rng(seed)
-    R, p = pose()
-    p_CL = leds_C(R, p)
-    spot = Blob(*(2 * (tuple(rng.uniform([0, 0], [647, 487])),)), rng.uniform(1.0, 2.5), 220.0)
-    img = MODEL.render(p_CL, CAM, seed=seed, extra=[spot])
-    det = detect_leds(img, None, VISION)
-    if not det.valid:
-        return
-    est, _ = estimate(det.points)
-    if est is None:
-        return
-    assert np.abs(est[0] - true_relative(R, p)[0]).max() < 0.005
+def test_spurious_spot_is_rejected_or_harmless():
+    """A reflection anywhere in the frame: each frame is rejected or its pose still right,
+    and the detector is not so timid that it rejects them all."""
+    accepted = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        R, p = pose()
+        p_CL = leds_C(R, p)
+        spot = Blob(*(2 * (tuple(rng.uniform([0, 0], [647, 487])),)), rng.uniform(1.0, 2.5), 220.0)
+        img = MODEL.render(p_CL, CAM, seed=seed, extra=[spot])
+        det = detect_leds(img, None, VISION)
+        est = estimate(det.points)[0] if det.valid else None
+        if est is None:
+            continue
+        accepted += 1
+        assert np.abs(est[0] - true_relative(R, p)[0]).max() < 0.005, f"seed {seed}"
+    assert accepted >= 9, f"only {accepted} of 12 frames with a reflection were accepted"
 
 
 def test_glare_is_rejected():

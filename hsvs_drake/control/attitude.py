@@ -15,7 +15,11 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig
-from hsvs_drake.frames import REL_Q_TB, RELATIVE_STATE_SIZE, quat_from_two_vectors
+from hsvs_drake.control.position import ATTITUDE_SETPOINT
+from hsvs_drake.control.rate import RATE_SETPOINT
+from hsvs_drake.frames import REL_Q_TB, RELATIVE_STATE_SIZE
+from hsvs_drake.frames import quat_from_two_vectors_floats as _shortest_arc
+from hsvs_drake.frames import quat_multiply_floats as _qmul
 
 
 @dataclass(frozen=True)
@@ -32,17 +36,6 @@ class AttitudeGains:
         return AttitudeGains(tuple(kp.tolist()), c.yaw_weight, tuple(np.radians(c.max_rate_deg_s).tolist()))
 
 
-def _qmul(a, b) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
 def _qconj(q) -> tuple[float, float, float, float]:
     return (q[0], -q[1], -q[2], -q[3])
 
@@ -54,21 +47,6 @@ def _canonical(q) -> tuple[float, float, float, float]:
 def _z_axis(q) -> tuple[float, float, float]:
     w, x, y, z = q
     return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-
-
-def _shortest_arc(src, dst) -> tuple[float, float, float, float]:
-    """`quat_from_two_vectors` in floats (half-way vector form)."""
-    hx, hy, hz = src[0] + dst[0], src[1] + dst[1], src[2] + dst[2]
-    n = math.sqrt(hx * hx + hy * hy + hz * hz)
-    if n < 1e-12:
-        return tuple(quat_from_two_vectors(np.array(src), np.array(dst)))
-    hx, hy, hz = hx / n, hy / n, hz / n
-    return (
-        src[0] * hx + src[1] * hy + src[2] * hz,
-        src[1] * hz - src[2] * hy,
-        src[2] * hx - src[0] * hz,
-        src[0] * hy - src[1] * hx,
-    )
 
 
 def attitude_control(q: np.ndarray, q_sp: np.ndarray, g: AttitudeGains) -> np.ndarray:
@@ -114,7 +92,7 @@ class AttitudeController(LeafSystem):
     def __init__(self, controller: ControllerConfig, hover_thrust: float):
         super().__init__()
         self._gains = AttitudeGains.from_config(controller)
-        self._attitude_setpoint = self.DeclareVectorInputPort("attitude_setpoint", 5)
+        self._attitude_setpoint = self.DeclareVectorInputPort("attitude_setpoint", ATTITUDE_SETPOINT.size)
         self._relative_state = self.DeclareVectorInputPort("relative_state", RELATIVE_STATE_SIZE)
         self._rate_sp = self.DeclareDiscreteState(np.array([0.0, 0.0, 0.0, hover_thrust]))
         self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
@@ -124,5 +102,5 @@ class AttitudeController(LeafSystem):
         sp = self._attitude_setpoint.Eval(context)
         q = self._relative_state.Eval(context)[REL_Q_TB]
         out = discrete_state.get_mutable_value(self._rate_sp)
-        out[0:3] = attitude_control(q, sp[0:4], self._gains)
-        out[3] = sp[4]
+        out[RATE_SETPOINT.w_B] = attitude_control(q, sp[ATTITUDE_SETPOINT.q_TB], self._gains)
+        out[RATE_SETPOINT.thrust] = sp[ATTITUDE_SETPOINT.thrust]

@@ -14,7 +14,17 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.frames import GRAVITY, RELATIVE_STATE_SIZE
+from hsvs_drake.estimation.target_lost import TARGET_LOST
+from hsvs_drake.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_columns
+from hsvs_drake.vectors import VectorLayout, as_floats
+
+# [q_TB_sp (w, x, y, z), collective thrust (N)]
+ATTITUDE_SETPOINT = VectorLayout("attitude_setpoint", q_TB=4, thrust=1)
+# [p_BT_sp (m, in T), yaw_sp (rad)]
+SETPOINT = VectorLayout("setpoint", p_BT=3, yaw=1)
+# [velocity integral (m/s²), previous velocity (m/s), filtered velocity derivative
+# (m/s²), primed (1 once the previous velocity is real)]
+POSITION_MEMORY = VectorLayout("position_memory", integral=3, v_prev=3, vdot=3, primed=1)
 
 
 def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
@@ -47,26 +57,6 @@ def _attitude_columns(tx: float, ty: float, tz: float, yaw: float) -> tuple[floa
         xx, xy, xz = -xx, -xy, -xz
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
     return xx, xy, xz, yx, yy, yz, zx, zy, zz
-
-
-def _quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float, float, float]:
-    """Unit quaternion (w >= 0) of the rotation with columns x, y, z (Shepperd, floats)."""
-    tr = xx + yy + zz
-    if tr > 0:
-        r = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * r, (yz - zy) / r, (zx - xz) / r, (xy - yx) / r)
-    elif xx > yy and xx > zz:
-        r = 2.0 * math.sqrt(1.0 + xx - yy - zz)
-        q = ((yz - zy) / r, 0.25 * r, (yx + xy) / r, (zx + xz) / r)
-    elif yy > zz:
-        r = 2.0 * math.sqrt(1.0 + yy - xx - zz)
-        q = ((zx - xz) / r, (yx + xy) / r, 0.25 * r, (zy + yz) / r)
-    else:
-        r = 2.0 * math.sqrt(1.0 + zz - xx - yy)
-        q = ((xy - yx) / r, (zx + xz) / r, (zy + yz) / r, 0.25 * r)
-    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    sign = 1.0 if q[0] >= 0 else -1.0
-    return tuple(sign * c / n for c in q)
 
 
 @dataclass(frozen=True)
@@ -142,10 +132,6 @@ def _thrust_from_acceleration(acc: list[float], g: PositionGains) -> list[float]
     return [tx, ty, t_z]
 
 
-def _floats(v) -> list[float]:
-    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
-
-
 def position_control_step(
     p_TB: np.ndarray,
     v_TB: np.ndarray,
@@ -169,7 +155,7 @@ def position_control_step(
     Floats inside: this runs at the position rate.
     """
     thrust, it, vd = _position_floats(
-        *(_floats(x) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)), g, dt, brake
+        *(as_floats(x) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)), g, dt, brake
     )
     return np.array(thrust), np.array(it), np.array(vd)
 
@@ -221,33 +207,38 @@ class PositionController(LeafSystem):
         super().__init__()
         self._gains = PositionGains.from_config(controller, vehicle)
         self._dt = 1.0 / controller.position_rate_hz
-        hover = vehicle.mass_kg * GRAVITY
+        hover = vehicle.hover_thrust_n()
         self._relative_state = self.DeclareVectorInputPort("relative_state", RELATIVE_STATE_SIZE)
-        self._setpoint = self.DeclareVectorInputPort("setpoint", 4)
-        # Optional: [lost (0/1), ...] from the vision feedback; unconnected means seen.
-        self._target_lost = self.DeclareVectorInputPort("target_lost", 3)
+        self._setpoint = self.DeclareVectorInputPort("setpoint", SETPOINT.size)
+        # Optional: `TARGET_LOST` from the vision feedback; unconnected means seen.
+        self._target_lost = self.DeclareVectorInputPort("target_lost", TARGET_LOST.size)
         self._att_sp = self.DeclareDiscreteState(np.array([1.0, 0.0, 0.0, 0.0, hover]))
         self._thrust = self.DeclareDiscreteState(np.array([0.0, 0.0, hover]))
-        # [integral (3), previous velocity (3), filtered velocity derivative (3), primed]
-        self._memory = self.DeclareDiscreteState(10)
+        self._memory = self.DeclareDiscreteState(POSITION_MEMORY.size)
         self.DeclareStateOutputPort("attitude_setpoint", self._att_sp)
         self.DeclareStateOutputPort("thrust_T", self._thrust)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
     def _update(self, context, discrete_state) -> None:
+        M = POSITION_MEMORY
         x = self._relative_state.Eval(context).tolist()
         sp = self._setpoint.Eval(context).tolist()
         mem_vector = discrete_state.get_mutable_value(self._memory)
         mem = mem_vector.tolist()
-        v_TB = x[3:6]
-        v_prev = mem[3:6] if mem[9] else v_TB
-        brake = self._target_lost.HasValue(context) and self._target_lost.Eval(context)[0] > 0.5
-        p_TB = [-x[0], -x[1], -x[2]]
-        p_sp = [-sp[0], -sp[1], -sp[2]]
-        thrust, integral, vdot = _position_floats(
-            p_TB, v_TB, p_sp, mem[0:3], v_prev, mem[6:9], self._gains, self._dt, brake
+        v_TB = x[REL_V_TB]
+        v_prev = mem[M.v_prev] if mem[M.primed] else v_TB
+        brake = (
+            self._target_lost.HasValue(context) and self._target_lost.Eval(context)[TARGET_LOST.lost] > 0.5
         )
-        q = _quat_from_columns(*_attitude_columns(thrust[0], thrust[1], thrust[2], sp[3]))
+        p_TB = [-c for c in x[REL_P_BT]]
+        p_sp = [-c for c in sp[SETPOINT.p_BT]]
+        thrust, integral, vdot = _position_floats(
+            p_TB, v_TB, p_sp, mem[M.integral], v_prev, mem[M.vdot], self._gains, self._dt, brake
+        )
+        q = quat_from_columns(*_attitude_columns(thrust[0], thrust[1], thrust[2], sp[SETPOINT.yaw]))
         discrete_state.get_mutable_value(self._att_sp)[:] = (*q, math.sqrt(sum(t * t for t in thrust)))
         discrete_state.get_mutable_value(self._thrust)[:] = thrust
-        mem_vector[:] = integral + v_TB + vdot + [1.0]
+        mem_vector[M.integral] = integral
+        mem_vector[M.v_prev] = v_TB
+        mem_vector[M.vdot] = vdot
+        mem_vector[M.primed] = 1.0

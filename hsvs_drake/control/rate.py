@@ -15,7 +15,13 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.plant import allocation_matrix, hover_thrust_per_rotor
+from hsvs_drake.plant import allocation_matrix
+from hsvs_drake.vectors import VectorLayout, as_floats
+
+# [body-rate setpoint (rad/s, B), collective thrust (N)]
+RATE_SETPOINT = VectorLayout("rate_setpoint", w_B=3, thrust=1)
+# [integral (rad/s²), previous rate (rad/s), mixer saturation flags (-1/0/+1), primed]
+RATE_MEMORY = VectorLayout("rate_memory", integral=3, rate_prev=3, saturation=3, primed=1)
 
 _I_FACTOR_RATE = math.radians(400.0)  # rad/s, PX4: integrate less when the error is large
 
@@ -45,10 +51,6 @@ class RateGains:
         )
 
 
-def _floats(v) -> list[float]:
-    return v.tolist() if isinstance(v, np.ndarray) else v
-
-
 def rate_control_step(
     rate_sp: np.ndarray,
     rate: np.ndarray,
@@ -66,7 +68,7 @@ def rate_control_step(
     """
     torque = [0.0, 0.0, 0.0]
     new_int = [0.0, 0.0, 0.0]
-    sp, r, rp, it, sat = (_floats(v) for v in (rate_sp, rate, rate_prev, integral, saturation))
+    sp, r, rp, it, sat = (as_floats(v) for v in (rate_sp, rate, rate_prev, integral, saturation))
     for i in range(3):
         e = sp[i] - r[i]
         acc = g.kp_list[i] * e + it[i] - g.kd_list[i] * (r[i] - rp[i]) / dt
@@ -160,24 +162,27 @@ class RateController(LeafSystem):
         self._gains = RateGains.from_config(controller, vehicle)
         self._mixer = Mixer.from_vehicle(vehicle)
         self._dt = 1.0 / controller.rate_rate_hz
-        hover = hover_thrust_per_rotor(vehicle)
-        self._rate_setpoint = self.DeclareVectorInputPort("rate_setpoint", 4)
+        hover = vehicle.hover_thrust_per_rotor_n()
+        self._rate_setpoint = self.DeclareVectorInputPort("rate_setpoint", RATE_SETPOINT.size)
         self._body_rates = self.DeclareVectorInputPort("body_rates", 3)
         self._cmd = self.DeclareDiscreteState(np.full(4, hover))
-        # [integral (3), previous rate (3), saturation flags (3), primed]
-        self._memory = self.DeclareDiscreteState(10)
+        self._memory = self.DeclareDiscreteState(RATE_MEMORY.size)
         self.DeclareStateOutputPort("rotor_thrust_cmd", self._cmd)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
     def _update(self, context, discrete_state) -> None:
+        M = RATE_MEMORY
         sp = self._rate_setpoint.Eval(context).tolist()
         rate = self._body_rates.Eval(context).tolist()
         mem_vector = discrete_state.get_mutable_value(self._memory)
         mem = mem_vector.tolist()
-        rate_prev = mem[3:6] if mem[9] else rate
+        rate_prev = mem[M.rate_prev] if mem[M.primed] else rate
         torque, integral = rate_control_step(
-            sp[0:3], rate, rate_prev, mem[0:3], mem[6:9], self._gains, self._dt
+            sp[RATE_SETPOINT.w_B], rate, rate_prev, mem[M.integral], mem[M.saturation], self._gains, self._dt
         )
-        f, sat = self._mixer.allocate(sp[3], *torque)
+        f, sat = self._mixer.allocate(sp[RATE_SETPOINT.thrust], *torque)
         discrete_state.get_mutable_value(self._cmd)[:] = f
-        mem_vector[:] = integral + rate + sat + [1.0]
+        mem_vector[M.integral] = integral
+        mem_vector[M.rate_prev] = rate
+        mem_vector[M.saturation] = sat
+        mem_vector[M.primed] = 1.0

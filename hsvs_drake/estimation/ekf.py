@@ -14,6 +14,8 @@ buffered IMU samples (state only). With a zero horizon it fuses as measurements 
 
 from __future__ import annotations
 
+import copy
+import dataclasses as dc
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -21,12 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hsvs_drake.config import EkfConfig, ImuConfig
-from hsvs_drake.frames import GRAVITY
+from hsvs_drake.frames import GRAVITY, wrap_angle, yaw_of_quat
 from hsvs_drake.frames import quat_multiply as quat_mul
 from hsvs_drake.frames import quat_to_matrix as quat_R
 
 P_, V_, Q_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
+PV_ = slice(0, 6)  # position and velocity together (the NEES's 6 dof)
 DP, DV, DTH, DBA, DBG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+DPV = slice(0, 6)
 NOMINAL_SIZE, ERROR_SIZE = 16, 15
 G_T = np.array([0.0, 0.0, -GRAVITY])
 
@@ -44,16 +48,7 @@ def quat_exp(theta: np.ndarray) -> np.ndarray:
     return np.array([math.cos(0.5 * a), s * theta[0], s * theta[1], s * theta[2]])
 
 
-def yaw_of_quat(q: np.ndarray) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-@dataclass
+@dataclass(frozen=True)
 class EkfNoise:
     """Continuous-time noise densities (SI) and measurement sigmas."""
 
@@ -147,9 +142,6 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
     )
 
 
-_Q_SLICES = (DV, DTH, DBA, DBG)
-
-
 def ekf_predict(
     x: np.ndarray, P: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float, noise: EkfNoise
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -158,17 +150,17 @@ def ekf_predict(
     f = f_B - x[BA_]
     w = w_B - x[BG_]
     F = np.eye(ERROR_SIZE)
-    F[0, 3] = F[1, 4] = F[2, 5] = dt
+    F[DP, DV] = np.eye(3) * dt
     F[DV, DTH] = -(R @ skew(f)) * dt
     F[DV, DBA] = -R * dt
     F[DTH, DTH] = quat_R(quat_exp(-w * dt))
-    F[6, 12] = F[7, 13] = F[8, 14] = -dt
+    F[DTH, DBG] = -np.eye(3) * dt
     P = F @ P @ F.T
     d = np.einsum("ii->i", P)  # a view of the diagonal
-    d[3:6] += (noise.accel**2 + noise.target_accel**2) * dt
-    d[6:9] += noise.gyro**2 * dt
-    d[9:12] += noise.accel_bias**2 * dt
-    d[12:15] += noise.gyro_bias**2 * dt
+    d[DV] += (noise.accel**2 + noise.target_accel**2) * dt
+    d[DTH] += noise.gyro**2 * dt
+    d[DBA] += noise.accel_bias**2 * dt
+    d[DBG] += noise.gyro_bias**2 * dt
     P += P.T
     P *= 0.5
     return propagate_state(x, f_B, w_B, dt), P
@@ -223,7 +215,7 @@ def ekf_update_yaw(
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
     H = np.zeros((1, ERROR_SIZE))
     H[0, DTH] = yaw_jacobian(x[Q_])
-    y = np.array([wrap(yaw - yaw_of_quat(x[Q_]))])
+    y = np.array([wrap_angle(yaw - yaw_of_quat(x[Q_]))])
     return _update(x, P, y, H, np.array([[noise.yaw**2]]), noise.gate_sigma)
 
 
@@ -234,6 +226,24 @@ class VisionSample:
     time: float  # s, capture time
     p_TB: np.ndarray  # m
     yaw: float  # rad
+
+
+def structured_copy(obj):
+    """A copy of a dataclass instance deep enough for the EKF's state: arrays are copied,
+    lists and deques are copied one level (their items, IMU tuples and `VisionSample`s,
+    are never mutated, so they are shared), nested dataclasses recurse, and the rest
+    (numbers, the frozen noise model) is shared. Generic: a new field needs no code here."""
+    clone = copy.copy(obj)
+    for f in dc.fields(obj):
+        value = getattr(obj, f.name)
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+        elif isinstance(value, (list, deque, dict)):
+            value = copy.copy(value)
+        elif dc.is_dataclass(value) and not type(value).__dataclass_params__.frozen:
+            value = structured_copy(value)
+        setattr(clone, f.name, value)
+    return clone
 
 
 @dataclass

@@ -16,8 +16,8 @@ attitude from the EKF, and raises `target_lost` when vision stops arriving.
 
 from __future__ import annotations
 
-import copy
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -34,40 +34,28 @@ from hsvs_drake.estimation.ekf import (
     EkfNoise,
     VisionSample,
     initial_covariance,
+    structured_copy,
 )
+from hsvs_drake.estimation.target_lost import TARGET_LOST, update_target_lost
 from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, REL_W_B, RELATIVE_STATE_SIZE
-from hsvs_drake.imu import IMU_SIZE
-from hsvs_drake.vision.estimator import (
-    MEAS_P,
-    MEAS_P_RAW,
-    MEAS_SEQ,
-    MEAS_TIME,
-    MEAS_VALID,
-    MEAS_YAW_RAW,
-    MEASUREMENT_SIZE,
-)
+from hsvs_drake.imu import IMU
+from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.vision.smoothing import MEASUREMENT
 
-# Stats output: [vision accepted, rejected by the gate, last Mahalanobis d², delayed time, resets].
-EKF_STATS_SIZE = 5
+EKF_STATS = VectorLayout("ekf_stats", fused=1, gated=1, last_d2=1, delayed_time_s=1, resets=1)
 
 
-class _FilterBox:
-    """Holds the DelayedEkf in the Context; copies are cheap structured copies."""
+@dataclass
+class FilterState:
+    """The EKF's abstract state in the Context: the filter and the last vision sequence
+    number it has seen. Copied structurally (arrays and buffers, not their immutable
+    items) by `structured_copy`, which Drake's context copies call."""
 
-    def __init__(self, filt: DelayedEkf | None, last_seq: float = 0.0):
-        self.filt = filt
-        self.last_seq = last_seq
+    filt: DelayedEkf | None = None
+    last_seq: float = 0.0
 
     def __deepcopy__(self, memo):
-        if self.filt is None:
-            return _FilterBox(None, self.last_seq)
-        f = self.filt
-        clone = DelayedEkf(f.x.copy(), f.P.copy(), f.noise, f.horizon, f.time)
-        clone.imu = copy.copy(f.imu)  # items are tuples of arrays nobody mutates
-        clone.pending = list(f.pending)
-        clone.accepted, clone.rejected, clone.last_d2 = f.accepted, f.rejected, f.last_d2
-        clone.resets, clone.rejected_in_a_row = f.resets, f.rejected_in_a_row
-        return _FilterBox(clone, self.last_seq)
+        return structured_copy(self)
 
 
 class EkfSystem(LeafSystem):
@@ -84,10 +72,12 @@ class EkfSystem(LeafSystem):
         - covariance_diagonal
         - stats
 
-    ``imu`` is [f_B, w_B]; ``vision`` the estimator's measurement vector (as the link
-    delivers it). ``estimate`` is the current nominal state [p_TB, v_TB, q_TB, b_a,
+    ``imu`` is [f_B, w_B]; ``vision`` the smoothing filter's `MEASUREMENT` vector (as the
+    link delivers it). ``estimate`` is the current nominal state [p_TB, v_TB, q_TB, b_a,
     b_g] (predicted through the horizon); ``covariance_diagonal`` the 15 error variances
-    of the delayed filter. Call `set_initial_state` before simulating.
+    of the delayed filter; ``stats`` follows `EKF_STATS`. The filter starts, at the
+    simulator's initialization, from the ``estimate`` state the context holds then
+    (`set_initial_state` sets it; the default is at rest at T's origin).
     """
 
     def __init__(self, imu: ImuConfig, ekf: EkfConfig, horizon_s: float | None = None):
@@ -99,41 +89,49 @@ class EkfSystem(LeafSystem):
         self._P0 = initial_covariance(ekf)
         h = ekf.delay_horizon_s if horizon_s is None else horizon_s
         self._horizon = int(math.ceil(max(h, 0.0) * imu.rate_hz - 1e-9))
-        self._imu = self.DeclareVectorInputPort("imu", IMU_SIZE)
-        self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT_SIZE)
-        self._box = self.DeclareAbstractState(AbstractValue.Make(_FilterBox(None)))
+        self._imu = self.DeclareVectorInputPort("imu", IMU.size)
+        self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
+        self._filter = self.DeclareAbstractState(AbstractValue.Make(FilterState()))
         x0 = np.zeros(NOMINAL_SIZE)
-        x0[6] = 1.0
+        x0[Q_.start] = 1.0
         self._estimate = self.DeclareDiscreteState(x0)
         self._cov = self.DeclareDiscreteState(np.diag(self._P0).copy())
-        self._stats = self.DeclareDiscreteState(EKF_STATS_SIZE)
+        self._stats = self.DeclareDiscreteState(EKF_STATS.size)
         self.DeclareStateOutputPort("estimate", self._estimate)
         self.DeclareStateOutputPort("covariance_diagonal", self._cov)
         self.DeclareStateOutputPort("stats", self._stats)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._start)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
 
     def set_initial_state(self, context, x0: np.ndarray) -> None:
-        """Start the filter at x0 (the hand-over state) with the configured covariance."""
-        filt = DelayedEkf(np.array(x0, dtype=float), self._P0.copy(), self._noise, self._horizon)
-        context.get_mutable_abstract_state(int(self._box)).set_value(_FilterBox(filt))
-        context.get_mutable_discrete_state(self._estimate).SetFromVector(x0)
+        """Start the filter at x0 (the hand-over state) with the configured covariance;
+        `context` is this system's or the root's."""
+        mine = self.GetMyMutableContextFromRoot(context)
+        mine.get_mutable_discrete_state(self._estimate).SetFromVector(x0)
+
+    def _start(self, context, state) -> None:
+        x0 = context.get_discrete_state(self._estimate).value().copy()
+        filt = DelayedEkf(x0, self._P0.copy(), self._noise, self._horizon)
+        state.get_mutable_abstract_state(int(self._filter)).set_value(FilterState(filt))
 
     def _update(self, context, state) -> None:
-        # `state` already holds Drake's copy of the filter (via _FilterBox.__deepcopy__):
+        # `state` already holds Drake's copy of the filter (via FilterState.__deepcopy__):
         # update that one in place.
-        box: _FilterBox = state.get_mutable_abstract_state(int(self._box)).get_value()
+        box: FilterState = state.get_mutable_abstract_state(int(self._filter)).get_value()
         filt = box.filt
-        if filt is None:
-            return
         t = context.get_time()
         meas = self._vision.Eval(context)
-        if meas[MEAS_SEQ] != box.last_seq and meas[MEAS_VALID] > 0.5:
+        if meas[MEASUREMENT.seq] != box.last_seq and meas[MEASUREMENT.valid] > 0.5:
             filt.push_vision(
-                VisionSample(float(meas[MEAS_TIME]), -meas[MEAS_P_RAW], float(meas[MEAS_YAW_RAW]))
+                VisionSample(
+                    float(meas[MEASUREMENT.time]),
+                    -meas[MEASUREMENT.p_BT_raw],
+                    float(meas[MEASUREMENT.yaw_raw]),
+                )
             )
-        box.last_seq = float(meas[MEAS_SEQ])
+        box.last_seq = float(meas[MEASUREMENT.seq])
         imu = self._imu.Eval(context)
-        filt.push_imu(t, imu[0:3].copy(), imu[3:6].copy(), self._dt)
+        filt.push_imu(t, imu[IMU.f_B].copy(), imu[IMU.w_B].copy(), self._dt)
         state.get_mutable_discrete_state(self._estimate).SetFromVector(filt.current(self._dt))
         state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
         state.get_mutable_discrete_state(self._stats).SetFromVector(
@@ -155,42 +153,40 @@ class VisionEkfFeedback(LeafSystem):
         - relative_state
         - target_lost
 
-    Runs at the position controller's rate. ``target_lost`` is 1 once no new valid
-    vision has arrived for `timeout_s`, and 0 again with the next valid one; while lost
-    the position comes from the EKF (its prediction), which the position controller
-    ignores as it brakes.
+    Runs at the position controller's rate. ``target_lost`` (`TARGET_LOST`) is 1 once
+    no newly accepted vision has arrived for `timeout_s`, and 0 again with the next one;
+    while lost the position comes from the EKF (its prediction), which the position
+    controller ignores as it brakes.
     """
 
     def __init__(self, rate_hz: int, position_source: str, timeout_s: float):
         super().__init__()
         self._use_vision_position = position_source == "vision"
         self._timeout = timeout_s
-        self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT_SIZE)
+        self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
         self._estimate = self.DeclareVectorInputPort("estimate", NOMINAL_SIZE)
-        self._imu = self.DeclareVectorInputPort("imu", IMU_SIZE)
+        self._imu = self.DeclareVectorInputPort("imu", IMU.size)
         initial = np.zeros(RELATIVE_STATE_SIZE)
-        initial[6] = 1.0
+        initial[REL_Q_TB.start] = 1.0
         self._output = self.DeclareDiscreteState(initial)
-        # [target lost (0/1), arrival time of the last valid measurement, last sequence seen]
-        self._lost = self.DeclareDiscreteState(np.array([0.0, 0.0, 0.0]))
+        self._lost = self.DeclareDiscreteState(TARGET_LOST.size)
         self.DeclareStateOutputPort("relative_state", self._output)
         self.DeclareStateOutputPort("target_lost", self._lost)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
     def _update(self, context, discrete_state) -> None:
-        t = context.get_time()
         meas = self._vision.Eval(context)
         est = self._estimate.Eval(context)
-        lost = discrete_state.get_mutable_value(self._lost)
-        if meas[MEAS_SEQ] != lost[2]:
-            lost[2] = meas[MEAS_SEQ]
-            if meas[MEAS_VALID] > 0.5:
-                lost[1] = t  # when it arrived: a long but steady latency is not a loss
-        lost[0] = 1.0 if t - lost[1] > self._timeout else 0.0
+        lost = update_target_lost(
+            discrete_state.get_mutable_value(self._lost),
+            meas[MEASUREMENT.seq],
+            context.get_time(),
+            self._timeout,
+        )
         out = discrete_state.get_mutable_value(self._output)
-        use_vision = self._use_vision_position and meas[MEAS_SEQ] > 0 and not lost[0]
-        out[REL_P_BT] = meas[MEAS_P] if use_vision else -est[P_]
+        use_vision = self._use_vision_position and meas[MEASUREMENT.seq] > 0 and not lost
+        out[REL_P_BT] = meas[MEASUREMENT.p_BT] if use_vision else -est[P_]
         out[REL_V_TB] = est[V_]
         out[REL_Q_TB] = est[Q_]
-        out[REL_W_B] = self._imu.Eval(context)[3:6] - est[BG_]
+        out[REL_W_B] = self._imu.Eval(context)[IMU.w_B] - est[BG_]

@@ -12,6 +12,7 @@ searched; when an LED is not found there, the frame is searched whole again.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -259,6 +260,36 @@ def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray |
     return best
 
 
+# Of more blobs than LEDs, the subsets of the brightest this many are tried.
+_MAX_SUBSET_BLOBS = 8
+# How far four points may be from a parallelogram (the plate's image at moderate
+# perspective): |p1 + p4 - p2 - p3| against the mean diagonal.
+_PARALLELOGRAM_TOLERANCE = 0.25
+
+
+def parallelogram_residual(points: np.ndarray) -> float:
+    """|p1 + p4 - p2 - p3| / mean diagonal for points in LED order: 0 for the plate seen
+    square on (its diagonals bisect each other), large for a stray blob among them."""
+    p = np.asarray(points, dtype=float)
+    diag = 0.5 * (np.linalg.norm(p[3] - p[0]) + np.linalg.norm(p[2] - p[1]))
+    return float(np.linalg.norm(p[0] + p[3] - p[1] - p[2]) / max(diag, 1e-9))
+
+
+def _best_four(peaks: np.ndarray, values: np.ndarray, prior_rotation: float) -> np.ndarray | None:
+    """More blobs than LEDs (reflections): the four of the brightest that fit the plate's
+    layout and are nearest a parallelogram; None if no subset fits."""
+    keep = np.argsort(-values, kind="stable")[:_MAX_SUBSET_BLOBS]
+    best, best_score = None, _PARALLELOGRAM_TOLERANCE
+    for subset in itertools.combinations(sorted(keep.tolist()), N_LEDS):
+        four = _assign_four(peaks[list(subset)], prior_rotation)
+        if four is None:
+            continue
+        score = parallelogram_residual(four)
+        if score < best_score:
+            best, best_score = four, score
+    return best
+
+
 def _detect_full(
     image: np.ndarray, centre: np.ndarray | None, config: VisionConfig, rotation: float = 0.0
 ) -> Detection:
@@ -306,6 +337,10 @@ def _classify(
     if not _ordered(chosen) and len(peaks) == N_LEDS:
         # Turned too far for the sections (large roll, or off-axis perspective).
         four = _assign_four(peaks, rotation)
+        if four is not None:
+            chosen = four
+    elif not _ordered(chosen) and len(peaks) > N_LEDS:
+        four = _best_four(peaks, peak_values, rotation)
         if four is not None:
             chosen = four
     points = empty.copy()

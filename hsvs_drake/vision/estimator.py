@@ -1,7 +1,8 @@
-"""The vision estimator as a Drake system: detect → PnP → moving average, at the camera rate.
+"""The vision estimator as a Drake system: detect → PnP, once per camera frame.
 
 It runs `processing_delay_s` after each capture (the time the companion computer needs),
-so the measurement of frame k is available at t_k + processing delay and carries t_k.
+so the sample of frame k is available at t_k + processing delay and carries t_k. The
+smoothing of eq 5 is the next system, `hsvs_drake.vision.smoothing.SmoothingFilter`.
 """
 
 from __future__ import annotations
@@ -13,29 +14,29 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
-from hsvs_drake.camera import FEATURES_SIZE, FRAME_INFO_SIZE, CameraModel
+from hsvs_drake.camera import FEATURES, FRAME_INFO, CameraModel
 from hsvs_drake.config import CameraConfig, VisionConfig
+from hsvs_drake.vectors import VectorLayout
 from hsvs_drake.vision.detector import Detection, detect_leds
-from hsvs_drake.vision.filters import moving_average
 from hsvs_drake.vision.pnp import PnpResult, relative_pose, solve_pnp
 
-# Measurement vector: [valid, p_BT (3, m, in T; moving average), yaw (rad), capture time
-# (s), sequence, p_BT of this frame alone (3, m; before the moving average), its yaw].
-MEAS_VALID, MEAS_P, MEAS_YAW, MEAS_TIME, MEAS_SEQ, MEAS_P_RAW, MEAS_YAW_RAW = (
-    0,
-    slice(1, 4),
-    4,
-    5,
-    6,
-    slice(7, 10),
-    10,
-)
-MEASUREMENT_SIZE = 11
+# The per-frame sample: [valid (this frame accepted), p_BT (m, in T), yaw (rad), capture
+# time (s), sequence number]; p_BT, yaw and time are those of the latest accepted frame
+# and the sequence number counts accepted frames.
+SAMPLE = VectorLayout("vision_sample", valid=1, p_BT=3, yaw=1, time=1, seq=1)
 
-# Counters: frames processed, rejected (any reason), dropped by the camera, no detection,
-# too few points / PnP failure, reprojection too large, frames found by tracking.
-COUNTER_NAMES = ("frames", "rejected", "dropped", "no_detection", "pnp_failed", "reprojection", "tracked")
-COUNTERS_SIZE = len(COUNTER_NAMES)
+# Frame counters: processed, rejected (any reason), dropped by the camera, no detection,
+# too few points / PnP failure, reprojection too large, found by tracking.
+COUNTERS = VectorLayout(
+    "vision_counters",
+    frames=1,
+    rejected=1,
+    dropped=1,
+    no_detection=1,
+    pnp_failed=1,
+    reprojection=1,
+    tracked=1,
+)
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,6 @@ class EstimatorMemory:
 
     detection: Detection | None = None
     pnp: PnpResult | None = None
-    window: tuple = ()  # the moving average's samples [p_BT (3), yaw], oldest first
     last_index: int = -1
 
     def __deepcopy__(self, memo):
@@ -69,7 +69,7 @@ def estimate_frame(
 
 
 class VisionEstimator(LeafSystem):
-    """Detect the LEDs, solve PnP, smooth (eq 1-5) once per camera frame.
+    """Detect the LEDs and solve PnP (eq 1-4) once per camera frame.
 
     .. pydrake_system::
 
@@ -79,14 +79,13 @@ class VisionEstimator(LeafSystem):
         - features
         - frame_info
         output_ports:
-        - measurement
+        - sample
         - counters
 
     In camera mode "image" the ``image`` port is used, in "features" the ``features``
-    port (the other may stay unconnected). ``measurement`` is [valid, p_BT (m, T),
-    yaw (rad), capture time (s), sequence number, unsmoothed p_BT (m)]; ``valid`` says whether the latest
-    frame was accepted, the rest hold the latest accepted estimate. ``counters``
-    follows COUNTER_NAMES.
+    port (the other may stay unconnected). ``sample`` follows `SAMPLE`: ``valid`` says
+    whether the latest frame was accepted, the rest hold the latest accepted estimate.
+    ``counters`` follows `COUNTERS`.
     """
 
     def __init__(self, camera: CameraConfig, vision: VisionConfig):
@@ -95,85 +94,73 @@ class VisionEstimator(LeafSystem):
         self._vision = vision
         self._p_BC = np.asarray(camera.p_BC_m, dtype=float)
         self._image_mode = camera.mode == "image"
-        self._order = vision.moving_average_order
-        self._yaw_average = vision.yaw_filter == "average"
         self._image = self.DeclareAbstractInputPort(
             "image", Value(ImageGrey8U(camera.width_px, camera.height_px))
         )
-        self._features = self.DeclareVectorInputPort("features", FEATURES_SIZE)
-        self._frame_info = self.DeclareVectorInputPort("frame_info", FRAME_INFO_SIZE)
+        self._features = self.DeclareVectorInputPort("features", FEATURES.size)
+        self._frame_info = self.DeclareVectorInputPort("frame_info", FRAME_INFO.size)
         self._memory = self.DeclareAbstractState(AbstractValue.Make(EstimatorMemory()))
-        self._measurement = self.DeclareDiscreteState(MEASUREMENT_SIZE)
-        self._counters = self.DeclareDiscreteState(COUNTERS_SIZE)
-        self.DeclareStateOutputPort("measurement", self._measurement)
+        self._sample = self.DeclareDiscreteState(SAMPLE.size)
+        self._counters = self.DeclareDiscreteState(COUNTERS.size)
+        self.DeclareStateOutputPort("sample", self._sample)
         self.DeclareStateOutputPort("counters", self._counters)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             1.0 / camera.rate_hz, vision.processing_delay_s, self._update
         )
 
-    @property
-    def camera_model(self) -> CameraModel:
-        return self._camera
+    def _points(
+        self, context, memory: EstimatorMemory, counters
+    ) -> tuple[np.ndarray | None, Detection | None]:
+        """This frame's four points (None if not all seen) and the detector's memory."""
+        if self._image_mode:
+            image = self._image.Eval(context).data[:, :, 0]
+            detection = detect_leds(image, memory.detection, self._vision)
+            if detection.mode == "tracking":
+                counters[COUNTERS.tracked] += 1
+            return (detection.points if detection.valid else None), detection
+        f = self._features.Eval(context)
+        seen = np.all(f[FEATURES.visible] > 0.5)
+        return (f[FEATURES.uv].reshape(4, 2) if seen else None), memory.detection
 
     def _update(self, context, state) -> None:
         info = self._frame_info.Eval(context)
         memory: EstimatorMemory = context.get_abstract_state(int(self._memory)).get_value()
-        index = int(info[1])
+        index = int(info[FRAME_INFO.index])
         if index < 0 or index == memory.last_index:
             return  # no new frame (not yet captured, or dropped)
         counters = state.get_mutable_discrete_state(self._counters).get_mutable_value()
-        measurement = state.get_mutable_discrete_state(self._measurement).get_mutable_value()
+        sample = state.get_mutable_discrete_state(self._sample).get_mutable_value()
         if memory.last_index >= 0 and index > memory.last_index + 1:
-            counters[2] += index - memory.last_index - 1
-        counters[0] += 1
+            counters[COUNTERS.dropped] += index - memory.last_index - 1
+        counters[COUNTERS.frames] += 1
+        memory_out = state.get_mutable_abstract_state(int(self._memory))
 
-        detection = memory.detection
-        if self._image_mode:
-            image = self._image.Eval(context).data[:, :, 0]
-            detection = detect_leds(image, memory.detection, self._vision)
-            points = detection.points if detection.valid else None
-            if detection.mode == "tracking":
-                counters[6] += 1
-        else:
-            f = self._features.Eval(context)
-            points = f[0:8].reshape(4, 2) if np.all(f[8:12] > 0.5) else None
-
+        points, detection = self._points(context, memory, counters)
         if points is None:
-            counters[1] += 1
-            counters[3] += 1
-            measurement[MEAS_VALID] = 0.0
-            state.get_mutable_abstract_state(int(self._memory)).set_value(
-                EstimatorMemory(detection, memory.pnp, memory.window, index)
-            )
+            counters[COUNTERS.rejected] += 1
+            counters[COUNTERS.no_detection] += 1
+            sample[SAMPLE.valid] = 0.0
+            memory_out.set_value(EstimatorMemory(detection, memory.pnp, index))
             return
 
-        sample, result, reason = estimate_frame(points, self._camera, memory, self._vision, self._p_BC)
-        if sample is None:
-            counters[1] += 1
-            counters[4 if reason != "reprojection" else 5] += 1
-            measurement[MEAS_VALID] = 0.0
+        estimate, result, reason = estimate_frame(points, self._camera, memory, self._vision, self._p_BC)
+        if estimate is None:
+            counters[COUNTERS.rejected] += 1
+            counters[COUNTERS.reprojection if reason == "reprojection" else COUNTERS.pnp_failed] += 1
+            sample[SAMPLE.valid] = 0.0
             # A rejected frame does not seed the next PnP or tracking.
             lost = Detection(detection.points, False, detection.centre) if detection is not None else None
-            state.get_mutable_abstract_state(int(self._memory)).set_value(
-                EstimatorMemory(lost, memory.pnp, memory.window, index)
-            )
+            memory_out.set_value(EstimatorMemory(lost, memory.pnp, index))
             return
 
-        window = (*memory.window, sample)[-(self._order + 1) :]
-        smoothed = moving_average(np.array(window), 3 if self._yaw_average else None)
-        if not self._yaw_average:
-            smoothed[3] = sample[3]
-        measurement[MEAS_VALID] = 1.0
-        measurement[MEAS_P] = smoothed[0:3]
-        measurement[MEAS_YAW] = smoothed[3]
-        measurement[MEAS_TIME] = info[0]
-        measurement[MEAS_SEQ] += 1.0
-        measurement[MEAS_P_RAW] = sample[0:3]
-        measurement[MEAS_YAW_RAW] = sample[3]
-        state.get_mutable_abstract_state(int(self._memory)).set_value(
-            EstimatorMemory(detection, result, window, index)
-        )
+        sample[SAMPLE.valid] = 1.0
+        sample[SAMPLE.p_BT] = estimate[0:3]
+        sample[SAMPLE.yaw] = estimate[3]
+        sample[SAMPLE.time] = info[FRAME_INFO.time]
+        sample[SAMPLE.seq] += 1.0
+        memory_out.set_value(EstimatorMemory(detection, result, index))
 
 
 def frames_summary(counters: np.ndarray) -> dict[str, int]:
-    return {name: int(round(v)) for name, v in zip(COUNTER_NAMES, counters)}
+    """The counters output as a dict {name: count}."""
+    return {name: int(round(counters[getattr(COUNTERS, name)])) for name in COUNTERS.names}

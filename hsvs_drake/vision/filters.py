@@ -1,10 +1,13 @@
-"""The moving average of eq 5 and the alpha-beta velocity filter used before the EKF."""
+"""Smoothing of the vision samples (eq 5 moving average, first-order low-pass) and the
+alpha-beta velocity filter of `feedback: vision`, as plain numpy functions."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from hsvs_drake.frames import wrap_angle
 
 
 def moving_average(samples: np.ndarray, yaw_column: int | None = None) -> np.ndarray:
@@ -18,6 +21,21 @@ def moving_average(samples: np.ndarray, yaw_column: int | None = None) -> np.nda
     if yaw_column is not None:
         yaw = samples[:, yaw_column]
         out[yaw_column] = math.atan2(np.sin(yaw).mean(), np.cos(yaw).mean())
+    return out
+
+
+def low_pass_alpha(cutoff_hz: float, dt: float) -> float:
+    """Step gain of a first-order low-pass of `cutoff_hz` (Hz) sampled `dt` (s) apart:
+    1 - exp(-2π f_c dt), the exact discretisation of 1/(1 + s/(2π f_c))."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * max(dt, 0.0))
+
+
+def low_pass_step(y: np.ndarray, x: np.ndarray, alpha: float, yaw_column: int | None = None) -> np.ndarray:
+    """One first-order low-pass step y + alpha (x - y); a yaw column, if given, moves along
+    the shorter way round the circle and stays in [-π, π)."""
+    out = np.asarray(y, dtype=float) + alpha * (np.asarray(x, dtype=float) - y)
+    if yaw_column is not None:
+        out[yaw_column] = wrap_angle(y[yaw_column] + alpha * wrap_angle(x[yaw_column] - y[yaw_column]))
     return out
 
 

@@ -3,32 +3,34 @@
 The plant (rigid body, propellers, motor lag) is linearized at hover with Drake's
 `Linearize`; the cascade is closed around it in the frequency domain, with every
 stage's zero-order hold, its rate, the hop between stages that update at the same tick,
-the moving average's FIR response and the latencies as exact e^{-jωτ} factors (python-
-control has no pure delay, so the loop is an `frd`). The loop is broken at the
+the smoothing filter (the moving average's FIR response, or the low-pass's first-order
+one) and the latencies as exact e^{-jωτ} factors (python-control has no pure delay, so
+the loop is an `frd`). The loop is broken at the
 position measurement; `stability_margins` gives gain and phase margins, the delay
 margin is PM/ω_c.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import control
 import numpy as np
+from matplotlib.patches import Circle
 from pydrake.math import RigidTransform
 from pydrake.systems.primitives import Linearize
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.frames import GRAVITY
-from hsvs_drake.plant import (
-    allocation_matrix,
-    hover_thrust_per_rotor,
-    make_plant_diagram,
-    set_hover_context,
-)
+from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, allocation_matrix, make_plant_diagram, set_hover_context
+from hsvs_drake.plots import new_figure, save_figure
 
 AXES = ("x", "y", "z")
+_X, _Z = 0, 2  # entries of a position
+_QY = 2  # entry y of a quaternion [w, x, y, z]
 
 
 def zoh(s: np.ndarray, period: float) -> np.ndarray:
@@ -45,6 +47,23 @@ def moving_average_response(s: np.ndarray, order: int, period: float) -> np.ndar
     return np.mean([np.exp(-s * j * period) for j in range(order + 1)], axis=0)
 
 
+def low_pass_response(s: np.ndarray, cutoff_hz: float, period: float) -> np.ndarray:
+    """The smoothing filter's first-order low-pass at the camera rate, as the system runs
+    it: y_k = y_{k-1} + a (x_k - y_{k-1}), a = 1 - e^{-2π f_c T}, so a / (1 - (1 - a) z⁻¹)."""
+    a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period)
+    return a / (1.0 - (1.0 - a) * np.exp(-s * period))
+
+
+def smoothing_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """The frequency response of the scenario's `vision.smoothing` at the camera rate."""
+    vi, T_cam = scenario.vision, 1.0 / scenario.camera.rate_hz
+    if vi.smoothing == "moving_average":
+        return moving_average_response(s, vi.moving_average_order, T_cam)
+    if vi.smoothing == "low_pass":
+        return low_pass_response(s, vi.low_pass_cutoff_hz, T_cam)
+    return np.ones_like(s)
+
+
 @dataclass
 class LinearPlant:
     """Frequency responses of the hovering plant from Drake's linearization."""
@@ -59,19 +78,20 @@ def linear_plant(scenario: Scenario) -> LinearPlant:
     v = scenario.vehicle
     diagram, quad = make_plant_diagram(v)
     context = diagram.CreateDefaultContext()
-    set_hover_context(diagram, quad, context, RigidTransform([0.0, 0.0, 1.5]))
-    diagram.get_input_port().FixValue(context, np.full(4, hover_thrust_per_rotor(v)))
+    set_hover_context(quad, v, context, RigidTransform([0.0, 0.0, 1.5]))
+    diagram.get_input_port().FixValue(context, np.full(4, v.hover_thrust_per_rotor_n()))
     lin = Linearize(diagram, context)
     A_inv = np.linalg.inv(allocation_matrix(v.arm_length_m, v.yaw_moment_ratio_m))
     A, B = lin.A(), lin.B()
     n = A.shape[0]
-    # Output rows: pitch ≈ 2 q_y about identity; p_x; p_z (state layout of the plant).
+    # Output rows over the diagram's continuous state, which starts with the plant's
+    # (the motor lag's follows): pitch ≈ 2 q_y about identity, p_x, p_z.
     C_pitch = np.zeros((1, n))
-    C_pitch[0, 2] = 2.0
+    C_pitch[0, STATE_Q_WB.start + _QY] = 2.0
     C_x = np.zeros((1, n))
-    C_x[0, 4] = 1.0
+    C_x[0, STATE_P_WB.start + _X] = 1.0
     C_z = np.zeros((1, n))
-    C_z[0, 6] = 1.0
+    C_z[0, STATE_P_WB.start + _Z] = 1.0
     b_tau_y = B @ A_inv[:, 2:3]
     b_thrust = B @ A_inv[:, 0:1]
     return LinearPlant(
@@ -85,49 +105,20 @@ def _response(sys: control.StateSpace, omega: np.ndarray) -> np.ndarray:
     return np.asarray(sys(1j * omega)).reshape(-1)
 
 
-@dataclass
-class LoopLatency:
-    """What sits between the UAV's true position and the position the controller uses."""
-
-    camera_rate_hz: float
-    moving_average_order: int
-    processing_s: float
-    transport_s: float  # estimator → link (vision.transport_delay_s)
-    link_rate_hz: float  # 0: no hold
-    link_delay_s: float
-    feedback_rate_hz: float  # the controller-side feedback sampler
-
-    @staticmethod
-    def from_scenario(s: Scenario) -> LoopLatency:
-        return LoopLatency(
-            s.camera.rate_hz,
-            s.vision.moving_average_order,
-            s.vision.processing_delay_s,
-            s.vision.transport_delay_s,
-            s.link.rate_hz if s.feedback == "vision_ekf" else 0,
-            s.link.delay_s if s.feedback == "vision_ekf" else 0.0,
-            s.controller.position_rate_hz,
-        )
-
-    def response(self, s: np.ndarray) -> np.ndarray:
-        T_cam = 1.0 / self.camera_rate_hz
-        m = zoh(s, T_cam) * moving_average_response(s, self.moving_average_order, T_cam)
-        m = m * delay(s, self.processing_s + self.transport_s + self.link_delay_s)
-        if self.link_rate_hz > 0:
-            m = m * zoh(s, 1.0 / self.link_rate_hz)
-        # The feedback sampler holds for a position period, read a tick later.
-        T_fb = 1.0 / self.feedback_rate_hz
-        return m * zoh(s, T_fb) * delay(s, T_fb)
-
-    @property
-    def pure_delay_s(self) -> float:
-        """The loop's latency as a single number: pure delays plus half of each hold."""
-        T_cam = 1.0 / self.camera_rate_hz
-        d = 0.5 * T_cam + 0.5 * self.moving_average_order * T_cam
-        d += self.processing_s + self.transport_s + self.link_delay_s
-        if self.link_rate_hz > 0:
-            d += 0.5 / self.link_rate_hz
-        return d + 1.5 / self.feedback_rate_hz
+def loop_latency_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """What sits between the UAV's true position and the position the controller uses:
+    the camera's hold, the smoothing filter, the processing, transport and link delays,
+    the link's hold (`vision_ekf` only) and the controller-side feedback sampler."""
+    T_cam = 1.0 / scenario.camera.rate_hz
+    vi, link = scenario.vision, scenario.link
+    through_link = scenario.feedback == "vision_ekf"
+    m = zoh(s, T_cam) * smoothing_response(s, scenario)
+    m = m * delay(s, vi.processing_delay_s + vi.transport_delay_s + (link.delay_s if through_link else 0.0))
+    if through_link and link.rate_hz > 0:
+        m = m * zoh(s, 1.0 / link.rate_hz)
+    # The feedback sampler holds for a position period, read a tick later.
+    T_fb = 1.0 / scenario.controller.position_rate_hz
+    return m * zoh(s, T_fb) * delay(s, T_fb)
 
 
 def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: LinearPlant | None = None):
@@ -169,7 +160,7 @@ def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: Linea
     kv, ki, kd = k.kp_velocity[i], k.ki_velocity[i], k.kd_velocity[i]
     G_vel = D_pos * G_acc / s  # v / a_sp, with the position controller's hold
     T_v = G_vel * (kv + ki / s) / (1 + G_vel * (kv + ki / s + kd * s * F_d))
-    latency = LoopLatency.from_scenario(scenario).response(s)
+    latency = loop_latency_response(s, scenario)
     L = k.kp_position[i] * T_v / s * latency
     return control.frd(L, omega)
 
@@ -204,23 +195,32 @@ def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMar
     return [loop_margins(position_loop(scenario, axis, omega, plant), axis) for axis in AXES]
 
 
-def plot_margins(scenario: Scenario, out_dir, omega: np.ndarray | None = None) -> list:
+def margins_against(scenario: Scenario, field: str, values: list) -> list[float]:
+    """Smallest phase margin over the axes (deg) for each value of a `section.name` field."""
+    out = []
+    section, name = field.split(".")
+    for v in values:
+        s = copy.deepcopy(scenario)
+        node = getattr(s, section)
+        setattr(node, name, type(getattr(node, name))(v))
+        out.append(min(m.phase_margin_deg for m in margins(s)))
+    return out
+
+
+def _loop_points(L) -> np.ndarray:
+    return L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
+
+
+def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | None = None) -> list[Path]:
     """Bode and Nyquist plots of the three position loops; returns the paths."""
-    from pathlib import Path
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     omega = omega if omega is not None else np.logspace(-2, 3, 4000)
     plant = linear_plant(scenario)
-    loops = {a: position_loop(scenario, a, omega, plant) for a in AXES}
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-    for a, L in loops.items():
-        r = L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
+    loops = {a: _loop_points(position_loop(scenario, a, omega, plant)) for a in AXES}
+    fig = new_figure(figsize=(8, 7))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    for a, r in loops.items():
         ax_m.semilogx(omega, 20 * np.log10(np.abs(r)), label=a)
         ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(r))), label=a)
     ax_m.axhline(0, color="k", lw=0.8)
@@ -229,28 +229,21 @@ def plot_margins(scenario: Scenario, out_dir, omega: np.ndarray | None = None) -
     ax_p.set_ylabel("phase [deg]")
     ax_p.set_xlabel("ω [rad/s]")
     ax_m.legend()
-    ax_m.set_title(f"{scenario.name}: position loop (exact delays, ZOHs, moving average)")
+    ax_m.set_title(f"{scenario.name}: position loop (exact delays, ZOHs, {scenario.vision.smoothing})")
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    bode = out / "bode.png"
-    fig.savefig(bode, dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for a, L in loops.items():
-        r = L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
+    bode = save_figure(fig, out / "bode.png")
+    fig = new_figure(figsize=(6, 6))
+    ax = fig.subplots()
+    for a, r in loops.items():
         keep = np.abs(r) < 10
         ax.plot(r.real[keep], r.imag[keep], label=a)
     ax.plot([-1], [0], "r+", ms=12)
-    ax.add_patch(plt.Circle((0, 0), 1, fill=False, ls=":", color="0.5"))
+    ax.add_patch(Circle((0, 0), 1, fill=False, ls=":", color="0.5"))
     ax.set_xlim(-3, 1.5)
     ax.set_ylim(-3, 1.5)
     ax.set_aspect("equal")
     ax.grid(True, alpha=0.3)
     ax.legend()
     ax.set_title("Nyquist (|L| < 10)")
-    fig.tight_layout()
-    nyq = out / "nyquist.png"
-    fig.savefig(nyq, dpi=110)
-    plt.close(fig)
-    return [bode, nyq]
+    return [bode, save_figure(fig, out / "nyquist.png")]

@@ -1,4 +1,6 @@
-"""Parameter sweeps: any scalar scenario field × seeds, on local processes or Dask.
+"""Parameter sweeps: any scalar scenario field (numbers, booleans, strings such as
+`vision.smoothing`) × seeds, on local processes or a Dask cluster through one
+`concurrent.futures` executor interface.
 
 Each finished run is appended to `results.csv` at once (one line, flushed), so an
 interrupted sweep resumes without redoing or losing runs: on start, the (value, seed)
@@ -15,18 +17,20 @@ import dataclasses as dc
 import gc
 import io
 import math
-import multiprocessing
 import os
 import sys
-import time
 import typing
-from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
+from hsvs_drake.plots import new_figure, save_figure
 
 RESULTS_FILE = "results.csv"
 KEY_COLUMNS = ("param", "value", "seed")
@@ -202,25 +206,33 @@ def _append(path: Path, row: dict) -> None:
         os.fsync(f.fileno())
 
 
-class Progress:
-    """A one-line progress bar on stderr (no dependency); in a log, a line per tenth."""
+@contextmanager
+def executor(workers: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
+    """A `concurrent.futures.Executor`: local spawn processes, or a Dask cluster's
+    client executor when `scheduler` (tcp://HOST:PORT) is given."""
+    if scheduler:
+        from distributed import Client
 
-    def __init__(self, total: int, done: int, stream=sys.stderr):
-        self.total, self.done, self.stream = total, done, stream
-        self.start = time.perf_counter()
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
+        with client:
+            yield client.get_executor(pure=False)
+        return
+    # spawn, not fork: the parent has pydrake (and maybe threads) loaded already.
+    with ProcessPoolExecutor(
+        max_workers=workers or os.cpu_count() or 1, mp_context=get_context("spawn")
+    ) as pool:
+        yield pool
 
-    def step(self) -> None:
-        self.done += 1
-        frac = self.done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        elapsed = time.perf_counter() - self.start
-        line = f"sweep [{bar:<30}] {self.done}/{self.total} runs, {elapsed:.0f} s"
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if self.done == self.total else ""))
-        elif self.done == self.total or int(10 * frac) > int(10 * (self.done - 1) / max(self.total, 1)):
-            self.stream.write(line + "\n")  # a log: one line per tenth, not per run
-        self.stream.flush()
+
+def progress_bar(total: int, done: int, what: str = "sweep"):
+    """A tqdm bar on stderr (in a log, refreshed at most every 10 s)."""
+    tty = sys.stderr.isatty()
+    return tqdm(
+        total=total, initial=done, desc=what, unit="run", file=sys.stderr, mininterval=0.5 if tty else 10.0
+    )
 
 
 def sweep(
@@ -246,34 +258,17 @@ def sweep(
     todo = [(v, int(s)) for v in values for s in seeds if (v, int(s)) not in done]
     if stop_after is not None:
         todo = todo[:stop_after]
-    progress = Progress(len(done) + len(todo), len(done))
-
-    def record(row: dict) -> None:
-        _append(table, row)
-        progress.step()
-        if on_row:
-            on_row(row)
-
-    if scheduler:
-        from distributed import Client, as_completed
-
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as e:
-            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
-        with client:
-            futures = [client.submit(run_one, scenario, param, v, s, pure=False) for v, s in todo]
-            for fut in as_completed(futures):
-                record(fut.result())
-    elif todo:
-        n = workers or min(len(todo), os.cpu_count() or 1)
-        # spawn, not fork: the parent has pydrake (and maybe threads) loaded already.
-        with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
-            pending = {pool.submit(run_one, scenario, param, v, s) for v, s in todo}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    record(fut.result())
+    if not todo:
+        return read_table(table)
+    n = workers or min(len(todo), os.cpu_count() or 1)
+    with progress_bar(len(done) + len(todo), len(done)) as bar, executor(n, scheduler) as pool:
+        futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
+        for fut in as_completed(futures):
+            row = fut.result()
+            _append(table, row)
+            bar.update()
+            if on_row:
+                on_row(row)
     return read_table(table)
 
 
@@ -290,34 +285,35 @@ def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, fl
 
 
 def plot_sweep(rows: list[dict], param: str, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    """Mean |error| per axis against the swept value, with the seeds' min-max band;
+    string values (a filter's name, say) are placed side by side in their given order."""
+    fig = new_figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    values = list(dict.fromkeys(r["value"] for r in rows))
+    numeric = all(_is_number(v) for v in values)
+    keys = sorted(values, key=float) if numeric else values
+    xs = [float(k) for k in keys] if numeric else list(range(len(keys)))
     for axis in "xyz":
         stats = summarize(rows, f"pos_error_mean_{axis}_mm")
-        if not stats:
+        have = [i for i, k in enumerate(keys) if k in stats]
+        if not have:
             continue
-        keys = sorted(stats, key=lambda v: float(v) if _is_number(v) else v)
-        xs = [float(k) if _is_number(k) else i for i, k in enumerate(keys)]
-        mean = np.array([stats[k][0] for k in keys])
-        lo = np.array([stats[k][2] for k in keys])
-        hi = np.array([stats[k][3] for k in keys])
-        ax.plot(xs, mean, "o-", label=f"{axis}: mean over seeds")
-        ax.fill_between(xs, lo, hi, alpha=0.2)
+        mean = [stats[keys[i]][0] for i in have]
+        lo = [stats[keys[i]][2] for i in have]
+        hi = [stats[keys[i]][3] for i in have]
+        x = [xs[i] for i in have]
+        ax.plot(x, mean, "o-", label=f"{axis}: mean over seeds")
+        ax.fill_between(x, lo, hi, alpha=0.2)
+    if not numeric:
+        ax.set_xticks(xs, keys)
+    elif all(float(v) > 0 for v in values):
+        ax.set_xscale("log")
     ax.set_xlabel(param)
     ax.set_ylabel("mean |position error| [mm]")
-    if all(_is_number(r["value"]) and float(r["value"]) > 0 for r in rows):
-        ax.set_xscale("log")
     ax.grid(True, alpha=0.3)
     ax.legend()
     ax.set_title(f"error against {param} (band: seeds' min-max)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _is_number(v: str) -> bool:

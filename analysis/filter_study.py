@@ -1,0 +1,48 @@
+"""Study: which smoothing filter (eq 5's moving average, a first-order low-pass, or none)
+serves the loop best: fast-tracking error in simulation and the position loop's phase
+margin for each. Run from the repository root:
+
+    python -m analysis.filter_study
+
+The same comparison over seeds is a sweep:
+`hsvs sweep diagrams/tracking_fast.yaml --param vision.smoothing=none,moving_average,low_pass`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from analysis.latency_study import DIAGRAMS, study_point
+from hsvs_drake.config import load_scenario
+from hsvs_drake.studies.margins import margins_against
+from hsvs_drake.studies.sweep import executor
+
+FILTERS = ["none", "moving_average", "low_pass"]
+
+
+def filter_rows(scenario_file: Path, pool) -> list[dict]:
+    """Per filter: the fast-tracking sweep row plus `phase_margin_deg`, the smallest over
+    the axes of the same scenario's position loop with that filter."""
+    rows = list(pool.map(study_point, [(str(scenario_file), "vision.smoothing", f) for f in FILTERS]))
+    pms = margins_against(load_scenario(scenario_file), "vision.smoothing", FILTERS)
+    for row, pm in zip(rows, pms):
+        row["phase_margin_deg"] = pm
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--diagrams", type=Path, default=DIAGRAMS, help="folder of scenario files")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    with executor(args.workers) as pool:
+        rows = filter_rows(args.diagrams / "tracking_fast.yaml", pool)
+    for r in rows:
+        err = [r.get(f"pos_error_mean_{a}_mm") for a in "xyz"]
+        print(f"{r['value']:>15}: error x/y/z {err} mm, phase margin {r['phase_margin_deg']:.1f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

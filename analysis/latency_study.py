@@ -1,0 +1,89 @@
+"""Study: fast-tracking error and phase margin against recognition rate and latency.
+
+Each point is one run of `tracking_fast` with the feature-level camera (the image
+pipeline's pixel noise at a fraction of the cost, seed 1) and the margins of the same
+scenario. Run from the repository root:
+
+    python -m analysis.latency_study --out results/latency
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from hsvs_drake.config import load_scenario
+from hsvs_drake.plots import new_figure, save_figure
+from hsvs_drake.studies.margins import margins_against
+from hsvs_drake.studies.sweep import executor, run_one
+
+DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
+RATES = ["30", "60", "120", "240", "350", "1000"]
+DELAYS = ["0.004", "0.05", "0.1", "0.2", "0.3"]
+
+
+def study_point(args: tuple[str, str, str]) -> dict:
+    """One study run: (scenario file, field, value) → a sweep row (feature-level camera, seed 1)."""
+    scenario_file, param, value = args
+    s = load_scenario(scenario_file)
+    s.camera.mode = "features"
+    if param == "link.delay_s":
+        s.target_lost.timeout_s = max(s.target_lost.timeout_s, 0.2)
+    return run_one(s, param, value, 1)
+
+
+def rate_and_latency_rows(scenario_file: Path, pool) -> tuple[list[dict], list[dict]]:
+    """The rate and the link-delay rows, run on `pool` (a concurrent.futures executor)."""
+    rate_rows = list(pool.map(study_point, [(str(scenario_file), "camera.rate_hz", r) for r in RATES]))
+    delay_rows = list(pool.map(study_point, [(str(scenario_file), "link.delay_s", d) for d in DELAYS]))
+    return rate_rows, delay_rows
+
+
+def latency_figure(scenario_file: Path, rate_rows: list[dict], delay_rows: list[dict], path: Path) -> Path:
+    """Tracking error and phase margin against recognition rate and against latency."""
+    scenario = load_scenario(scenario_file)
+    rates = [float(r["value"]) for r in rate_rows]
+    delays = [float(r["value"]) for r in delay_rows]
+    pm_rate = margins_against(scenario, "camera.rate_hz", rates)
+    pm_delay = margins_against(scenario, "link.delay_s", delays)
+    fig = new_figure(figsize=(11, 7))
+    axes = fig.subplots(2, 2)
+    for ax, rows, xs in ((axes[0, 0], rate_rows, rates), (axes[0, 1], delay_rows, delays)):
+        for a in "xyz":
+            ax.plot(xs, [float(r.get(f"pos_error_mean_{a}_mm") or np.nan) for r in rows], "o-", label=a)
+        ax.set_ylabel("fast tracking mean |error| [mm]")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    axes[0, 0].set_xscale("log")
+    axes[1, 0].set_xscale("log")
+    axes[1, 0].plot(rates, pm_rate, "s-k")
+    axes[1, 1].plot(delays, pm_delay, "s-k")
+    for ax in axes[1]:
+        ax.set_ylabel("smallest phase margin [deg]")
+        ax.grid(True, alpha=0.3)
+    axes[1, 0].set_xlabel("recognition rate [Hz]")
+    axes[1, 1].set_xlabel("link delay [s]")
+    axes[0, 0].set_title("against recognition rate")
+    axes[0, 1].set_title("against latency")
+    return save_figure(fig, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--diagrams", type=Path, default=DIAGRAMS, help="folder of scenario files")
+    ap.add_argument("--out", type=Path, default=Path("results/latency"))
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    scenario_file = args.diagrams / "tracking_fast.yaml"
+    with executor(args.workers) as pool:
+        rate_rows, delay_rows = rate_and_latency_rows(scenario_file, pool)
+    for r in rate_rows + delay_rows:
+        print(f"{r['param']}={r['value']}: z error {r.get('pos_error_mean_z_mm')} mm ({r['status']})")
+    print(f"wrote {latency_figure(scenario_file, rate_rows, delay_rows, args.out / 'latency.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,156 @@
+"""The paper reproduction: the paper's experiments, our numbers beside theirs, the studies,
+in OUT/report.md. This is what `make reproduce` runs:
+
+    python -m analysis.reproduce --out results [--diagrams diagrams] [--workers 2]
+
+It runs position hold, slow and fast tracking at 350 Hz and fast tracking at 30 Hz on the
+paper's loop (rendered images → detector → PnP → moving average → 120 Hz link → EKF with
+a 250 Hz IMU), the error propagation of eq 16-17, the position-loop margins and their
+cross-check against the nonlinear loop, the rate and latency study and the smoothing
+filter comparison; every number in the report comes from this run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis.filter_study import filter_rows
+from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_rows
+from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
+from analysis.report import report_text
+from hsvs_drake.config import ConfigError, Scenario, load_scenario
+from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
+from hsvs_drake.studies.margins import AxisMargins, margins, plot_margins
+from hsvs_drake.studies.sweep import executor
+
+
+@dataclass
+class Reproduction:
+    """Everything the report states, from one run."""
+
+    metrics: dict[str, dict]  # experiment name -> metrics.json
+    propagation: dict
+    margin_rows: list[AxisMargins]
+    margin_plots: list[Path]
+    latency_png: Path
+    rate_rows: list[dict]
+    delay_rows: list[dict]
+    filter_rows: list[dict]
+    crosscheck: tuple[float, float, float]  # τ* (s), growth at 0.75 τ*, at 1.25 τ*
+    elapsed_s: float
+    out: Path
+
+
+def _run_experiment(args: tuple[str, str]) -> tuple[str, dict]:
+    from hsvs_drake.simulate import run
+
+    scenario_file, out = args
+    name = Path(scenario_file).stem
+    return name, run(load_scenario(scenario_file), Path(out) / name).metrics
+
+
+def _small_offset_hold(diagrams: Path) -> Scenario:
+    s = load_scenario(diagrams / "position_hold.yaml")
+    s.simulation.initial_offset_m = [0.05, -0.05, 0.05]
+    s.simulation.initial_yaw_offset_deg = 0.0
+    return s
+
+
+def _growth_at(args: tuple[str, float]) -> float:
+    diagrams, delay_s = args
+    return growth_ratio(_small_offset_hold(Path(diagrams)), delay_s)
+
+
+def error_propagation(scenario: Scenario) -> dict:
+    """Eq 16-17 at the hold pose: predicted position spread for our pixel noise, and the
+    pixel noise that would give the paper's Δp."""
+    from hsvs_drake.camera import CameraModel, led_positions_C
+    from hsvs_drake.frames import R_WO_from_yaw
+    from hsvs_drake.vision import predicted_position_std, solve_pnp
+
+    cam = scenario.camera
+    model = CameraModel.from_config(cam)
+    p_WO = np.array(scenario.target.p_WO_m)
+    p_WB = p_WO - np.array(scenario.setpoint.p_BT_m)
+    p_CL = led_positions_C((np.eye(3), p_WB), p_WO, R_WO_from_yaw(0.0), np.array(cam.p_BC_m))
+    pnp = solve_pnp(model.project(p_CL), model)
+    per_px = predicted_position_std(pnp, model, np.array(cam.p_BC_m), 1.0)  # m per px
+    return {
+        "pixel_noise_px": cam.feature_noise_px,
+        "delta_p_mm": (1000 * per_px * cam.feature_noise_px).tolist(),
+        "delta_p_mm_per_px": (1000 * per_px).tolist(),
+        "pixel_noise_for_paper_delta_p_px": (np.array(PAPER_DELTA_P_MM) / 1000.0 / per_px).tolist(),
+    }
+
+
+def reproduce(out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int = 2) -> Path:
+    """Run everything and write OUT/report.md (and reproduce_metrics.json); returns the
+    report's path. Scenario files are read from `diagrams`."""
+    out, diagrams = Path(out_dir), Path(diagrams)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    tau = predicted_critical_link_delay(_small_offset_hold(diagrams))
+    fast = diagrams / "tracking_fast.yaml"
+    with executor(workers) as pool:
+        growth = pool.map(_growth_at, [(str(diagrams), 0.75 * tau), (str(diagrams), 1.25 * tau)])
+        metrics = dict(
+            pool.map(_run_experiment, [(str(diagrams / f"{n}.yaml"), str(out)) for n, _ in EXPERIMENTS])
+        )
+        rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
+        filters = filter_rows(fast, pool)
+        crosscheck = (tau, *growth)
+    hold = load_scenario(diagrams / "position_hold.yaml")
+    r = Reproduction(
+        metrics=metrics,
+        propagation=error_propagation(hold),
+        margin_rows=margins(hold),
+        margin_plots=plot_margins(hold, out / "margins"),
+        latency_png=latency_figure(fast, rate_rows, delay_rows, out / "latency.png"),
+        rate_rows=rate_rows,
+        delay_rows=delay_rows,
+        filter_rows=filters,
+        crosscheck=crosscheck,
+        elapsed_s=0.0,
+        out=out,
+    )
+    r.elapsed_s = time.perf_counter() - start
+    (out / "reproduce_metrics.json").write_text(
+        json.dumps(
+            {"experiments": metrics, "error_propagation": r.propagation, "filters": filters},
+            indent=2,
+            default=str,
+        )
+        + "\n"
+    )
+    path = out / "report.md"
+    path.write_text(report_text(r))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="The paper reproduction; writes OUT/report.md.")
+    ap.add_argument("--out", type=Path, default=Path("results"), help="output directory (default results/)")
+    ap.add_argument("--diagrams", type=Path, default=DIAGRAMS, help="folder of the scenario files")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    args = ap.parse_args(argv)
+    try:
+        if args.workers < 1:
+            raise ConfigError(f"--workers {args.workers}: must be a positive integer")
+        start = time.perf_counter()
+        path = reproduce(args.out, args.diagrams, args.workers)
+    except ConfigError as e:
+        print(f"reproduce: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({time.perf_counter() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,25 @@
+"""When vision counts as lost: the rule both feedback systems share, as a numpy function."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hsvs_drake.vectors import VectorLayout
+
+# [lost (0/1), arrival time of the newest accepted measurement (s), its sequence number]
+TARGET_LOST = VectorLayout("target_lost", lost=1, arrival_s=1, seq=1)
+
+
+def update_target_lost(state: np.ndarray, seq: float, t: float, timeout_s: float) -> bool:
+    """Update a `TARGET_LOST` vector in place at time t; return whether vision is lost.
+
+    A new sequence number means a newly accepted frame has arrived (the estimator counts
+    only accepted frames), whatever the latest frame's own validity. Lost means nothing
+    new has *arrived* for longer than `timeout_s`: a long but steady latency is not a loss.
+    """
+    if seq != state[TARGET_LOST.seq]:
+        state[TARGET_LOST.seq] = seq
+        state[TARGET_LOST.arrival_s] = t
+    lost = t - state[TARGET_LOST.arrival_s] > timeout_s
+    state[TARGET_LOST.lost] = 1.0 if lost else 0.0
+    return lost

@@ -1,0 +1,171 @@
+"""What a run produces: the time-aligned log, the metrics of DESIGN §6, and the result
+that carries both. Pure post-processing of the loggers; no simulation here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hsvs_drake.config import Scenario
+from hsvs_drake.control.position import ATTITUDE_SETPOINT
+from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
+from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
+from hsvs_drake.estimation.target_lost import TARGET_LOST
+from hsvs_drake.frames import REL_P_BT, REL_Q_TB, quat_to_matrix_batch, wrap_angle, yaw_of_quat
+from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.target import TARGET_STATE
+
+AXES = "xyz"
+
+
+@dataclass
+class SimulationResult:
+    """A finished run: its scenario, its metrics (metrics.json) and its log (log.csv)."""
+
+    scenario: Scenario
+    metrics: dict
+    log: dict[str, np.ndarray]  # column name -> (N,) array; "time" first
+
+
+def logged_data(loggers: dict, context) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(sample times, {logger name: (N, width) samples}) from VectorLogSinks that share
+    one publish period, cut to the shortest."""
+    raw = {name: lg.FindLog(context) for name, lg in loggers.items()}
+    n = min(r.num_samples() for r in raw.values())
+    t = raw["plant_state"].sample_times()[:n]
+    return t, {name: r.data()[:, :n].T for name, r in raw.items()}
+
+
+def _columns(log: dict, pattern: str, values: np.ndarray, names=AXES) -> None:
+    """One column per name, `pattern` with "{}" standing for it."""
+    for i, a in enumerate(names):
+        log[pattern.format(a)] = values[:, i]
+
+
+def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scenario: Scenario) -> dict:
+    """The log.csv columns: relative pose and its setpoint in T, the estimate fed back,
+    world positions, tilt, body rates, thrusts; EKF and target-lost columns when present."""
+    plant, target = data["plant_state"], data["target_state"]
+    n = len(t)
+    R_TW = R_WT.T
+    p_WB = plant[:, STATE_P_WB]
+    R_WB = quat_to_matrix_batch(plant[:, STATE_Q_WB])
+    R_TB = np.einsum("ij,njk->nik", R_TW, R_WB)
+    sp = np.asarray(scenario.setpoint.p_BT_m)
+    fb = data["feedback"]
+    log = {"time": t}
+    _columns(log, "p_BT_{}", (target[:, TARGET_STATE.p_WO] - p_WB) @ R_TW.T)
+    log["yaw_deg"] = np.degrees(np.arctan2(R_TB[:, 1, 0], R_TB[:, 0, 0]))
+    _columns(log, "p_BT_sp_{}", np.tile(sp, (n, 1)))
+    log["yaw_sp_deg"] = np.full(n, scenario.setpoint.yaw_deg)
+    _columns(log, "v_TB_{}", (plant[:, STATE_V_WB] - target[:, TARGET_STATE.v_WO]) @ R_TW.T)
+    _columns(log, "p_BT_est_{}", fb[:, REL_P_BT])
+    log["yaw_est_deg"] = np.degrees(yaw_of_quat(fb[:, REL_Q_TB]))
+    _columns(log, "p_WB_{}", p_WB)
+    # Where the UAV should be in W: the target's frame plus the setpoint offset.
+    _columns(log, "p_WB_sp_{}", target[:, TARGET_STATE.p_WO] - R_WT @ sp)
+    _columns(log, "p_WO_{}", target[:, TARGET_STATE.p_WO])
+    log["tilt_deg"] = np.degrees(np.arccos(np.clip(R_TB[:, 2, 2], -1.0, 1.0)))
+    w_B = np.einsum("nji,nj->ni", R_WB, plant[:, STATE_W_WB])
+    _columns(log, "rate_{}_dps", np.degrees(w_B), ("roll", "pitch", "yaw"))
+    _columns(log, "thrust_sp_{}_n", data["thrust_T"])
+    log["thrust_sp_n"] = data["attitude_setpoint"][:, ATTITUDE_SETPOINT.thrust]
+    _columns(log, "rotor{}_cmd_n", data["rotor_thrust_cmd"], ("1", "2", "3", "4"))
+    if "target_lost" in data:
+        log["target_lost"] = data["target_lost"][:, TARGET_LOST.lost]
+    if "ekf_estimate" in data:
+        _columns(log, "p_BT_ekf_{}", -data["ekf_estimate"][:, EKF_P_TB])
+        _columns(log, "v_TB_ekf_{}", data["ekf_estimate"][:, EKF_V_TB])
+    return log
+
+
+def settling_time(
+    t: np.ndarray, err_mm: np.ndarray, yaw_err_deg: np.ndarray, tol_mm: float, tol_deg: float
+) -> float | None:
+    """First time after which every axis stays within tol_mm and yaw within tol_deg."""
+    bad = (np.abs(err_mm) > tol_mm).any(axis=1) | (np.abs(yaw_err_deg) > tol_deg)
+    if bad[-1]:
+        return None
+    idx = np.flatnonzero(bad)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
+
+
+def compute_metrics(
+    log: dict[str, np.ndarray], scenario: Scenario, wall: float, frames: dict[str, int] | None = None
+) -> dict:
+    t = log["time"]
+    err_mm = 1000.0 * np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
+    yaw_err_deg = np.degrees(wrap_angle(np.radians(log["yaw_deg"] - log["yaw_sp_deg"])))
+    est_err_mm = 1000.0 * np.column_stack([log[f"p_BT_est_{a}"] - log[f"p_BT_{a}"] for a in "xyz"])
+    ev = scenario.evaluation
+    end = ev.end_s or scenario.simulation.duration_s
+    w = (t >= ev.start_s - 1e-9) & (t <= end + 1e-9)
+    abs_err = np.abs(err_mm[w])
+    abs_yaw = np.abs(yaw_err_deg[w])
+    v = scenario.vehicle
+    rotors = np.column_stack([log[f"rotor{i}_cmd_n"] for i in range(1, 5)])
+    at_limit = (rotors >= v.thrust_max_per_rotor_n - 1e-6) | (rotors <= v.thrust_min_per_rotor_n + 1e-6)
+    sat = at_limit.any(axis=1)
+    longest = 0
+    run_len = 0
+    for s in sat:
+        run_len = run_len + 1 if s else 0
+        longest = max(longest, run_len)
+    dt_log = 1.0 / scenario.simulation.log_rate_hz
+    sim_time = float(scenario.simulation.duration_s)
+    return {
+        "scenario": scenario.name,
+        "feedback": scenario.feedback,
+        "recognition_rate_hz": None if scenario.feedback == "truth" else scenario.camera.rate_hz,
+        "feedback_rate_hz": scenario.truth_feedback.rate_hz if scenario.feedback == "truth" else None,
+        "evaluation_window_s": [ev.start_s, end],
+        "pos_error_mean_mm": abs_err.mean(axis=0).tolist(),
+        "pos_error_std_mm": abs_err.std(axis=0).tolist(),
+        "pos_error_rms_mm": np.sqrt((err_mm[w] ** 2).mean(axis=0)).tolist(),
+        "pos_error_max_mm": abs_err.max(axis=0).tolist(),
+        "yaw_error_mean_deg": float(abs_yaw.mean()),
+        "yaw_error_std_deg": float(abs_yaw.std()),
+        "yaw_error_max_deg": float(abs_yaw.max()),
+        "est_error_rms_mm": np.sqrt((est_err_mm[w] ** 2).mean(axis=0)).tolist(),
+        "settling_time_s": settling_time(
+            t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg
+        ),
+        "max_tilt_deg": float(log["tilt_deg"].max()),
+        "rotor_saturation_fraction": float(sat[w].mean()),
+        "rotor_saturation_longest_s": longest * dt_log,
+        **_lost_metrics(log),
+        "frames": frames["frames"] if frames else None,
+        "frames_rejected": frames["rejected"] if frames else None,
+        "frames_detail": frames,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "real_time_factor": sim_time / wall if wall > 0 else None,
+        "seed": scenario.simulation.seed,
+    }
+
+
+def _lost_metrics(log: dict[str, np.ndarray]) -> dict:
+    """When vision was lost: the episodes [start, end] (s), their total, and how far the
+    UAV strayed from its setpoint meanwhile."""
+    if "target_lost" not in log:
+        return {}
+    t, lost = log["time"], log["target_lost"] > 0.5
+    edges = np.flatnonzero(np.diff(lost.astype(int)))
+    episodes, start = [], t[0] if lost[0] else None
+    for i in edges:
+        if lost[i + 1]:
+            start = t[i + 1]
+        else:
+            episodes.append([float(start), float(t[i + 1])])
+            start = None
+    if start is not None:
+        episodes.append([float(start), None])
+    err = np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
+    stray = float(np.linalg.norm(err[lost], axis=1).max()) if lost.any() else 0.0
+    return {
+        "target_lost_episodes_s": episodes,
+        "target_lost_time_s": float(lost.mean() * (t[-1] - t[0])) if len(t) > 1 else 0.0,
+        "target_lost_max_distance_m": stray,
+        "target_reacquired": bool(not lost[-1]),
+    }
