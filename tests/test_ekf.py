@@ -8,7 +8,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hsvs_drake.studies.consistency import nees_bounds, simulate_run
 from hsvs_drake.config import EkfConfig, ImuConfig
 from hsvs_drake.estimation.ekf import (
     G_T,
@@ -28,6 +27,7 @@ from hsvs_drake.estimation.ekf import (
     yaw_of_quat,
 )
 from hsvs_drake.imu import imu_noise_sequences
+from hsvs_drake.studies.consistency import nees_bounds, simulate_run
 
 NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig())
 DT = 1 / 250

@@ -8,6 +8,9 @@ import control
 import numpy as np
 import pytest
 
+from hsvs_drake.cli import main
+from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
 from hsvs_drake.studies.margins import (
     GRAVITY,
     delay,
@@ -17,10 +20,7 @@ from hsvs_drake.studies.margins import (
     moving_average_response,
     zoh,
 )
-from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
 from hsvs_drake.studies.sweep import RESULTS_FILE, apply_value, parse_param, read_table, sweep
-from hsvs_drake.cli import main
-from hsvs_drake.config import ConfigError, load_scenario
 
 from conftest import DIAGRAMS
 
