@@ -36,6 +36,7 @@ benchmark: $(STAMP)
 	$(BIN)/python benchmarks/realtime_truth.py
 	$(BIN)/python benchmarks/estimator.py
 	$(BIN)/python benchmarks/realtime_loop.py
+	$(BIN)/python benchmarks/fast_paths.py
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache .ruff_cache

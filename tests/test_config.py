@@ -105,3 +105,109 @@ def test_cli_bad_arguments_exit_2(capsys):
         main(["simulate"])
     assert e.value.code == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def _fields(schema=Scenario, prefix=""):
+    """(dotted path, dataclass field, owner type) of every leaf field reachable from Scenario."""
+    import dataclasses as dc
+    import typing
+
+    from hsvs_drake.config import OcclusionConfig
+
+    hints = typing.get_type_hints(schema)
+    for f in dc.fields(schema):
+        tp = hints[f.name]
+        if dc.is_dataclass(tp):
+            yield from _fields(tp, f"{prefix}{f.name}.")
+        elif typing.get_origin(tp) is list and typing.get_args(tp)[0] is OcclusionConfig:
+            yield from _fields(OcclusionConfig, f"{prefix}{f.name}[0].")
+        else:
+            yield f"{prefix}{f.name}", f, tp
+
+
+NUMERIC = (int, float, list[float], list[int])
+
+
+def test_every_numeric_or_choice_field_carries_a_rule():
+    missing = [path for path, f, tp in _fields() if (tp in NUMERIC or tp is str) and "rule" not in f.metadata]
+    assert missing == ["name"]  # a scenario's name is free text
+
+
+def _bad_value(tp):
+    if tp is float:
+        return float("nan")
+    if tp is int:
+        return -(10**9)
+    if tp is str:
+        return "no_such_choice"
+    return [float("nan")] * 3
+
+
+@pytest.mark.parametrize("path", [p for p, f, tp in _fields() if "rule" in f.metadata])
+def test_each_rule_rejects_a_bad_value_naming_its_field(path):
+    import copy
+
+    from hsvs_drake.config import OcclusionConfig
+
+    s = copy.deepcopy(Scenario())
+    s.camera.occlusions = [OcclusionConfig(led=1, start_s=1.0, end_s=2.0)]
+    *sections, name = path.split(".")
+    node = s
+    for part in sections:
+        node = node.occlusions[0] if part == "occlusions[0]" else getattr(node, part)
+    tp = type(getattr(node, name))
+    setattr(node, name, _bad_value(list[float] if tp is list else tp))
+    with pytest.raises(ConfigError) as err:
+        validate(s)
+    message = str(err.value)
+    assert message.startswith((path + ":", path + "[0]:")), message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        (
+            "camera:\n  width_px: 4\n",
+            "camera.width_px: 4 is not allowed; must be an integer pixel count, 8..100000",
+        ),
+        (
+            "camera:\n  rate_hz: 0\n",
+            "camera.rate_hz: 0 is not allowed; must be an integer rate in Hz, 1..10000",
+        ),
+        (
+            "vision:\n  smoothing: median\n",
+            "vision.smoothing: 'median' is not allowed; must be one of moving_average",
+        ),
+        ("simulation:\n  max_step_s: 0.01\n", "simulation.max_step_s: 0.01 is not allowed; must be at most"),
+        ("camera:\n  occlusions:\n    - {led: 5}\n", "camera.occlusions[0].led: 5 is not allowed"),
+        ("camera:\n  occlusions:\n    - {start_s: 2.0, end_s: 1.0}\n", "camera.occlusions[0].end_s"),
+        ("vehicle:\n  thrust_max_per_rotor_n: 2.0\n", "vehicle.thrust_max_per_rotor_n: hover needs 2.158 N"),
+    ],
+)
+def test_messages_name_the_field_and_the_right_kind(tmp_path, text, expected):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(f)
+    assert expected in str(err.value)
+
+
+def test_simulate_by_absolute_path_from_another_directory(tmp_path):
+    """The package reads no repository path: a scenario given by absolute path runs from
+    any working directory."""
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(
+        (DIAGRAMS / "position_hold_truth.yaml").read_text().replace("duration_s: 15.0", "duration_s: 4.0")
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hsvs_drake.cli", "simulate", str(scenario.resolve()), "--out", str(out)],
+        cwd=elsewhere,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "metrics.json").is_file() and (out / "log.csv").is_file()

@@ -100,13 +100,38 @@ def test_vision_runs_are_deterministic():
         np.testing.assert_array_equal(a.log[key], b.log[key])
 
 
-def test_transport_delay_is_in_the_diagram():
+def test_transport_delay_delivers_each_sample_late_by_the_delay():
+    """Frame k's measurement leaves the smoothing filter at t_k + processing delay and
+    comes out of the transport delay 5 ms later (to the 1 ms tick), not before."""
+    from pydrake.systems.analysis import Simulator
+
+    from hsvs_drake.diagram import set_initial_conditions, set_seed
+    from hsvs_drake.vision.smoothing import MEASUREMENT
+
     s = shortened(DIAGRAMS / "position_hold_vision.yaml", duration=2.0, mode="features")
     s.vision.transport_delay_s = 0.005
-    names = [x.get_name() for x in build_diagram(s).diagram.GetSystems()]
-    assert "transport_delay" in names and "camera" in names and "vision_estimator" in names
-    m = run(s).metrics
-    assert m["frames_rejected"] == 0
+    built = build_diagram(s)
+    delay = built.diagram.GetSubsystemByName("transport_delay")
+    sim = Simulator(built.diagram)
+    ctx = sim.get_mutable_context()
+    set_seed(built, ctx, 0)
+    set_initial_conditions(built, s, ctx)
+    sim.Initialize()
+
+    def seqs():
+        fresh = built.smoothing.GetOutputPort("measurement").Eval(built.smoothing.GetMyContextFromRoot(ctx))
+        late = delay.get_output_port().Eval(delay.GetMyContextFromRoot(ctx))
+        return fresh[MEASUREMENT.seq], late[MEASUREMENT.seq]
+
+    k = 100  # a frame well after start-up
+    t_out = k / s.camera.rate_hz + s.vision.processing_delay_s
+    sim.AdvanceTo(t_out + 1e-6)
+    fresh, late = seqs()
+    assert fresh >= 1 and late < fresh  # just produced, not yet delivered
+    sim.AdvanceTo(t_out + 0.005 - 1e-4)
+    assert seqs()[1] < fresh  # still in transit just short of the delay
+    sim.AdvanceTo(t_out + 0.005 + 0.001 + 1e-6)  # the delay plus at most one 1 ms tick
+    assert seqs()[1] == fresh
 
 
 def test_vision_mode_survives_a_hidden_target():

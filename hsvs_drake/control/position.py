@@ -183,6 +183,50 @@ def _position_floats(p, v, p_sp, it, vp, vd, g: PositionGains, dt: float, brake:
     return thrust, it, vd
 
 
+def position_control_reference(
+    p_TB: np.ndarray,
+    v_TB: np.ndarray,
+    p_TB_sp: np.ndarray,
+    integral: np.ndarray,
+    v_prev: np.ndarray,
+    vdot: np.ndarray,
+    g: PositionGains,
+    dt: float,
+    brake: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`position_control_step` written plainly in numpy: the reference the 250 Hz float
+    path is tested against (tests/test_fast_paths.py) and benchmarked against
+    (benchmarks/fast_paths.py)."""
+    p, v, p_sp, it, vp, vd = (
+        np.asarray(x, dtype=float) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)
+    )
+    kp, ki, kd = (np.asarray(k, dtype=float) for k in (g.kp_velocity, g.ki_velocity, g.kd_velocity))
+    v_sp = np.zeros(3)
+    if not brake:
+        v_sp = np.asarray(g.kp_position) * (p_sp - p)
+        n = np.linalg.norm(v_sp[0:2])
+        if n > g.max_velocity_xy:
+            v_sp[0:2] *= g.max_velocity_xy / n
+        v_sp[2] = np.clip(v_sp[2], -g.max_velocity_down, g.max_velocity_up)
+    vd = vd + g.derivative_alpha * ((v - vp) / dt - vd)
+    e_v = v_sp - v
+    acc = kp * e_v + it - kd * vd
+    t_z = np.clip(g.mass * (acc[2] + GRAVITY), g.thrust_min, g.thrust_max)
+    t_xy = g.mass * acc[0:2]
+    xy_max = min(t_z * g.tan_max_tilt, np.sqrt(max(g.thrust_max**2 - t_z**2, 0.0)))
+    if np.linalg.norm(t_xy) > xy_max:
+        t_xy *= xy_max / np.linalg.norm(t_xy)
+    thrust = np.array([*t_xy, t_z])
+    if (t_z >= g.thrust_max and e_v[2] > 0) or (t_z <= g.thrust_min and e_v[2] < 0):
+        e_v[2] = 0.0
+    limited = t_xy / g.mass
+    if acc[0:2] @ acc[0:2] <= limited @ limited:
+        limited = acc[0:2]
+    arw = np.where(kp[0:2] > 0, 2.0 / np.where(kp[0:2] > 0, kp[0:2], 1.0), 2.0)
+    e_v[0:2] -= arw * (acc[0:2] - limited)
+    return thrust, (it if brake else it + ki * e_v * dt), vd
+
+
 class PositionController(LeafSystem):
     """Position P → velocity PID → thrust vector → attitude setpoint, at `position_rate_hz`.
 

@@ -79,6 +79,27 @@ def rate_control_step(
     return torque, new_int
 
 
+def rate_control_reference(
+    rate_sp: np.ndarray,
+    rate: np.ndarray,
+    rate_prev: np.ndarray,
+    integral: np.ndarray,
+    saturation: np.ndarray,
+    g: RateGains,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`rate_control_step` written plainly in numpy: the reference the 1 kHz float path
+    is tested (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against."""
+    sp, r, rp, it, sat = (
+        np.asarray(x, dtype=float) for x in (rate_sp, rate, rate_prev, integral, saturation)
+    )
+    e = sp - r
+    torque = g.inertia * (g.kp * e + it - g.kd * (r - rp) / dt)
+    d_int = np.maximum(0.0, 1.0 - (e / _I_FACTOR_RATE) ** 2) * g.ki * e * dt
+    d_int[sat * e > 0] = 0.0
+    return torque, np.clip(it + d_int, -g.integrator_limit, g.integrator_limit)
+
+
 @dataclass(frozen=True)
 class Mixer:
     """Quad-X allocation with per-rotor limits; plain floats for the 1 kHz loop."""

@@ -142,6 +142,18 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
     )
 
 
+def propagate_state_reference(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
+    """`propagate_state` written plainly in numpy: the reference the float path is tested
+    (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against."""
+    out = np.array(x, dtype=float)
+    a = quat_R(x[Q_]) @ (f_B - x[BA_]) + G_T
+    out[P_] = x[P_] + x[V_] * dt + 0.5 * a * dt * dt
+    out[V_] = x[V_] + a * dt
+    q = quat_mul(x[Q_], quat_exp((w_B - x[BG_]) * dt))
+    out[Q_] = q / np.linalg.norm(q)
+    return out
+
+
 def ekf_predict(
     x: np.ndarray, P: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float, noise: EkfNoise
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,64 @@
+"""Per-tick cost of each hand-unrolled float path against its plain numpy reference.
+
+A fast path stays only if it gains at least 20% on its reference (issue: "float fast
+paths pay their way"). Each figure is the median over repeats of the mean per call,
+both measured in this one run:
+
+    python benchmarks/fast_paths.py
+"""
+
+from __future__ import annotations
+
+import statistics
+import timeit
+
+import numpy as np
+
+from hsvs_drake.config import ControllerConfig, VehicleConfig
+from hsvs_drake.control.attitude import AttitudeGains, attitude_control
+from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
+from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
+from hsvs_drake.estimation.ekf import propagate_state, propagate_state_reference
+
+C, V = ControllerConfig(), VehicleConfig()
+PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)
+rng = np.random.default_rng(0)
+P = [rng.standard_normal(3) for _ in range(6)]
+R = [rng.standard_normal(3) for _ in range(4)] + [np.array([0.0, 1.0, 0.0])]
+X = np.concatenate([rng.standard_normal(6), [0.99, 0.1, 0.05, 0.0], 0.01 * rng.standard_normal(6)])
+F, W = np.array([0.1, -0.2, 9.9]), np.array([0.3, -0.2, 0.1])
+
+
+def per_call_us(fn, number: int = 2000, repeat: int = 7) -> float:
+    return 1e6 * statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number
+
+
+def main() -> None:
+    cases = {
+        "position (250 Hz)": (
+            lambda: position_control_step(*P, PG, 0.004),
+            lambda: position_control_reference(*P, PG, 0.004),
+        ),
+        "rate PID (1 kHz)": (
+            lambda: rate_control_step(*R, RG, 0.001),
+            lambda: rate_control_reference(*R, RG, 0.001),
+        ),
+        "EKF propagate_state (×(horizon + 1) at 250 Hz)": (
+            lambda: propagate_state(X, F, W, 0.004),
+            lambda: propagate_state_reference(X, F, W, 0.004),
+        ),
+    }
+    print(f"{'path':<48} {'float [µs]':>11} {'numpy [µs]':>11} {'gain':>7}")
+    for name, (fast, ref) in cases.items():
+        f, r = per_call_us(fast), per_call_us(ref)
+        verdict = "keeps its place" if r / f >= 1.2 else "gains < 20%: go back to the readable form"
+        print(f"{name:<48} {f:>11.2f} {r:>11.2f} {r / f:>6.1f}×  {verdict}")
+    q, q_sp = np.array([0.99, 0.1, 0.05, 0.0]), np.array([1.0, 0.0, 0.0, 0.0])
+    a = AttitudeGains.from_config(C)
+    print(
+        f"{'attitude_control (250 Hz, floats; no numpy twin)':<48} {per_call_us(lambda: attitude_control(q, q_sp, a)):>11.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

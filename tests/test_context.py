@@ -1,0 +1,198 @@
+"""Drake-correct state and randomness: every stateful system keeps its state in the
+Context (a context and its clone advanced side by side agree with a straight run), the
+EKF starts through an initialization event, and one built diagram serves many seeds."""
+
+import copy
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import InitializeParams, Simulator
+
+from hsvs_drake.config import (
+    CameraConfig,
+    ControllerConfig,
+    EkfConfig,
+    ImuConfig,
+    VehicleConfig,
+    VisionConfig,
+    load_scenario,
+)
+from hsvs_drake.control import PositionController, RateController
+from hsvs_drake.diagram import build_diagram
+from hsvs_drake.estimation.ekf_system import EKF_STATS, EkfSystem
+from hsvs_drake.estimation.vision_feedback import VisionFeedback
+from hsvs_drake.frames import GRAVITY
+from hsvs_drake.simulate import run, run_built
+from hsvs_drake.vision.estimator import SAMPLE
+from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
+
+from conftest import DIAGRAMS
+
+C, V = ControllerConfig(), VehicleConfig()
+
+
+def _measurement(seq=1.0):
+    m = np.zeros(MEASUREMENT.size)
+    m[MEASUREMENT.valid], m[MEASUREMENT.seq], m[MEASUREMENT.time] = 1.0, seq, 0.001
+    m[MEASUREMENT.p_BT] = m[MEASUREMENT.p_BT_raw] = [0.62, 0.08, 0.1]
+    return m
+
+
+def _sample():
+    s = np.zeros(SAMPLE.size)
+    s[SAMPLE.valid], s[SAMPLE.p_BT], s[SAMPLE.yaw], s[SAMPLE.time], s[SAMPLE.seq] = (
+        1.0,
+        [0.6, 0.1, 0.1],
+        0.01,
+        0.001,
+        1.0,
+    )
+    return s
+
+
+def _relative(p_BT=(0.65, 0.05, 0.12)):
+    return np.array([*p_BT, 0.1, 0, 0, 1, 0, 0, 0, 0.2, 0, 0])
+
+
+SYSTEMS = {
+    "position_controller": (
+        lambda: PositionController(C, V),
+        {"relative_state": _relative(), "setpoint": [0.6, 0.1, 0.1, 0.0]},
+    ),
+    "rate_controller": (
+        lambda: RateController(C, V),
+        {"rate_setpoint": [0.3, -0.2, 0.1, V.hover_thrust_n()], "body_rates": [0.1, 0.0, -0.05]},
+    ),
+    "vision_feedback": (
+        lambda: VisionFeedback(250, 4.0, 0.1),
+        {"measurement": _measurement(), "truth_state": _relative()},
+    ),
+    "smoothing_filter": (
+        lambda: SmoothingFilter(VisionConfig(), 350),
+        {"sample": _sample()},
+    ),
+    "ekf": (
+        lambda: EkfSystem(ImuConfig(), EkfConfig(), 0.02),
+        {"imu": [0.05, -0.02, GRAVITY + 0.1, 0.01, 0.0, 0.02], "vision": _measurement()},
+    ),
+}
+
+
+def _simulator(system, context, inputs):
+    for name, value in inputs.items():
+        system.GetInputPort(name).FixValue(context, value)
+    return Simulator(system, context)
+
+
+def _state(system, context) -> np.ndarray:
+    return np.concatenate(
+        [context.get_discrete_state(i).value() for i in range(context.num_discrete_state_groups())]
+    )
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_a_context_and_its_clone_advanced_side_by_side_agree_with_a_straight_run(name):
+    make, inputs = SYSTEMS[name]
+    system = make()
+    # Split and stop between ticks (no period divides these times): a simulator started
+    # on a tick would re-run that tick's events.
+    end = 0.2013
+    straight = _simulator(system, system.CreateDefaultContext(), inputs)
+    straight.Initialize()
+    straight.AdvanceTo(end)
+
+    first = _simulator(system, system.CreateDefaultContext(), inputs)
+    first.Initialize()
+    first.AdvanceTo(0.1013)
+    second = _simulator(system, first.get_context().Clone(), inputs)
+    second.Initialize(InitializeParams(suppress_initialization_events=True))
+    for t in np.arange(0.1063, end + 1e-9, 0.005):  # interleaved: state on `self` would mix
+        first.AdvanceTo(t)
+        second.AdvanceTo(t)
+    ref = _state(system, straight.get_context())
+    assert np.any(ref != _state(system, system.CreateDefaultContext()))  # the state moved
+    np.testing.assert_array_equal(_state(system, first.get_context()), ref)
+    np.testing.assert_array_equal(_state(system, second.get_context()), ref)
+
+
+def test_ekf_starts_from_the_context_at_initialization():
+    """No set_initial_state: the initialization event starts the filter from the default
+    estimate (at rest at T's origin) instead of doing nothing."""
+    ekf = EkfSystem(ImuConfig(), EkfConfig(), 0.02)
+    vision = _measurement()
+    vision[MEASUREMENT.p_BT_raw] = [0.03, 0.0, 0.0]  # within the gate of a filter at T's origin
+    sim = _simulator(ekf, ekf.CreateDefaultContext(), {"imu": [0, 0, GRAVITY, 0, 0, 0], "vision": vision})
+    sim.Initialize()
+    sim.AdvanceTo(0.5)
+    stats = ekf.GetOutputPort("stats").Eval(sim.get_context())
+    assert stats[EKF_STATS.fused] == 1 and stats[EKF_STATS.gated] == 0  # the filter ran and fused it
+    est = ekf.GetOutputPort("estimate").Eval(sim.get_context())
+    assert est[0] < -0.01  # pulled from 0 towards the vision position p_TB = -0.03
+
+
+def test_ekf_set_initial_state_is_where_it_starts():
+    ekf = EkfSystem(ImuConfig(), EkfConfig(), 0.02)
+    ctx = ekf.CreateDefaultContext()
+    x0 = np.zeros(16)
+    x0[0:3], x0[6] = [-0.6, -0.1, -0.1], 1.0
+    ekf.set_initial_state(ctx, x0)
+    sim = _simulator(ekf, ctx, {"imu": [0, 0, GRAVITY, 0, 0, 0], "vision": np.zeros(MEASUREMENT.size)})
+    sim.Initialize()
+    sim.AdvanceTo(0.1)
+    est = ekf.GetOutputPort("estimate").Eval(sim.get_context())
+    np.testing.assert_allclose(est[0:3], [-0.6, -0.1, -0.1], atol=1e-6)
+
+
+def _short(name="position_hold.yaml", mode="features", duration=2.0):
+    s = load_scenario(DIAGRAMS / name)
+    s.camera.mode = mode
+    s.simulation.duration_s = duration
+    s.evaluation.start_s = 1.0
+    return s
+
+
+def _same_metrics(a: dict, b: dict) -> None:
+    for key in a:
+        if key not in ("wall_time_s", "real_time_factor"):
+            assert a[key] == b[key], key
+
+
+@pytest.mark.slow
+def test_one_built_diagram_serves_many_seeds():
+    s = _short()
+    built = build_diagram(s)
+    for seed in (1, 2, 3):
+        reused = run_built(built, s, seed)
+        fresh_scenario = copy.deepcopy(s)
+        fresh_scenario.simulation.seed = seed
+        fresh = run(fresh_scenario)
+        _same_metrics(reused.metrics, fresh.metrics)
+        for key in fresh.log:
+            np.testing.assert_array_equal(reused.log[key], fresh.log[key])
+    assert (
+        run_built(built, s, 1).metrics["est_error_rms_mm"]
+        != run_built(built, s, 2).metrics["est_error_rms_mm"]
+    )
+
+
+@pytest.mark.slow
+def test_images_too_are_seeded_from_the_context():
+    s = _short(mode="image", duration=1.5)
+    built = build_diagram(s)
+    a, b = run_built(built, s, 7), run_built(built, s, 8)
+    fresh = copy.deepcopy(s)
+    fresh.simulation.seed = 8
+    _same_metrics(b.metrics, run(fresh).metrics)
+    assert a.metrics["est_error_rms_mm"] != b.metrics["est_error_rms_mm"]
+
+
+def test_camera_seed_is_a_context_parameter():
+    from hsvs_drake.camera import Camera
+    from hsvs_drake.frames import R_WO_from_yaw
+
+    cam = Camera(CameraConfig(mode="features"), R_WO_from_yaw(0.0), seed=3)
+    ctx = cam.CreateDefaultContext()
+    assert ctx.get_numeric_parameter(0).GetAtIndex(0) == 3
+    cam.set_seed(ctx, 11)
+    assert ctx.get_numeric_parameter(0).GetAtIndex(0) == 11
+    assert cam.CreateDefaultContext().get_numeric_parameter(0).GetAtIndex(0) == 3
