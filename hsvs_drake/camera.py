@@ -75,7 +75,18 @@ class CameraModel:
         return math.degrees(2 * math.atan(self.width / 2 / self.fx))
 
     def project(self, p_C: np.ndarray) -> np.ndarray:
-        """Pixels (N, 2) of points (N, 3) in C (z forward); NaN behind the camera."""
+        """Pixels (N, 2) of points (N, 3) in C (z forward); NaN behind the camera.
+
+        Parameters
+        ----------
+        p_C : (N, 3) or (3,) array_like
+            Points expressed in C, m.
+
+        Returns
+        -------
+        (N, 2) ndarray
+            Pixel coordinates [u, v], px, distorted by k1, k2; NaN rows for z <= 1e-6 m.
+        """
         p = np.atleast_2d(np.asarray(p_C, dtype=float))
         z = p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -99,6 +110,26 @@ class CameraModel:
 
         `p_CL_start` are the LEDs at the start of the exposure (motion blur); `extra`
         adds other light sources (reflections). The same seed gives the same image.
+
+        Parameters
+        ----------
+        p_CL : (N, 3) array_like
+            The LEDs expressed in C at the capture (end of the exposure), m.
+        config : CameraConfig
+            LED rendering, noise and motion-blur settings.
+        seed : int, optional
+            Seed of the frame's noise.
+        visible : (N,) ndarray of bool, optional
+            Which LEDs to draw (default: those in view and more than 0.05 m in front).
+        p_CL_start : (N, 3) ndarray, optional
+            The LEDs in C at the start of the exposure, m (default: `p_CL`, no blur).
+        extra : list of Blob, optional
+            Other light sources to draw.
+
+        Returns
+        -------
+        (height, width) ndarray of uint8
+            The frame, DN.
         """
         rng = np.random.default_rng([seed, 1])
         p_CL = np.atleast_2d(p_CL)
@@ -148,7 +179,28 @@ def led_blob_peak(depth_m: float, sigma: float, c: CameraConfig, f_px: float) ->
 def led_blobs(
     p_CL: np.ndarray, uv_start: np.ndarray, uv_end: np.ndarray, visible, c: CameraConfig, f_px: float
 ) -> list[Blob]:
-    """The visible LEDs' blobs: where each is over the exposure, its size and brightness."""
+    """The visible LEDs' blobs: where each is over the exposure, its size and brightness.
+
+    Parameters
+    ----------
+    p_CL : (N, 3) ndarray
+        The LEDs expressed in C, m (the depth z sets size and brightness).
+    uv_start : (N, 2) ndarray
+        Their pixels [u, v] at the start of the exposure, px.
+    uv_end : (N, 2) ndarray
+        Their pixels [u, v] at the capture (end of the exposure), px.
+    visible : (N,) ndarray of bool
+        Which LEDs get a blob.
+    c : CameraConfig
+        LED radius, optical blur, peak brightness and its reference depth.
+    f_px : float
+        Focal length, px.
+
+    Returns
+    -------
+    list of Blob
+        One blob per visible LED, in LED order.
+    """
     blobs = []
     for i in np.flatnonzero(visible):
         depth = float(p_CL[i, 2])
@@ -188,7 +240,27 @@ def render_blobs(
     conversion_gain: float,
     motion_blur: bool = True,
 ) -> np.ndarray:
-    """Add Gaussian blobs (with shot noise) to a background image in place; returns it."""
+    """Add Gaussian blobs (with shot noise) to a background image in place; returns it.
+
+    Parameters
+    ----------
+    background : (H, W) ndarray of uint8
+        Background frame (black level and read noise), DN; modified in place.
+    blobs : list of Blob
+        Light sources to add; those with a non-finite pixel are skipped.
+    rng : numpy.random.Generator
+        Source of the shot noise.
+    conversion_gain : float
+        Sensor conversion gain, e-/DN (shot-noise sigma = sqrt(signal / gain), DN).
+    motion_blur : bool, optional
+        Smear each blob from uv_start to uv_end (up to 16 sub-steps); otherwise draw it
+        at uv_end only.
+
+    Returns
+    -------
+    (H, W) ndarray of uint8
+        `background` itself, with the blobs, clipped to 0-255 DN.
+    """
     h, w = background.shape
     for b in blobs:
         (u0, v0), (u1, v1) = b.uv_start, b.uv_end
@@ -219,7 +291,24 @@ def render_blobs(
 def led_positions_C(
     X_WB: tuple[np.ndarray, np.ndarray], p_WO: np.ndarray, R_WO: np.ndarray, p_BC: np.ndarray
 ) -> np.ndarray:
-    """The four LEDs in the camera frame (4, 3), m."""
+    """The four LEDs in the camera frame (4, 3), m.
+
+    Parameters
+    ----------
+    X_WB : (R_WB, p_WB)
+        Pose of B in W: a (3, 3) rotation matrix and a (3,) position, m.
+    p_WO : (3,) ndarray
+        LED 1 (the origin of O) in W, m.
+    R_WO : (3, 3) ndarray
+        Orientation of the plate frame O in W.
+    p_BC : (3,) ndarray
+        The camera C from B, expressed in B, m.
+
+    Returns
+    -------
+    (4, 3) ndarray
+        p_CL of LEDs 1-4 (rows), expressed in C, m.
+    """
     R_WB, p_WB = X_WB
     R_WC = R_WB @ R_BC
     p_WC = p_WB + R_WB @ p_BC

@@ -499,7 +499,19 @@ def _check_value(value: object, tp: object, where: str) -> None:
 
 
 def load_scenario(filename: str | Path) -> Scenario:
-    """Read, type-check and range-check a scenario file; raise ConfigError if it is bad."""
+    """Read, type-check and range-check a scenario file; raise ConfigError if it is bad.
+
+    Parameters
+    ----------
+    filename : str or Path
+        The scenario's YAML file.
+
+    Returns
+    -------
+    Scenario
+        The scenario, every unset field at its default; its name is the file's stem
+        unless the file sets one.
+    """
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such scenario file")
@@ -544,7 +556,20 @@ def ekf_horizon_s(s: Scenario) -> float:
 
 
 def check_fields(obj: object, where: str = "") -> None:
-    """Apply every field's own rule, depth first, then the section's `check_together`."""
+    """Apply every field's own rule, depth first, then the section's `check_together`.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        A Scenario or one of its sections.
+    where : str, optional
+        Dotted path prefix of `obj` in error messages, e.g. "camera." ("" at the root).
+
+    Returns
+    -------
+    None
+        Raises ConfigError at the first field that breaks its rule.
+    """
     for f in dc.fields(obj):
         value = getattr(obj, f.name)
         path = f"{where}{f.name}"
@@ -561,5 +586,15 @@ def check_fields(obj: object, where: str = "") -> None:
 
 
 def validate(s: Scenario) -> None:
-    """Range-check a Scenario; raise ConfigError naming the first bad field."""
+    """Range-check a Scenario; raise ConfigError naming the first bad field.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario to check.
+
+    Returns
+    -------
+    None
+    """
     check_fields(s)

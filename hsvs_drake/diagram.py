@@ -59,7 +59,20 @@ class BuiltDiagram:
 
 def build_diagram(scenario: Scenario) -> BuiltDiagram:
     """The closed loop of `scenario`: plant, target, feedback (truth, vision or vision +
-    EKF), the cascade, and a logger per signal of the log, each system added by name."""
+    EKF), the cascade, and a logger per signal of the log, each system added by name.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The experiment to build (assumed valid: see `hsvs_drake.config.validate`).
+
+    Returns
+    -------
+    BuiltDiagram
+        The diagram and its handles: plant, target, truth feedback, R_WT (3, 3), the
+        loggers by signal name; camera, estimator and smoothing with vision feedback,
+        imu and ekf with `vision_ekf` (None otherwise).
+    """
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, scenario.vehicle)
     target, target_pose = add_target(builder, scenario.target, scenario.simulation.duration_s)
@@ -206,7 +219,21 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
 def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
     """Seed every random source of the run in `context` (the root context): the camera's
     frames and the IMU's errors. The diagram is not rebuilt; the IMU draws its errors at
-    the simulator's initialization."""
+    the simulator's initialization.
+
+    Parameters
+    ----------
+    built : BuiltDiagram
+        The diagram whose random sources are seeded.
+    context : Context
+        The diagram's root context, modified in place.
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    None
+    """
     for system in (built.camera, built.imu):
         if system is not None:
             system.set_seed(context, seed)
@@ -225,6 +252,20 @@ def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Con
 
     The truth hold starts holding that state, so the controllers' first tick at t = 0
     (simultaneous with the hold's first sample) does not see zeros.
+
+    Parameters
+    ----------
+    built : BuiltDiagram
+        The diagram built from `scenario`.
+    scenario : Scenario
+        Setpoint, initial offsets, target and vehicle of the start.
+    context : Context
+        The diagram's root context, modified in place (plant pose and velocity, truth
+        hold, EKF start state, motor lag).
+
+    Returns
+    -------
+    None
     """
     quad = built.quad
     plant_context = quad.plant.GetMyMutableContextFromRoot(context)
@@ -257,7 +298,18 @@ def _dot_escape(text: str) -> str:
 def diagram_dot(diagram: Diagram) -> str:
     """A plain Graphviz DOT of the diagram: one record per system (name | type), one edge
     per connection labelled ``output → input``. Unlike Drake's own GetGraphvizString it
-    uses no HTML labels, so every Graphviz build (including the WebAssembly one) draws it."""
+    uses no HTML labels, so every Graphviz build (including the WebAssembly one) draws it.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The Drake diagram to draw (its direct subsystems and their connections).
+
+    Returns
+    -------
+    str
+        The DOT source, ending with a newline.
+    """
     systems = diagram.GetSystems()
     ids = {id(s): f"s{i}" for i, s in enumerate(systems)}
     lines = [

@@ -51,7 +51,18 @@ def wrap_angle(a):
 
 def yaw_of_quat(q) -> float | np.ndarray:
     """Yaw (rad, about z, z-up frames) of a quaternion [w, x, y, z], or of each row of an
-    (N, 4) array: atan2(R_10, R_00)."""
+    (N, 4) array: atan2(R_10, R_00).
+
+    Parameters
+    ----------
+    q : (4,) or (N, 4) array_like
+        Quaternion(s) [w, x, y, z] (unit norm assumed: the formula does not normalise).
+
+    Returns
+    -------
+    float or (N,) ndarray
+        Yaw, rad in [-π, π]: a float for one quaternion, an array for rows.
+    """
     q = np.asarray(q, dtype=float)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -112,7 +123,18 @@ def quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float,
 
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] with w >= 0 of a rotation matrix (numpy)."""
+    """Unit quaternion [w, x, y, z] with w >= 0 of a rotation matrix (numpy).
+
+    Parameters
+    ----------
+    R : (3, 3) array_like
+        Rotation matrix (R_AB gives q_AB).
+
+    Returns
+    -------
+    (4,) ndarray
+        Unit quaternion [w, x, y, z], w >= 0.
+    """
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
     return np.array(quat_from_columns(r00, r10, r20, r01, r11, r21, r02, r12, r22))
 
@@ -138,7 +160,21 @@ def quat_from_two_vectors_floats(src, dst) -> tuple[float, float, float, float]:
 
 
 def quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Shortest-arc rotation taking unit vector src onto unit vector dst (numpy)."""
+    """Shortest-arc rotation taking unit vector src onto unit vector dst (numpy).
+
+    Parameters
+    ----------
+    src : (3,) array_like
+        Unit vector to rotate from.
+    dst : (3,) array_like
+        Unit vector to rotate onto, in the same frame.
+
+    Returns
+    -------
+    (4,) ndarray
+        Unit quaternion [w, x, y, z] q with R(q) src = dst (exactly antiparallel: a
+        half-turn about an axis perpendicular to src).
+    """
     return np.array(quat_from_two_vectors_floats(src, dst))
 
 
@@ -151,7 +187,31 @@ def relative_state(
     v_WT: np.ndarray,
     R_WT: np.ndarray,
 ) -> np.ndarray:
-    """The 13-vector [p_BT_T, v_TB_T, q_TB, w_B] of B relative to a translating frame T."""
+    """The 13-vector [p_BT_T, v_TB_T, q_TB, w_B] of B relative to a translating frame T.
+
+    Parameters
+    ----------
+    q_WB : (4,) ndarray
+        Attitude of B in W, [w, x, y, z].
+    p_WB : (3,) ndarray
+        Position of B in W, m.
+    w_WB_W : (3,) ndarray
+        Angular velocity of B in W, expressed in W, rad/s.
+    v_WB_W : (3,) ndarray
+        Velocity of B in W, expressed in W, m/s.
+    p_WT : (3,) ndarray
+        Origin of T (LED 1) in W, m.
+    v_WT : (3,) ndarray
+        Velocity of T's origin in W, expressed in W, m/s.
+    R_WT : (3, 3) ndarray
+        Orientation of T in W.
+
+    Returns
+    -------
+    (13,) ndarray
+        [p_BT (m, in T), v_TB (m/s, in T), q_TB ([w, x, y, z], w >= 0), w_B (rad/s, in B)],
+        laid out as REL_P_BT, REL_V_TB, REL_Q_TB, REL_W_B.
+    """
     R_WB = quat_to_matrix(q_WB)
     R_TW = R_WT.T
     out = np.empty(RELATIVE_STATE_SIZE)

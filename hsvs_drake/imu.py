@@ -25,7 +25,23 @@ IMU = VectorLayout("imu", f_B=3, w_B=3)  # [specific force (m/s²), body rate (r
 
 
 def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndarray:
-    """(N, 6) additive error per sample: bias (turn-on + random walk) + white noise."""
+    """(N, 6) additive error per sample: bias (turn-on + random walk) + white noise.
+
+    Parameters
+    ----------
+    imu : ImuConfig
+        Rate (Hz), noise densities, bias random walks and turn-on bias sigmas.
+    duration_s : float
+        Duration to cover, s.
+    seed : int
+        Seed of the draw.
+
+    Returns
+    -------
+    (N, 6) ndarray
+        N = ceil(duration_s · rate_hz) + 2 rows, row k the error of the sample at
+        t = k / rate_hz: [accelerometer x, y, z (m/s²), gyro x, y, z (rad/s)], in B.
+    """
     n = int(math.ceil(duration_s * imu.rate_hz)) + 2
     rng = np.random.default_rng([seed, 0x1A0])
     dt = 1.0 / imu.rate_hz
@@ -94,7 +110,26 @@ class ImuSampler(LeafSystem):
 
 
 def add_imu(builder: DiagramBuilder, quad, imu: ImuConfig, duration_s: float, seed: int) -> ImuSampler:
-    """Accelerometer (C++) at the CoM, the existing ideal gyro, and the noisy sampler."""
+    """Accelerometer (C++) at the CoM, the existing ideal gyro, and the noisy sampler.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+        The builder holding the quadrotor.
+    quad : Quadrotor
+        What `add_quadrotor` added (plant, body, gyro).
+    imu : ImuConfig
+        Rate, noise and saturation of the IMU.
+    duration_s : float
+        The run's duration, s (errors are drawn for it).
+    seed : int
+        Seed of the IMU's errors (a numeric parameter; see `ImuSampler.set_seed`).
+
+    Returns
+    -------
+    ImuSampler
+        The system named "imu"; its ``imu`` output is [f_B (m/s²), w_B (rad/s)], in B.
+    """
     accel = builder.AddNamedSystem(
         "accelerometer", Accelerometer(quad.body, RigidTransform(), [0.0, 0.0, -GRAVITY])
     )

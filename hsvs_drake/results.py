@@ -45,7 +45,27 @@ def _columns(log: dict, pattern: str, values: np.ndarray, names=AXES) -> None:
 
 def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scenario: Scenario) -> dict:
     """The log.csv columns: relative pose and its setpoint in T, the estimate fed back,
-    world positions, tilt, body rates, thrusts; EKF and target-lost columns when present."""
+    world positions, tilt, body rates, thrusts; EKF and target-lost columns when present.
+
+    Parameters
+    ----------
+    t : (N,) ndarray
+        Sample times, s.
+    data : dict of str to (N, width) ndarray
+        Logged samples by logger name (as `logged_data` gives them): "plant_state" (13),
+        "target_state" (9), "feedback" (13), "attitude_setpoint" (5), "thrust_T" (3),
+        "rotor_thrust_cmd" (4), and optionally "target_lost" (3) and "ekf_estimate" (16).
+    R_WT : (3, 3) ndarray
+        Orientation of the servo frame T in W.
+    scenario : Scenario
+        For the setpoint p_BT_m (m) and yaw_deg (deg).
+
+    Returns
+    -------
+    dict of str to (N,) ndarray
+        Columns by name, "time" (s) first; positions in m (p_BT_* in T, p_WB_*, p_WO_* in
+        W), velocities in m/s, yaw and tilt in deg, body rates in deg/s, thrusts in N.
+    """
     plant, target = data["plant_state"], data["target_state"]
     n = len(t)
     R_TW = R_WT.T
@@ -83,7 +103,26 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
 def settling_time(
     t: np.ndarray, err_mm: np.ndarray, yaw_err_deg: np.ndarray, tol_mm: float, tol_deg: float
 ) -> float | None:
-    """First time after which every axis stays within tol_mm and yaw within tol_deg."""
+    """First time after which every axis stays within tol_mm and yaw within tol_deg.
+
+    Parameters
+    ----------
+    t : (N,) ndarray
+        Sample times, s.
+    err_mm : (N, 3) ndarray
+        Position error per axis, mm.
+    yaw_err_deg : (N,) ndarray
+        Yaw error, deg.
+    tol_mm : float
+        Position tolerance per axis, mm.
+    tol_deg : float
+        Yaw tolerance, deg.
+
+    Returns
+    -------
+    float or None
+        The settling time, s (t[0] if always within); None if the last sample is outside.
+    """
     bad = (np.abs(err_mm) > tol_mm).any(axis=1) | (np.abs(yaw_err_deg) > tol_deg)
     if bad[-1]:
         return None
@@ -94,6 +133,25 @@ def settling_time(
 def compute_metrics(
     log: dict[str, np.ndarray], scenario: Scenario, wall: float, frames: dict[str, int] | None = None
 ) -> dict:
+    """The metrics of DESIGN §6 (metrics.json) from a run's log, over the evaluation window.
+
+    Parameters
+    ----------
+    log : dict of str to (N,) ndarray
+        The columns of `build_log`.
+    scenario : Scenario
+        Evaluation window and tolerances, vehicle thrust limits, rates, name and seed.
+    wall : float
+        Wall-clock time of the simulation, s.
+    frames : dict of str to int, optional
+        The vision estimator's frame counters (`frames_summary`); None without vision.
+
+    Returns
+    -------
+    dict
+        Metric name -> value: position errors per axis in mm (lists of 3), yaw errors in
+        deg, settling time and durations in s, rates in Hz, fractions, frame counts.
+    """
     t = log["time"]
     err_mm = 1000.0 * np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
     yaw_err_deg = np.degrees(wrap_angle(np.radians(log["yaw_deg"] - log["yaw_sp_deg"])))

@@ -89,6 +89,19 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
     """Simulate the scenario; return its metrics and log (and write them to out_dir).
 
     The scenario is range-checked first (ConfigError), as a file would be.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    out_dir : str or Path, optional
+        Where to write metrics.json, log.csv and the figures (nothing is written if None).
+
+    Returns
+    -------
+    SimulationResult
+        The scenario, its metrics (the metrics.json dict) and its log (column name ->
+        (N,) array).
     """
     validate(scenario)
     built, simulator, wall = simulate(scenario)
@@ -99,7 +112,22 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
 
 
 def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationResult:
-    """Another run of an already built diagram, with another seed (Monte Carlo)."""
+    """Another run of an already built diagram, with another seed (Monte Carlo).
+
+    Parameters
+    ----------
+    built : BuiltDiagram
+        A diagram built from `scenario` (`build_diagram`).
+    scenario : Scenario
+        The scenario it was built from.
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    SimulationResult
+        As `run`; its scenario is a copy with ``simulation.seed = seed``.
+    """
     built, simulator, wall = simulate(scenario, built, seed)
     scenario_seeded = _with_seed(scenario, seed)
     return _result(built, simulator, scenario_seeded, wall)
@@ -112,7 +140,20 @@ def _with_seed(scenario: Scenario, seed: int) -> Scenario:
 
 
 def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
-    """metrics.json, log.csv and the paper-style figures; returns the paths written."""
+    """metrics.json, log.csv and the paper-style figures; returns the paths written.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The finished run.
+    out_dir : str or Path
+        Output directory (created if missing).
+
+    Returns
+    -------
+    list of Path
+        metrics.json, log.csv, trajectory.png and relative_error.png, in that order.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "metrics.json", out / "log.csv"]

@@ -48,6 +48,23 @@ class TrapezoidLeg:
 
 
 def trapezoid_leg(distance: float, v_max: float, a_max: float) -> TrapezoidLeg:
+    """The trapezoidal velocity profile of one leg, triangular when v_max is out of reach.
+
+    Parameters
+    ----------
+    distance : float
+        Leg length, m (<= 0 gives an empty leg).
+    v_max : float
+        Speed limit, m/s.
+    a_max : float
+        Acceleration limit, m/s².
+
+    Returns
+    -------
+    TrapezoidLeg
+        Distance (m), peak speed (m/s), acceleration (m/s²), acceleration and cruise
+        times (s).
+    """
     if distance <= 0.0:
         return TrapezoidLeg(0.0, 0.0, a_max, 0.0, 0.0)
     if v_max * v_max / a_max >= distance:  # cannot reach v_max: triangular
@@ -75,7 +92,24 @@ def leg_state(leg: TrapezoidLeg, t: float) -> tuple[float, float, float]:
 
 
 def arm_offset(t: float, target: TargetConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offset of the plate from its first pose, its velocity and acceleration (W, SI)."""
+    """Offset of the plate from its first pose, its velocity and acceleration (W, SI).
+
+    Parameters
+    ----------
+    t : float
+        Time, s.
+    target : TargetConfig
+        Stroke (m), speed and acceleration limits, dwell and start times.
+
+    Returns
+    -------
+    offset : (3,) ndarray
+        Displacement from p_WO_m along the stroke, in W, m.
+    velocity : (3,) ndarray
+        In W, m/s.
+    acceleration : (3,) ndarray
+        In W, m/s².
+    """
     stroke = np.asarray(target.stroke_m, dtype=float)
     length = float(np.linalg.norm(stroke))
     zero = np.zeros(3)
@@ -95,7 +129,20 @@ def arm_offset(t: float, target: TargetConfig) -> tuple[np.ndarray, np.ndarray, 
 
 
 def target_kinematics(t: float, target: TargetConfig) -> np.ndarray:
-    """The target_state vector [p_WO, v_WO, a_WO] at time t."""
+    """The target_state vector [p_WO, v_WO, a_WO] at time t.
+
+    Parameters
+    ----------
+    t : float
+        Time, s.
+    target : TargetConfig
+        The plate's start position and motion ("static" or "arm").
+
+    Returns
+    -------
+    (9,) ndarray
+        [p_WO (m), v_WO (m/s), a_WO (m/s²)] of LED 1 (the origin of O), in W.
+    """
     out = np.zeros(TARGET_STATE_SIZE)
     out[TARGET_STATE.p_WO] = target.p_WO_m
     if target.motion == "arm":

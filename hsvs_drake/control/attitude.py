@@ -54,6 +54,20 @@ def attitude_control(q: np.ndarray, q_sp: np.ndarray, g: AttitudeGains) -> np.nd
 
     PX4's algorithm, in floats (250 Hz): reduced attitude from the shortest arc between
     the current and desired thrust axes, mixed with the full one by the yaw weight.
+
+    Parameters
+    ----------
+    q : (4,) array_like
+        Current attitude q_TB, unit quaternion [w, x, y, z].
+    q_sp : (4,) array_like
+        Desired attitude q_TB_sp, unit quaternion [w, x, y, z].
+    g : AttitudeGains
+        Gains kp (1/s), yaw weight and rate limits (rad/s).
+
+    Returns
+    -------
+    (3,) ndarray
+        Body-rate setpoint [roll, pitch, yaw] in B, rad/s, each clamped to ±g.rate_limit.
     """
     q = tuple(float(v) for v in q)
     q_sp = tuple(float(v) for v in q_sp)

@@ -33,6 +33,19 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
     Body z points along the thrust; body x lies in the vertical plane of the yaw
     direction [cos yaw, sin yaw, 0] (PX4 ``bodyzToAttitude``, paper eq 9-12 in z-up).
     A zero thrust gives the level attitude at that yaw. Floats: runs at 250 Hz.
+
+    Parameters
+    ----------
+    thrust : (3,) array_like
+        Thrust vector in the z-up frame (T in the controller), N.
+    yaw : float
+        Yaw setpoint about z, rad.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        The desired orientation (R_TB_sp in the controller): its columns are the body axes
+        x_B, y_B, z_B expressed in the z-up frame.
     """
     xx, xy, xz, yx, yy, yz, zx, zy, zz = _attitude_columns(*(float(v) for v in thrust), float(yaw))
     return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
@@ -100,7 +113,22 @@ class PositionGains:
 
 
 def velocity_setpoint(p_TB: np.ndarray, p_TB_sp: np.ndarray, g: PositionGains) -> np.ndarray:
-    """Eq 6 with PX4's speed limits: horizontal norm and separate up/down limits."""
+    """Eq 6 with PX4's speed limits: horizontal norm and separate up/down limits.
+
+    Parameters
+    ----------
+    p_TB : (3,) array_like
+        The UAV's position in T (= -p_BT), m.
+    p_TB_sp : (3,) array_like
+        Its setpoint, m.
+    g : PositionGains
+        Position gain kp_position (1/s) and the velocity limits (m/s).
+
+    Returns
+    -------
+    (3,) ndarray
+        Velocity setpoint v_TB_sp in T, m/s.
+    """
     return np.array(_velocity_setpoint(list(p_TB), list(p_TB_sp), g))
 
 
@@ -118,6 +146,18 @@ def thrust_from_acceleration(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray
 
     The vertical component is clamped to the collective limits; what is left of the
     maximum thrust, and the tilt limit, bound the horizontal part (PX4 order).
+
+    Parameters
+    ----------
+    acc_sp : (3,) array_like
+        Acceleration setpoint in T (z-up), m/s², without gravity (g is added to z here).
+    g : PositionGains
+        Mass (kg), collective thrust limits (N) and tilt limit.
+
+    Returns
+    -------
+    (3,) ndarray
+        Thrust vector in T, N.
     """
     return np.array(_thrust_from_acceleration(list(acc_sp), g))
 
@@ -153,6 +193,36 @@ def position_control_step(
     The D term acts on the measured velocity (no derivative kick on setpoint steps);
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
     Floats inside: this runs at the position rate.
+
+    Parameters
+    ----------
+    p_TB : (3,) array_like
+        The UAV's position in T (= -p_BT), m.
+    v_TB : (3,) array_like
+        Its velocity relative to T, in T, m/s.
+    p_TB_sp : (3,) array_like
+        Position setpoint in T, m.
+    integral : (3,) array_like
+        Velocity-loop integrator, m/s².
+    v_prev : (3,) array_like
+        v_TB at the previous tick, m/s (for the D term).
+    vdot : (3,) array_like
+        Previous filtered velocity derivative, m/s².
+    g : PositionGains
+        Gains and limits.
+    dt : float
+        Position-loop period, s.
+    brake : bool, optional
+        Target lost: zero velocity setpoint, integrators held.
+
+    Returns
+    -------
+    thrust_T : (3,) ndarray
+        Thrust vector in T, N.
+    integral : (3,) ndarray
+        The new integrator, m/s².
+    vdot : (3,) ndarray
+        The new filtered velocity derivative, m/s².
     """
     thrust, it, vd = _position_floats(
         *(as_floats(x) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)), g, dt, brake

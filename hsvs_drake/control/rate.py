@@ -65,6 +65,30 @@ def rate_control_step(
     `saturation` holds, per axis, +1 / -1 if the mixer could not deliver the last
     torque in the positive / negative direction, else 0; the integrator then does not
     grow further that way. Written per axis in floats: this runs at 1 kHz.
+
+    Parameters
+    ----------
+    rate_sp : (3,) array_like
+        Body-rate setpoint in B, rad/s.
+    rate : (3,) array_like
+        Measured body rate (gyro) in B, rad/s.
+    rate_prev : (3,) array_like
+        The measured rate at the previous tick, rad/s (for the D term).
+    integral : (3,) array_like
+        Rate-loop integrator, rad/s².
+    saturation : (3,) array_like
+        The mixer's last saturation flags per torque axis, -1, 0 or +1.
+    g : RateGains
+        Inertia (kg·m²), gains and integrator limits (rad/s²).
+    dt : float
+        Rate-loop period, s.
+
+    Returns
+    -------
+    torque : list of 3 float
+        Torque demand [τ_x, τ_y, τ_z] in B, N·m.
+    integral : list of 3 float
+        The new integrator, rad/s², clamped to ±g.integrator_limit.
     """
     torque = [0.0, 0.0, 0.0]
     new_int = [0.0, 0.0, 0.0]
@@ -157,6 +181,23 @@ def mix(thrust: float, torque: np.ndarray, mixer: Mixer) -> tuple[np.ndarray, np
     Sequential desaturation: roll/pitch are kept by shifting the collective thrust (or,
     if their spread alone exceeds the thrust range, scaled down); yaw gets what is left.
     Returns (rotor thrusts, per-axis saturation flags as in `rate_control_step`).
+
+    Parameters
+    ----------
+    thrust : float
+        Collective thrust demand, N.
+    torque : (3,) array_like
+        Torque demand [τ_x, τ_y, τ_z] in B, N·m.
+    mixer : Mixer
+        Allocation matrix and per-rotor limits f_min, f_max (N).
+
+    Returns
+    -------
+    rotor_thrusts : (4,) ndarray
+        Thrusts of rotors 1-4 (PX4 quad-X numbering), N, each in [f_min, f_max].
+    saturation : (3,) ndarray
+        Per torque axis: +1 / -1 if the torque could not be delivered in the positive /
+        negative direction, else 0.
     """
     f, sat = mixer.allocate(float(thrust), *(float(t) for t in torque))
     return np.array(f), np.array(sat)

@@ -94,6 +94,22 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
     """Nominal state through one IMU sample (state only: the output predictor's step).
 
     Written in floats: it runs horizon + 1 times per IMU tick.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    f_B : (3,) ndarray
+        Specific force measured by the accelerometer, in B, m/s².
+    w_B : (3,) ndarray
+        Body rate measured by the gyro, in B, rad/s.
+    dt : float
+        Time step, s.
+
+    Returns
+    -------
+    (16,) ndarray
+        The propagated state (q_TB renormalised; the biases unchanged).
     """
     px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
     fx, fy, fz = f_B[0] - bax, f_B[1] - bay, f_B[2] - baz
@@ -157,7 +173,30 @@ def propagate_state_reference(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, d
 def ekf_predict(
     x: np.ndarray, P: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float, noise: EkfNoise
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Propagate nominal state and error covariance through one IMU sample."""
+    """Propagate nominal state and error covariance through one IMU sample.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    P : (15, 15) ndarray
+        Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
+    f_B : (3,) ndarray
+        Specific force measured by the accelerometer, in B, m/s².
+    w_B : (3,) ndarray
+        Body rate measured by the gyro, in B, rad/s.
+    dt : float
+        Time step, s.
+    noise : EkfNoise
+        Continuous-time noise densities (process noise added over dt).
+
+    Returns
+    -------
+    x : (16,) ndarray
+        The propagated nominal state.
+    P : (15, 15) ndarray
+        The propagated covariance (a new, symmetric array).
+    """
     R = quat_R(x[Q_])
     f = f_B - x[BA_]
     w = w_B - x[BG_]
@@ -179,6 +218,20 @@ def ekf_predict(
 
 
 def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """The nominal state corrected by an error state (δθ applied on the right, in B).
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    dx : (15,) ndarray
+        Error state [δp (m), δv (m/s), δθ (rad, body frame), δb_a (m/s²), δb_g (rad/s)].
+
+    Returns
+    -------
+    (16,) ndarray
+        The corrected state, a new array (q_TB renormalised).
+    """
     out = x.copy()
     out[P_] += dx[DP]
     out[V_] += dx[DV]
@@ -207,6 +260,28 @@ def ekf_update_position(
 
     The gate compares d² with gate_sigma² per measured dimension, so 5 σ means a 3-D
     innovation as unlikely as a 5 σ scalar one on every axis.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    P : (15, 15) ndarray
+        Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
+    p_TB : (3,) ndarray
+        Measured position of the UAV in T, m.
+    noise : EkfNoise
+        Measurement sigma `position` (m, per axis) and the gate `gate_sigma`.
+
+    Returns
+    -------
+    x : (16,) ndarray
+        The updated nominal state (the input itself if the measurement is gated out).
+    P : (15, 15) ndarray
+        The updated covariance (the input itself if gated out).
+    d2 : float
+        Mahalanobis distance squared of the innovation, dimensionless.
+    accepted : bool
+        Whether the measurement passed the gate and was fused.
     """
     H = np.zeros((3, ERROR_SIZE))
     H[:, DP] = np.eye(3)
@@ -225,6 +300,33 @@ def yaw_jacobian(q: np.ndarray) -> np.ndarray:
 def ekf_update_yaw(
     x: np.ndarray, P: np.ndarray, yaw: float, noise: EkfNoise
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Fuse a measurement of the relative yaw of B in T; returns (x, P, Mahalanobis d², accepted).
+
+    The innovation is wrapped into [-π, π); the gate is that of `ekf_update_position`,
+    for one dimension.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    P : (15, 15) ndarray
+        Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
+    yaw : float
+        Measured relative yaw of B in T, rad.
+    noise : EkfNoise
+        Measurement sigma `yaw` (rad) and the gate `gate_sigma`.
+
+    Returns
+    -------
+    x : (16,) ndarray
+        The updated nominal state (the input itself if the measurement is gated out).
+    P : (15, 15) ndarray
+        The updated covariance (the input itself if gated out).
+    d2 : float
+        Mahalanobis distance squared of the innovation, dimensionless.
+    accepted : bool
+        Whether the measurement passed the gate and was fused.
+    """
     H = np.zeros((1, ERROR_SIZE))
     H[0, DTH] = yaw_jacobian(x[Q_])
     y = np.array([wrap_angle(yaw - yaw_of_quat(x[Q_]))])
@@ -337,5 +439,19 @@ class DelayedEkf:
 
 
 def nees(error: np.ndarray, P: np.ndarray) -> float:
-    """Normalised estimation error squared eᵀ P⁻¹ e."""
+    """Normalised estimation error squared eᵀ P⁻¹ e.
+
+    Parameters
+    ----------
+    error : (n,) ndarray
+        Estimation error e (truth minus estimate; in the consistency study, n = 6:
+        position in m and velocity in m/s).
+    P : (n, n) ndarray
+        The covariance the filter reports for that error, in the units of e squared.
+
+    Returns
+    -------
+    float
+        eᵀ P⁻¹ e, dimensionless.
+    """
     return float(error @ np.linalg.solve(P, error))

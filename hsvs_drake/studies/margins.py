@@ -74,7 +74,19 @@ class LinearPlant:
 
 
 def linear_plant(scenario: Scenario) -> LinearPlant:
-    """Linearize the plant (Drake) at hover and pick the SISO channels the loops use."""
+    """Linearize the plant (Drake) at hover and pick the SISO channels the loops use.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Only its `vehicle` section is used.
+
+    Returns
+    -------
+    LinearPlant
+        State-space channels: τ_y (N·m) → pitch θ (rad), τ_y (N·m) → p_x (m), and
+        collective thrust (N) → p_z (m).
+    """
     v = scenario.vehicle
     diagram, quad = make_plant_diagram(v)
     context = diagram.CreateDefaultContext()
@@ -122,7 +134,24 @@ def loop_latency_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
 
 
 def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: LinearPlant | None = None):
-    """The open position loop L(jω) of one axis (x, y or z) as a python-control FRD."""
+    """The open position loop L(jω) of one axis (x, y or z) as a python-control FRD.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Controller gains and rates, vehicle, vision and link latencies.
+    axis : str
+        "x", "y" or "z" (of T).
+    omega : (K,) ndarray
+        Frequencies, rad/s.
+    plant : LinearPlant, optional
+        The linearized plant (from `linear_plant(scenario)` if not given).
+
+    Returns
+    -------
+    control.FrequencyResponseData
+        L(jω) at `omega`, dimensionless (m per m), broken at the position measurement.
+    """
     plant = plant or linear_plant(scenario)
     k, v = scenario.controller, scenario.vehicle
     s = 1j * omega
@@ -176,7 +205,21 @@ class AxisMargins:
 
 
 def loop_margins(L: control.FrequencyResponseData, axis: str = "") -> AxisMargins:
-    """Gain, phase and delay margins of an open loop given as an FRD (python-control)."""
+    """Gain, phase and delay margins of an open loop given as an FRD (python-control).
+
+    Parameters
+    ----------
+    L : control.FrequencyResponseData
+        The open loop.
+    axis : str, optional
+        Label stored in the result.
+
+    Returns
+    -------
+    AxisMargins
+        Gain margin (dB; inf if none), phase margin (deg), gain and phase crossover
+        frequencies (rad/s), delay margin PM/ω_c (s; 0 when the PM or ω_c is not positive).
+    """
     gm, pm, _, wpc, wgc, _ = control.stability_margins(L, returnall=False)
     return AxisMargins(
         axis,
@@ -189,14 +232,42 @@ def loop_margins(L: control.FrequencyResponseData, axis: str = "") -> AxisMargin
 
 
 def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMargins]:
-    """Margins of the x, y and z position loops of a scenario."""
+    """Margins of the x, y and z position loops of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose loops are analysed.
+    omega : (K,) ndarray, optional
+        Frequencies, rad/s (default: 4000 log-spaced from 1e-2 to 1e3).
+
+    Returns
+    -------
+    list of AxisMargins
+        One per axis, in the order x, y, z.
+    """
     omega = omega if omega is not None else np.logspace(-2, 3, 4000)
     plant = linear_plant(scenario)
     return [loop_margins(position_loop(scenario, axis, omega, plant), axis) for axis in AXES]
 
 
 def margins_against(scenario: Scenario, field: str, values: list) -> list[float]:
-    """Smallest phase margin over the axes (deg) for each value of a `section.name` field."""
+    """Smallest phase margin over the axes (deg) for each value of a `section.name` field.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario (not modified; each value is set on a copy).
+    field : str
+        A top-level section's field, "section.name" (e.g. "camera.rate_hz").
+    values : list
+        Values of the field, converted to the type of its current value.
+
+    Returns
+    -------
+    list of float
+        The smallest phase margin of the x, y, z loops per value, deg.
+    """
     out = []
     section, name = field.split(".")
     for v in values:
@@ -212,7 +283,22 @@ def _loop_points(L) -> np.ndarray:
 
 
 def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | None = None) -> list[Path]:
-    """Bode and Nyquist plots of the three position loops; returns the paths."""
+    """Bode and Nyquist plots of the three position loops; returns the paths.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose loops are drawn.
+    out_dir : str or Path
+        Output directory (created if missing).
+    omega : (K,) ndarray, optional
+        Frequencies, rad/s (default: 4000 log-spaced from 1e-2 to 1e3).
+
+    Returns
+    -------
+    list of Path
+        bode.png and nyquist.png, in that order.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     omega = omega if omega is not None else np.logspace(-2, 3, 4000)

@@ -108,7 +108,23 @@ def _field_type(scenario: Scenario, path: str) -> tuple[object, str | int, type]
 
 
 def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
-    """A copy of the scenario with one field set from text, type- and range-checked."""
+    """A copy of the scenario with one field set from text, type- and range-checked.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario (not modified).
+    path : str
+        The field's dotted path, e.g. "camera.rate_hz"; "section.field[i]" sets entry i
+        of a list field. The field must be an int, float, bool or str.
+    value : str
+        The value as text (a bool is "true", "false", "1" or "0").
+
+    Returns
+    -------
+    Scenario
+        The modified copy, validated; ConfigError if the path or the value is bad.
+    """
     s = copy.deepcopy(scenario)
     node, name, tp = _field_type(s, path)
     try:
@@ -136,7 +152,26 @@ def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
 
 
 def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
-    """One sweep run → one table row (never raises: a failure is a row too)."""
+    """One sweep run → one table row (never raises: a failure is a row too).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    param : str
+        The swept field's path (see `apply_value`).
+    value : str
+        Its value for this run, as text.
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    dict
+        The row: "param", "value", "seed" and the METRIC_COLUMNS (errors in mm and deg,
+        times in s, "status" "ok" or "failed: ...", "diverged"); a failed run has only
+        "status" and "diverged" besides the keys.
+    """
     from hsvs_drake.simulate import run
 
     s = apply_value(scenario, param, value)
@@ -209,7 +244,21 @@ def _append(path: Path, row: dict) -> None:
 @contextmanager
 def executor(workers: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
     """A `concurrent.futures.Executor`: local spawn processes, or a Dask cluster's
-    client executor when `scheduler` (tcp://HOST:PORT) is given."""
+    client executor when `scheduler` (tcp://HOST:PORT) is given.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local worker processes (default: the CPU count); unused with a scheduler.
+    scheduler : str, optional
+        Address of a Dask scheduler, tcp://HOST:PORT.
+
+    Returns
+    -------
+    context manager of concurrent.futures.Executor
+        Use as ``with executor(...) as pool``; the pool (or the Dask client) is shut
+        down on exit. ConfigError if the scheduler cannot be reached.
+    """
     if scheduler:
         from distributed import Client
 
@@ -246,7 +295,35 @@ def sweep(
     stop_after: int | None = None,
     on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
-    """Run the sweep (resuming what `out_dir` already holds); return the whole table."""
+    """Run the sweep (resuming what `out_dir` already holds); return the whole table.
+
+    Parameters
+    ----------
+    scenario_file : str or Path
+        The base scenario's YAML file.
+    param : str
+        The swept field's path (see `apply_value`).
+    values : list of str
+        Its values, as text; all are checked before anything runs.
+    seeds : iterable of int
+        Seeds run for every value.
+    out_dir : str or Path
+        Directory of results.csv (created if missing).
+    workers : int, optional
+        Worker processes (default: the number of runs left, at most the CPU count).
+    scheduler : str, optional
+        Dask scheduler address, tcp://HOST:PORT (default: local processes).
+    stop_after : int, optional
+        Run at most this many of the runs left.
+    on_row : callable, optional
+        Called with each finished row, in the order the runs finish.
+
+    Returns
+    -------
+    list of dict
+        Every row of results.csv (earlier runs and other parameters included), values
+        as the text csv.DictReader reads.
+    """
     scenario = load_scenario(scenario_file)
     for v in values:
         apply_value(scenario, param, v)  # every value is checked before anything runs

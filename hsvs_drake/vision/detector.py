@@ -87,6 +87,23 @@ def intensity_centroid(image: np.ndarray, u: float, v: float, half: int, floor_d
 
     The background is the mean of the window's border; pixels within `floor_dn` of it
     get no weight, so background noise does not pull the centroid to the window centre.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        Grey image, DN.
+    u, v : float
+        Window centre (px): column and row, rounded to the nearest pixel.
+    half : int
+        Window half-size, px: the window is (2 half + 1) px square, clipped to the image.
+    floor_dn : float, optional
+        Margin above the background below which a pixel gets no weight, DN.
+
+    Returns
+    -------
+    (float, float) or None
+        The centroid (u, v) in image pixels, px; None if the clipped window is narrower
+        than 3 px or no pixel rises above the floor.
     """
     h, w = image.shape
     x0, x1 = max(int(round(u)) - half, 0), min(int(round(u)) + half + 1, w)
@@ -161,6 +178,20 @@ def locate_batch(image: np.ndarray, seeds: np.ndarray, config: VisionConfig) -> 
     the 2-px rim of each tile, where the filters see the neighbouring tile, is ignored.
     The intensity centroids are computed for all windows with the same numpy calls.
     Windows that would leave the image are done one by one.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        Grey image, DN.
+    seeds : (K, 2) ndarray
+        Candidate pixels [u, v], px (rounded to whole pixels).
+    config : VisionConfig
+        Harris parameters and the centroid window half-size (`window_half_px`).
+
+    Returns
+    -------
+    (K, 2) ndarray
+        Sub-pixel points [u, v] (px), one row per seed; NaN rows where none is found.
     """
     k = len(seeds)
     out = np.full((k, 2), np.nan)
@@ -269,7 +300,18 @@ _PARALLELOGRAM_TOLERANCE = 0.25
 
 def parallelogram_residual(points: np.ndarray) -> float:
     """|p1 + p4 - p2 - p3| / mean diagonal for points in LED order: 0 for the plate seen
-    square on (its diagonals bisect each other), large for a stray blob among them."""
+    square on (its diagonals bisect each other), large for a stray blob among them.
+
+    Parameters
+    ----------
+    points : (4, 2) array_like
+        Image points [u, v] (px) of LEDs 1-4, in order.
+
+    Returns
+    -------
+    float
+        The residual, dimensionless (px per px of diagonal).
+    """
     p = np.asarray(points, dtype=float)
     diag = 0.5 * (np.linalg.norm(p[3] - p[0]) + np.linalg.norm(p[2] - p[1]))
     return float(np.linalg.norm(p[0] + p[3] - p[1] - p[2]) / max(diag, 1e-9))
@@ -304,7 +346,25 @@ def _detect_full(
 def bright_clusters(pts: np.ndarray, values: np.ndarray, radius: float, max_clusters: int = 16) -> np.ndarray:
     """Peak pixels (K, 2) of the bright blobs: repeatedly take the brightest pixel left and
     remove everything within `radius` of it. Blobs, not pixels, are then classified, so a
-    large blob straddling a section boundary cannot stand for two LEDs."""
+    large blob straddling a section boundary cannot stand for two LEDs.
+
+    Parameters
+    ----------
+    pts : (N, 2) ndarray
+        Integer pixel coordinates [u, v] of the bright pixels (as cv2.findNonZero gives).
+    values : (N,) ndarray
+        Their grey levels, DN.
+    radius : float
+        Distance within which pixels belong to the peak taken, px.
+    max_clusters : int, optional
+        At most this many peaks are taken.
+
+    Returns
+    -------
+    (K, 2) ndarray
+        Peak pixels [u, v] (px, float), brightest first, K <= max_clusters; (0, 2) for
+        no pixels.
+    """
     peaks = []
     left = np.ones(len(pts), dtype=bool)
     pts_f = pts.astype(np.float64)
@@ -389,6 +449,24 @@ def detect_leds(
     With a valid `previous` detection and `config.tracking`, only windows around its
     points are searched; when that fails (or without one) the whole frame is, with the
     sections taken around the previous centre (first acquisition: the bright pixels' mean).
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) ndarray
+        Grey frame, DN (the 8-bit frame `CameraModel.render` gives); of a 3-D array only
+        channel 0 is used.
+    previous : Detection, optional
+        The last frame's detection: its points seed tracking, its centre and rotation the
+        sections of a full search.
+    config : VisionConfig, optional
+        Detector settings (default: ``VisionConfig()``).
+
+    Returns
+    -------
+    Detection
+        ``points`` (4, 2) [u, v] px in LED order 1-4 (NaN where not found), ``valid``,
+        ``centre`` (2,) px, ``mode`` ("full" or "tracking"), ``candidates`` (pixels
+        examined), ``found`` (4,) bool, ``rotation`` (in-image rotation, rad).
     """
     config = config or VisionConfig()
     image = np.asarray(image)

@@ -36,6 +36,24 @@ class PnpResult:
 
 
 def reprojection_rms(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, camera: CameraModel) -> float:
+    """RMS distance (px) between the image points and the LEDs projected at the pose X_CO.
+
+    Parameters
+    ----------
+    points : (4, 2) ndarray
+        Image points [u, v] (px) of LEDs 1-4, in order.
+    rvec : (3,) ndarray
+        Rodrigues vector (rad) of R_CO, as OpenCV's solvePnP gives it.
+    tvec : (3,) ndarray
+        p_CO (m): LED 1 (the origin of O) from the camera C, expressed in C.
+    camera : CameraModel
+        Intrinsics and distortion used for the projection.
+
+    Returns
+    -------
+    float
+        Root mean square over the 4 points of the reprojection distance, px.
+    """
     proj, _ = cv2.projectPoints(_OBJECT, rvec, tvec, camera.K, camera.dist_coeffs)
     return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - points) ** 2, axis=1))))
 
@@ -50,6 +68,27 @@ def solve_pnp(
 
     Fewer than 4 finite points, a failed solve, a plate behind the camera, or a
     reprojection RMS above `max_rms_px` give ``ok=False`` with the reason.
+
+    Parameters
+    ----------
+    points : (4, 2) array_like
+        Image points [u, v] (px) of LEDs 1-4 (anything that reshapes to (4, 2), e.g. (8,)
+        [u1, v1, ..., u4, v4]); a NaN, or another number of points, gives "too_few_points".
+    camera : CameraModel
+        Intrinsics K and distortion coefficients.
+    guess : PnpResult, optional
+        The previous frame's result; if ``ok``, the iterative solve starts from its
+        rvec/tvec instead of from IPPE.
+    max_rms_px : float, optional
+        Largest accepted reprojection RMS, px (default: no limit).
+
+    Returns
+    -------
+    PnpResult
+        ``ok``; ``rvec`` (3,) Rodrigues vector of R_CO (rad); ``tvec`` (3,) p_CO in C (m);
+        ``rms_px`` (px, inf when not computed); ``reason`` ("" when ok, else
+        "too_few_points", "solver", "behind" or "reprojection"). rvec and tvec are zeros
+        for "too_few_points" and "solver".
     """
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 2))
     zero = np.zeros(3)
@@ -81,6 +120,24 @@ def relative_pose(
 
     T has LED 1 as origin and, the plate hanging upright, T = O rotated by R_OT; so
     R_TB = R_TO R_OB and p_BT_T = R_TB p_BO_B.
+
+    Parameters
+    ----------
+    R_CO : (3, 3) ndarray
+        Orientation of the plate frame O in the camera frame C (from PnP).
+    p_CO : (3,) ndarray
+        LED 1 (the origin of O) from C, expressed in C, m (PnP's tvec).
+    p_BC : (3,) ndarray
+        The camera C from the body B, expressed in B, m (the camera mount).
+
+    Returns
+    -------
+    p_BT : (3,) ndarray
+        LED 1 (the origin of T) from B, expressed in T, m.
+    yaw : float
+        Relative yaw of B in T, atan2(R_TB[1, 0], R_TB[0, 0]), rad in [-π, π].
+    R_TB : (3, 3) ndarray
+        Orientation of B in T.
     """
     R_BO = R_BC @ R_CO
     p_BO = np.asarray(p_BC) + R_BC @ np.asarray(p_CO)
@@ -99,6 +156,21 @@ def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) 
 
     The least-squares pose moves with the points as δθ = (JᵀJ)⁻¹Jᵀ δu, J = ∂u/∂θ from
     OpenCV's projectPoints; p_BT(θ) is differentiated numerically (it is closed form).
+
+    Parameters
+    ----------
+    result : PnpResult
+        The PnP solution to linearise at (its rvec, rad, and tvec, m, are used).
+    camera : CameraModel
+        Intrinsics and distortion of the projection.
+    p_BC : (3,) ndarray
+        The camera C from the body B, expressed in B, m.
+
+    Returns
+    -------
+    (3, 8) ndarray
+        ∂p_BT/∂(u1, v1, ..., u4, v4), m/px: rows are p_BT's x, y, z in T, columns the
+        image coordinates of LEDs 1-4 in order.
     """
     _, dproj = cv2.projectPoints(_OBJECT, result.rvec, result.tvec, camera.K, camera.dist_coeffs)
     J = dproj[:, 0:6]  # (8, 6): d(u, v)/d(rvec, tvec)
@@ -114,7 +186,24 @@ def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) 
 
 
 def predicted_position_std(result: PnpResult, camera: CameraModel, p_BC: np.ndarray, sigma_px: float):
-    """Per-axis std (m) of p_BT for independent pixel noise of std sigma_px on every coordinate."""
+    """Per-axis std (m) of p_BT for independent pixel noise of std sigma_px on every coordinate.
+
+    Parameters
+    ----------
+    result : PnpResult
+        The PnP solution the noise is propagated through (see `position_jacobian`).
+    camera : CameraModel
+        Intrinsics and distortion of the projection.
+    p_BC : (3,) ndarray
+        The camera C from the body B, expressed in B, m.
+    sigma_px : float
+        Standard deviation of the noise on each of the 8 image coordinates, px.
+
+    Returns
+    -------
+    (3,) ndarray
+        Standard deviation of p_BT's x, y, z in T, m.
+    """
     Jp = position_jacobian(result, camera, p_BC)
     return sigma_px * np.sqrt(np.diag(Jp @ Jp.T))
 
