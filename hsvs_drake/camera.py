@@ -22,7 +22,7 @@ from pydrake.systems.sensors import ImageGrey8U
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.frames import quat_to_matrix
 from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
-from hsvs_drake.target import TARGET_STATE_SIZE
+from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
 from hsvs_drake.vectors import VectorLayout
 
 # LED positions in O (m), the paper's §3.2 numbering 1..4.
@@ -415,7 +415,7 @@ class Camera(LeafSystem):
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
         R_WB = quat_to_matrix(x[STATE_Q_WB])
-        p_CL = led_positions_C((R_WB, x[STATE_P_WB]), tgt[0:3], self._R_WO, self._p_BC)
+        p_CL = led_positions_C((R_WB, x[STATE_P_WB]), tgt[TARGET_STATE.p_WO], self._R_WO, self._p_BC)
         uv = self.model.project(p_CL)
         visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
         for o in self._config.occlusions:
@@ -447,7 +447,8 @@ class Camera(LeafSystem):
             w = x[STATE_W_WB]
             R_back = cv2.Rodrigues(-w * dt)[0] if np.any(w) else np.eye(3)
             X_WB0 = (R_back @ quat_to_matrix(x[STATE_Q_WB]), x[STATE_P_WB] - x[STATE_V_WB] * dt)
-            uv0 = m.project(led_positions_C(X_WB0, tgt[0:3] - tgt[3:6] * dt, self._R_WO, self._p_BC))
+            p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
+            uv0 = m.project(led_positions_C(X_WB0, p_WO0, self._R_WO, self._p_BC))
         else:
             uv0 = uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)
