@@ -289,7 +289,12 @@ def render_blobs(
 
 
 def led_positions_C(
-    X_WB: tuple[np.ndarray, np.ndarray], p_WO: np.ndarray, R_WO: np.ndarray, p_BC: np.ndarray
+    X_WB: tuple[np.ndarray, np.ndarray],
+    p_WO: np.ndarray,
+    R_WO: np.ndarray,
+    p_BC: np.ndarray,
+    R_BC: np.ndarray = R_BC,
+    leds_O: np.ndarray = LED_POSITIONS_O,
 ) -> np.ndarray:
     """The four LEDs in the camera frame (4, 3), m.
 
@@ -303,6 +308,10 @@ def led_positions_C(
         Orientation of the plate frame O in W.
     p_BC : (3,) ndarray
         The camera C from B, expressed in B, m.
+    R_BC : (3, 3) ndarray, optional
+        The camera's mounting (default: the nominal forward-looking one).
+    leds_O : (4, 3) ndarray, optional
+        The LEDs in O, m (default: the paper's plate).
 
     Returns
     -------
@@ -312,8 +321,24 @@ def led_positions_C(
     R_WB, p_WB = X_WB
     R_WC = R_WB @ R_BC
     p_WC = p_WB + R_WB @ p_BC
-    p_WL = p_WO + LED_POSITIONS_O @ R_WO.T
+    p_WL = p_WO + leds_O @ R_WO.T
     return (p_WL - p_WC) @ R_WC  # rows: R_CW (p_WL - p_WC)
+
+
+@dataclass
+class TrueCamera:
+    """The camera and the plate as they are, for the renderer (the estimator keeps the
+    nominal model): intrinsics, mounting in B, LED positions in O, clock offset."""
+
+    model: CameraModel
+    p_BC: np.ndarray  # (3,) m, in B
+    R_BC: np.ndarray  # (3, 3)
+    leds_O: np.ndarray  # (4, 3) m
+    clock_offset_s: float = 0.0  # s, camera clock minus the flight controller's
+
+    @staticmethod
+    def nominal(c: CameraConfig) -> TrueCamera:
+        return TrueCamera(CameraModel.from_config(c), np.asarray(c.p_BC_m, float), R_BC, LED_POSITIONS_O)
 
 
 # Frame info: [capture time (s), frame index, new frame (1) or dropped (0)].
@@ -348,12 +373,18 @@ class Camera(LeafSystem):
     and one built diagram gives, for a given seed, the frames a rebuilt one would.
     """
 
-    def __init__(self, config: CameraConfig, R_WO: np.ndarray, seed: int):
+    def __init__(self, config: CameraConfig, R_WO: np.ndarray, seed: int, world: TrueCamera | None = None):
+        """`world` is the camera and plate as they really are (intrinsics, mounting, LED
+        positions, clock offset); default: exactly as configured."""
         super().__init__()
         self._config = config
-        self.model = CameraModel.from_config(config)
+        world = world or TrueCamera.nominal(config)
+        self.model = world.model
         self._R_WO = np.asarray(R_WO, dtype=float)
-        self._p_BC = np.asarray(config.p_BC_m, dtype=float)
+        self._p_BC = np.asarray(world.p_BC, dtype=float)
+        self._R_BC = np.asarray(world.R_BC, dtype=float)
+        self._leds_O = np.asarray(world.leds_O, dtype=float)
+        self._clock_offset = float(world.clock_offset_s)
         self._period = 1.0 / config.rate_hz
         self._image_mode = config.mode == "image"
         self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
@@ -411,11 +442,13 @@ class Camera(LeafSystem):
         snapshot[SNAPSHOT.plant_state] = x
         snapshot[SNAPSHOT.target_state] = tgt
         snapshot[SNAPSHOT.p_CL] = p_CL.ravel()
-        info[:] = (t, index, 1.0)
+        info[:] = (t + self._clock_offset, index, 1.0)  # stamped by the camera's own clock
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
         R_WB = quat_to_matrix(x[STATE_Q_WB])
-        p_CL = led_positions_C((R_WB, x[STATE_P_WB]), tgt[TARGET_STATE.p_WO], self._R_WO, self._p_BC)
+        p_CL = led_positions_C(
+            (R_WB, x[STATE_P_WB]), tgt[TARGET_STATE.p_WO], self._R_WO, self._p_BC, self._R_BC, self._leds_O
+        )
         uv = self.model.project(p_CL)
         visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
         for o in self._config.occlusions:
@@ -448,7 +481,7 @@ class Camera(LeafSystem):
             R_back = cv2.Rodrigues(-w * dt)[0] if np.any(w) else np.eye(3)
             X_WB0 = (R_back @ quat_to_matrix(x[STATE_Q_WB]), x[STATE_P_WB] - x[STATE_V_WB] * dt)
             p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
-            uv0 = m.project(led_positions_C(X_WB0, p_WO0, self._R_WO, self._p_BC))
+            uv0 = m.project(led_positions_C(X_WB0, p_WO0, self._R_WO, self._p_BC, self._R_BC, self._leds_O))
         else:
             uv0 = uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)

@@ -26,6 +26,7 @@ CAMERA_MODES = ("image", "features")
 YAW_FILTERS = ("average", "none")
 SMOOTHING_FILTERS = ("moving_average", "low_pass", "none")
 TARGET_MOTIONS = ("static", "arm")
+RATE_GYROS = ("ideal", "imu")
 INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
 
 
@@ -123,6 +124,13 @@ class VehicleConfig:
     # m, rotor drag torque per newton of thrust (assumption, 5" props).
     yaw_moment_ratio_m: float = checked(0.016, NONNEGATIVE)
     motor_time_constant_s: float = checked(0.02, POSITIVE)  # s, first-order thrust lag (assumption)
+    # 1/s, rotor drag per unit mass along B_x, B_y: F = -m R diag(d_x, d_y, 0) Rᵀ v_rel
+    # (Faessler, Franchi, Scaramuzza, RA-L 2018, identified about 0.5 and 0.4 1/s on a
+    # 0.7 kg quadrotor). 0: no drag, the paper-reproduction scenarios' idealisation.
+    rotor_drag_per_s: list[float] = checked(lambda: [0.0, 0.0], vector(2, between(0.0, 10.0)))
+    # m², C_d · A of the airframe for quadratic body drag (a 250-class frame with its
+    # camera and battery: C_d ≈ 1 over ≈ 0.01 m² frontal area, assumption). 0: none.
+    body_drag_area_m2: float = checked(0.0, between(0.0, 1.0))
 
     def hover_thrust_n(self) -> float:
         """Collective thrust (N) that holds the vehicle's weight."""
@@ -350,12 +358,81 @@ class ControllerConfig:
     kd_rate: list[float] = checked(lambda: [0.15, 0.15, 0.0], vector(3, NONNEGATIVE))
     # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
     rate_integrator_limit: list[float] = checked(lambda: [30.0, 30.0, 10.0], vector(3, NONNEGATIVE))
+    # What the rate loop reads: "ideal" (the true body rates) or "imu" (the IMU's gyro,
+    # with its noise, biases and mounting; `feedback: vision` and `vision_ekf` only).
+    rate_gyro: str = checked("ideal", one_of(*RATE_GYROS))
 
     def check_together(self, where: str) -> None:
         if not self.thrust_min_fraction < self.thrust_max_fraction:
             raise ConfigError(
                 f"{where}thrust_min_fraction/thrust_max_fraction: must satisfy 0 <= min < max <= 1"
             )
+
+
+@dc.dataclass
+class WindConfig:
+    """Wind in W at the vehicle: a mean and Dryden turbulence (MIL-HDBK-1797 forms)."""
+
+    mean_mps: list[float] = checked(lambda: [0.0, 0.0, 0.0], vector(3, between(-20.0, 20.0)))  # m/s, in W
+    # m/s, std of the turbulence along the mean wind (u), across it (v) and up (w)
+    turbulence_sigma_mps: list[float] = checked(lambda: [0.0, 0.0, 0.0], vector(3, between(0.0, 20.0)))
+    # s, L/V of the Dryden forms: a hovering vehicle has no airspeed to divide by
+    correlation_time_s: float = checked(1.0, between(0.01, 1000.0))
+    rate_hz: int = checked(100, integer(1, 10_000, "rate in Hz"))  # Hz, turbulence filter update rate
+    air_density_kgm3: float = checked(1.2, between(0.1, 2.0))  # kg/m³, indoor air at sea level
+
+    def check_together(self, where: str) -> None:
+        speed = math.sqrt(sum(v * v for v in self.mean_mps))
+        if speed > 20.0:
+            raise ConfigError(
+                f"{where}mean_mps: {speed:.1f} m/s is not allowed; the mean wind must be at most 20 m/s"
+            )
+        if any(s > 0 for s in self.turbulence_sigma_mps) and self.rate_hz * self.correlation_time_s < 2.0:
+            raise ConfigError(
+                f"{where}rate_hz: {self.rate_hz} is not allowed; must give at least 2 samples per correlation time"
+            )
+
+
+def _degrees(limit: float) -> VectorRule:
+    return vector(3, between(-limit, limit))
+
+
+@dc.dataclass
+class UncertaintyConfig:
+    """The true world minus what the onboard software assumes: fixed offsets and, in the
+    `_sigma` twins, dispersions drawn per seed. The renderer, the plant and the IMU use
+    the true values; the estimator, the EKF and the controllers the nominal ones."""
+
+    # deg, true camera mounting relative to the nominal, roll/pitch/yaw about B's axes
+    camera_rotation_deg: list[float] = checked(lambda: [0.0, 0.0, 0.0], _degrees(10.0))
+    camera_rotation_sigma_deg: float = checked(0.0, between(0.0, 10.0))  # deg, per axis
+    # mm, true camera position minus the nominal p_BC, in B
+    camera_offset_mm: list[float] = checked(lambda: [0.0, 0.0, 0.0], vector(3, between(-50.0, 50.0)))
+    camera_offset_sigma_mm: float = checked(0.0, between(0.0, 50.0))  # mm, per axis
+    focal_length_percent: float = checked(0.0, between(-20.0, 20.0))  # %, true minus nominal focal length
+    focal_length_sigma_percent: float = checked(0.0, between(0.0, 20.0))  # %
+    # px, true principal point minus the nominal (the image centre)
+    principal_point_px: list[float] = checked(lambda: [0.0, 0.0], vector(2, between(-50.0, 50.0)))
+    principal_point_sigma_px: float = checked(0.0, between(0.0, 50.0))  # px, per axis
+    distortion_k1: float = checked(0.0, between(-1.0, 1.0))  # -, true minus nominal radial k1
+    distortion_k1_sigma: float = checked(0.0, between(0.0, 1.0))  # -
+    led_position_sigma_mm: float = checked(0.0, between(0.0, 20.0))  # mm, per LED and axis, around the plate
+    camera_imu_time_offset_ms: float = checked(0.0, between(-50.0, 50.0))  # ms, camera clock minus IMU clock
+    camera_imu_time_offset_sigma_ms: float = checked(0.0, between(0.0, 50.0))  # ms
+    imu_rotation_deg: list[float] = checked(
+        lambda: [0.0, 0.0, 0.0], _degrees(10.0)
+    )  # deg, IMU mounting error
+    imu_rotation_sigma_deg: float = checked(0.0, between(0.0, 10.0))  # deg, per axis
+    mass_percent: float = checked(0.0, between(-50.0, 50.0))  # %, true minus the controller's mass
+    mass_sigma_percent: float = checked(0.0, between(0.0, 50.0))  # %
+    inertia_percent: float = checked(0.0, between(-50.0, 50.0))  # %, true minus the controller's inertia
+    inertia_sigma_percent: float = checked(0.0, between(0.0, 50.0))  # %, per axis
+    thrust_coefficient_percent: float = checked(
+        0.0, between(-50.0, 50.0)
+    )  # %, thrust per command, true - model
+    thrust_coefficient_sigma_percent: float = checked(0.0, between(0.0, 50.0))  # %
+    motor_time_constant_percent: float = checked(0.0, between(-50.0, 200.0))  # %, true minus the model's
+    motor_time_constant_sigma_percent: float = checked(0.0, between(0.0, 50.0))  # %
 
 
 @dc.dataclass
@@ -420,9 +497,19 @@ class Scenario:
     setpoint: SetpointConfig = dc.field(default_factory=SetpointConfig)
     simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
     evaluation: EvaluationConfig = dc.field(default_factory=EvaluationConfig)
+    wind: WindConfig = dc.field(default_factory=WindConfig)
+    uncertainty: UncertaintyConfig = dc.field(default_factory=UncertaintyConfig)
 
     def check_together(self, where: str = "") -> None:
         """The rules that relate fields of different sections."""
+        windy = any(v != 0 for v in self.wind.mean_mps) or any(v != 0 for v in self.wind.turbulence_sigma_mps)
+        if windy and not (
+            any(d > 0 for d in self.vehicle.rotor_drag_per_s) or self.vehicle.body_drag_area_m2 > 0
+        ):
+            raise ConfigError(
+                "wind.mean_mps: wind acts on the vehicle only through drag; "
+                "set vehicle.rotor_drag_per_s or vehicle.body_drag_area_m2 above 0"
+            )
         c, vi, m, e = self.camera, self.vision, self.simulation, self.evaluation
         if vi.processing_delay_s >= 1.0 / c.rate_hz:
             raise ConfigError(

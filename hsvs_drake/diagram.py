@@ -13,12 +13,13 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     DiscreteTimeDelay,
     LogVectorOutput,
+    MatrixGain,
     TrajectorySource,
     VectorLogSink,
     ZeroOrderHold,
 )
 
-from hsvs_drake.camera import Camera
+from hsvs_drake.camera import Camera, TrueCamera
 from hsvs_drake.config import Scenario, ekf_horizon_s
 from hsvs_drake.control import AttitudeController, PositionController, RateController
 from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
@@ -29,11 +30,13 @@ from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
 from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
 from hsvs_drake.estimation.vision_feedback import VisionFeedback
 from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, R_WT_from_R_WO, relative_state, rot_z
-from hsvs_drake.imu import ImuSampler, add_imu
+from hsvs_drake.imu import IMU, ImuSampler, add_imu
 from hsvs_drake.plant import Quadrotor, add_quadrotor
 from hsvs_drake.target import TARGET_STATE, TargetPose, add_target, target_kinematics
+from hsvs_drake.uncertainty import TrueWorld, has_dispersion, true_world
 from hsvs_drake.vision.estimator import VisionEstimator
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
+from hsvs_drake.wind import AirframeDrag, Wind, add_wind, seed_wind
 
 # The transport delay is a C++ DiscreteTimeDelay clocked at 1 kHz: 1 ms resolution.
 TRANSPORT_TICK_S = 0.001
@@ -55,9 +58,11 @@ class BuiltDiagram:
     smoothing: SmoothingFilter | None = None
     imu: ImuSampler | None = None
     ekf: EkfSystem | None = None
+    wind: Wind | None = None
+    world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
 
 
-def build_diagram(scenario: Scenario) -> BuiltDiagram:
+def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
     """The closed loop of `scenario`: plant, target, feedback (truth, vision or vision +
     EKF), the cascade, and a logger per signal of the log, each system added by name.
 
@@ -74,7 +79,10 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         imu and ekf with `vision_ekf` (None otherwise).
     """
     builder = DiagramBuilder()
-    quad = add_quadrotor(builder, scenario.vehicle)
+    seed = scenario.simulation.seed if seed is None else seed
+    world = true_world(scenario, seed)
+    quad = add_quadrotor(builder, world.vehicle, world.thrust_ratio)
+    wind = _add_drag_and_wind(builder, scenario, quad, world)
     target, target_pose = add_target(builder, scenario.target, scenario.simulation.duration_s)
     R_WT = R_WT_from_R_WO(target_pose.R_WO)
 
@@ -88,7 +96,7 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     )
     vision = {"relative_state": truth.output}
     if scenario.feedback in ("vision", "vision_ekf"):
-        vision = _add_vision(builder, scenario, quad, target, target_pose, truth)
+        vision = _add_vision(builder, scenario, quad, target, target_pose, truth, world)
     position, rate = _add_cascade(builder, scenario, quad, vision)
 
     signals = [
@@ -103,6 +111,8 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
         signals.append(("target_lost", vision["target_lost"]))
     if "ekf" in vision:
         signals.append(("ekf_estimate", vision["ekf"].GetOutputPort("estimate")))
+    if wind is not None:
+        signals.append(("wind", wind.output))
     period = 1.0 / scenario.simulation.log_rate_hz
     loggers = {}
     for name, port in signals:
@@ -112,7 +122,30 @@ def build_diagram(scenario: Scenario) -> BuiltDiagram:
     diagram = builder.Build()
     diagram.set_name(scenario.name or "hsvs")
     handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf")}
-    return BuiltDiagram(diagram, quad, target, target_pose, truth, R_WT, loggers, **handles)
+    world_seed = seed if has_dispersion(scenario.uncertainty) else None
+    return BuiltDiagram(
+        diagram, quad, target, target_pose, truth, R_WT, loggers, **handles, wind=wind, world_seed=world_seed
+    )
+
+
+def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> Wind | None:
+    """Airframe drag on the plant, in the scenario's wind (none: still air); nothing when
+    the vehicle has no drag coefficients (the ideal airframe)."""
+    v = scenario.vehicle
+    if not (any(d > 0 for d in v.rotor_drag_per_s) or v.body_drag_area_m2 > 0):
+        return None
+    drag = builder.AddNamedSystem(
+        "drag", AirframeDrag(v, world.vehicle.mass_kg, scenario.wind.air_density_kgm3)
+    )
+    builder.Connect(quad.plant.get_state_output_port(), drag.GetInputPort("plant_state"))
+    # Held at the wind's rate: drag changes over seconds (1/d ≈ 2 s), and the hold spares
+    # a Python evaluation at every integrator stage.
+    hold = builder.AddNamedSystem("drag_hold", ZeroOrderHold(1.0 / scenario.wind.rate_hz, 6))
+    builder.Connect(drag.GetOutputPort("generalized_force"), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), quad.plant.get_applied_generalized_force_input_port())
+    wind = add_wind(builder, scenario.wind)
+    builder.Connect(wind.output, drag.GetInputPort("wind_W"))
+    return wind
 
 
 def _add_cascade(builder, scenario: Scenario, quad: Quadrotor, vision: dict):
@@ -126,6 +159,11 @@ def _add_cascade(builder, scenario: Scenario, quad: Quadrotor, vision: dict):
     position = builder.AddNamedSystem("position_controller", PositionController(k, v))
     attitude = builder.AddNamedSystem("attitude_controller", AttitudeController(k, v.hover_thrust_n()))
     rate = builder.AddNamedSystem("rate_controller", RateController(k, v))
+    gyro = (
+        vision["rate_gyro"]
+        if k.rate_gyro == "imu" and "rate_gyro" in vision
+        else quad.gyro.get_measurement_output_port()
+    )
     builder.Connect(feedback_port, position.GetInputPort("relative_state"))
     builder.Connect(setpoint.get_output_port(), position.GetInputPort("setpoint"))
     if "target_lost" in vision:
@@ -133,7 +171,7 @@ def _add_cascade(builder, scenario: Scenario, quad: Quadrotor, vision: dict):
     builder.Connect(position.GetOutputPort("attitude_setpoint"), attitude.GetInputPort("attitude_setpoint"))
     builder.Connect(feedback_port, attitude.GetInputPort("relative_state"))
     builder.Connect(attitude.GetOutputPort("rate_setpoint"), rate.GetInputPort("rate_setpoint"))
-    builder.Connect(quad.gyro.get_measurement_output_port(), rate.GetInputPort("body_rates"))
+    builder.Connect(gyro, rate.GetInputPort("body_rates"))
     builder.Connect(rate.GetOutputPort("rotor_thrust_cmd"), quad.motor_lag.get_input_port())
     return position, rate
 
@@ -148,10 +186,20 @@ def _delay(builder, name: str, port, delay_s: float):
     return delay.get_output_port()
 
 
-def _add_vision_chain(builder, scenario: Scenario, quad, target, target_pose) -> dict:
-    """Camera → VisionEstimator → SmoothingFilter → transport delay."""
+def _add_vision_chain(builder, scenario: Scenario, quad, target, target_pose, world: TrueWorld) -> dict:
+    """Camera (the true one) → VisionEstimator (the nominal model) → SmoothingFilter →
+    transport delay."""
     cam_cfg, vis = scenario.camera, scenario.vision
-    camera = builder.AddNamedSystem("camera", Camera(cam_cfg, target_pose.R_WO, scenario.simulation.seed))
+    true_camera = TrueCamera(
+        world.camera_model,
+        np.asarray(world.camera.p_BC_m),
+        world.R_BC,
+        world.led_positions_O,
+        world.camera_time_offset_s,
+    )
+    camera = builder.AddNamedSystem(
+        "camera", Camera(cam_cfg, target_pose.R_WO, scenario.simulation.seed, true_camera)
+    )
     builder.Connect(quad.plant.get_state_output_port(), camera.GetInputPort("plant_state"))
     builder.Connect(target.get_output_port(), camera.GetInputPort("target_state"))
     estimator = builder.AddNamedSystem("vision_estimator", VisionEstimator(cam_cfg, vis))
@@ -168,9 +216,23 @@ def _add_vision_chain(builder, scenario: Scenario, quad, target, target_pose) ->
     return {"camera": camera, "estimator": estimator, "smoothing": smoothing, "measurement": measurement}
 
 
-def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -> dict:
+def _add_imu_and_rate_gyro(builder, scenario: Scenario, quad, world: TrueWorld, out: dict) -> ImuSampler:
+    """The IMU (truly mounted) and, for `controller.rate_gyro: imu`, its gyro for the rate loop."""
+    sim = scenario.simulation
+    imu = add_imu(builder, quad, scenario.imu, sim.duration_s, sim.seed, world.R_BS_imu)
+    out["imu"] = imu
+    if scenario.controller.rate_gyro == "imu":
+        select = np.zeros((3, IMU.size))
+        select[:, IMU.w_B] = np.eye(3)
+        gyro = builder.AddNamedSystem("rate_gyro", MatrixGain(select))
+        builder.Connect(imu.GetOutputPort("imu"), gyro.get_input_port())
+        out["rate_gyro"] = gyro.get_output_port()
+    return imu
+
+
+def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth, world: TrueWorld) -> dict:
     """The vision chain, then VisionFeedback (vision) or link + IMU + EKF + VisionEkfFeedback."""
-    out = _add_vision_chain(builder, scenario, quad, target, target_pose)
+    out = _add_vision_chain(builder, scenario, quad, target, target_pose, world)
     measurement = out.pop("measurement")
     if scenario.feedback == "vision":
         feedback = builder.AddNamedSystem(
@@ -185,6 +247,8 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
         builder.Connect(truth.output, feedback.GetInputPort("truth_state"))
         out["relative_state"] = feedback.GetOutputPort("relative_state")
         out["target_lost"] = feedback.GetOutputPort("target_lost")
+        if scenario.controller.rate_gyro == "imu":
+            _add_imu_and_rate_gyro(builder, scenario, quad, world, out)
         return out
 
     # vision_ekf: the serial link (ZOH at its rate, then its delay), the IMU and the EKF.
@@ -194,7 +258,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
         builder.Connect(measurement, hold.get_input_port())
         measurement = hold.get_output_port()
     measurement = _delay(builder, "link_delay", measurement, link.delay_s)
-    imu = add_imu(builder, quad, scenario.imu, scenario.simulation.duration_s, scenario.simulation.seed)
+    imu = _add_imu_and_rate_gyro(builder, scenario, quad, world, out)
     ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf, ekf_horizon_s(scenario)))
     builder.Connect(imu.GetOutputPort("imu"), ekf.GetInputPort("imu"))
     builder.Connect(measurement, ekf.GetInputPort("vision"))
@@ -208,7 +272,6 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth) -
     builder.Connect(ekf.GetOutputPort("estimate"), feedback.GetInputPort("estimate"))
     builder.Connect(imu.GetOutputPort("imu"), feedback.GetInputPort("imu"))
     out.update(
-        imu=imu,
         ekf=ekf,
         relative_state=feedback.GetOutputPort("relative_state"),
         target_lost=feedback.GetOutputPort("target_lost"),
@@ -237,6 +300,8 @@ def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
     for system in (built.camera, built.imu):
         if system is not None:
             system.set_seed(context, seed)
+    if built.wind is not None:
+        seed_wind(built.wind, context, seed)
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:

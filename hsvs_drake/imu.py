@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-from pydrake.systems.sensors import Accelerometer
+from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from hsvs_drake.config import ImuConfig
 from hsvs_drake.frames import GRAVITY
@@ -109,8 +109,15 @@ class ImuSampler(LeafSystem):
         output.SetFromVector(np.clip(ideal + errors[k], -self._limit, self._limit))
 
 
-def add_imu(builder: DiagramBuilder, quad, imu: ImuConfig, duration_s: float, seed: int) -> ImuSampler:
-    """Accelerometer (C++) at the CoM, the existing ideal gyro, and the noisy sampler.
+def add_imu(
+    builder: DiagramBuilder,
+    quad,
+    imu: ImuConfig,
+    duration_s: float,
+    seed: int,
+    R_BS: np.ndarray | None = None,
+) -> ImuSampler:
+    """Accelerometer and gyroscope (C++) at the CoM, mounted as `R_BS`, and the noisy sampler.
 
     Parameters
     ----------
@@ -124,14 +131,20 @@ def add_imu(builder: DiagramBuilder, quad, imu: ImuConfig, duration_s: float, se
         The run's duration, s (errors are drawn for it).
     seed : int
         Seed of the IMU's errors (a numeric parameter; see `ImuSampler.set_seed`).
+    R_BS : (3, 3) ndarray, optional
+        The IMU's true mounting in B (default: aligned with B, as the EKF assumes).
 
     Returns
     -------
     ImuSampler
         The system named "imu"; its ``imu`` output is [f_B (m/s²), w_B (rad/s)], in B.
     """
-    accel = builder.AddNamedSystem(
-        "accelerometer", Accelerometer(quad.body, RigidTransform(), [0.0, 0.0, -GRAVITY])
+    X_BS = RigidTransform() if R_BS is None else RigidTransform(RotationMatrix(R_BS), np.zeros(3))
+    accel = builder.AddNamedSystem("accelerometer", Accelerometer(quad.body, X_BS, [0.0, 0.0, -GRAVITY]))
+    gyro = builder.AddNamedSystem("imu_gyro", Gyroscope(quad.body, X_BS))
+    builder.Connect(quad.plant.get_body_poses_output_port(), gyro.get_body_poses_input_port())
+    builder.Connect(
+        quad.plant.get_body_spatial_velocities_output_port(), gyro.get_body_velocities_input_port()
     )
     builder.Connect(quad.plant.get_body_poses_output_port(), accel.get_body_poses_input_port())
     builder.Connect(
@@ -142,5 +155,5 @@ def add_imu(builder: DiagramBuilder, quad, imu: ImuConfig, duration_s: float, se
     )
     sampler = builder.AddNamedSystem("imu", ImuSampler(imu, duration_s, seed))
     builder.Connect(accel.get_measurement_output_port(), sampler.GetInputPort("specific_force"))
-    builder.Connect(quad.gyro.get_measurement_output_port(), sampler.GetInputPort("angular_velocity"))
+    builder.Connect(gyro.get_measurement_output_port(), sampler.GetInputPort("angular_velocity"))
     return sampler

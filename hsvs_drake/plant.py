@@ -60,10 +60,13 @@ class Quadrotor:
     gyro: Gyroscope
 
 
-def add_quadrotor(builder: DiagramBuilder, vehicle: VehicleConfig) -> Quadrotor:
+def add_quadrotor(builder: DiagramBuilder, vehicle: VehicleConfig, thrust_ratio: float = 1.0) -> Quadrotor:
     """Add plant, propellers, motor lag and an ideal body-rate gyro, all named.
 
-    The input to drive is ``motor_lag`` (commanded thrust per rotor, N).
+    The input to drive is ``motor_lag`` (commanded thrust per rotor, N). `vehicle` is
+    the vehicle as it is (the true world: mass, inertia, motor lag); `thrust_ratio` is
+    the thrust (and rotor drag moment) it produces per commanded newton, 1 when the
+    controller's model is exact.
     """
     plant = builder.AddNamedSystem("plant", MultibodyPlant(time_step=0.0))
     I = RotationalInertia(*vehicle.inertia_kgm2)
@@ -77,8 +80,8 @@ def add_quadrotor(builder: DiagramBuilder, vehicle: VehicleConfig) -> Quadrotor:
         PropellerInfo(
             body.index(),
             RigidTransform([xy[i, 0], xy[i, 1], 0.0]),
-            1.0,  # thrust per unit command: commands are in newtons
-            -vehicle.yaw_moment_ratio_m * ROTOR_SPIN[i],
+            thrust_ratio,  # thrust per unit command: commands are in newtons
+            -thrust_ratio * vehicle.yaw_moment_ratio_m * ROTOR_SPIN[i],
         )
         for i in range(4)
     ]

@@ -97,6 +97,7 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     if "ekf_estimate" in data:
         _columns(log, "p_BT_ekf_{}", -data["ekf_estimate"][:, EKF_P_TB])
         _columns(log, "v_TB_ekf_{}", data["ekf_estimate"][:, EKF_V_TB])
+    _columns(log, "wind_{}_mps", data["wind"] if "wind" in data else np.zeros((n, 3)))
     return log
 
 
@@ -186,6 +187,7 @@ def compute_metrics(
         "yaw_error_std_deg": float(abs_yaw.std()),
         "yaw_error_max_deg": float(abs_yaw.max()),
         "est_error_rms_mm": np.sqrt((est_err_mm[w] ** 2).mean(axis=0)).tolist(),
+        **_paper_metrics(log, err_mm, w),
         "settling_time_s": settling_time(
             t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg
         ),
@@ -200,6 +202,19 @@ def compute_metrics(
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall if wall > 0 else None,
         "seed": scenario.simulation.seed,
+    }
+
+
+def _paper_metrics(log: dict[str, np.ndarray], err_mm: np.ndarray, w: np.ndarray) -> dict:
+    """The paper's metric (it had no external tracker: its errors are the onboard
+    estimate − setpoint), and the signed truth error (a bias shows as itself)."""
+    est_mm = 1000.0 * np.column_stack([log[f"p_BT_est_{a}"] - log[f"p_BT_sp_{a}"] for a in AXES])
+    est_yaw = np.degrees(wrap_angle(np.radians(log["yaw_est_deg"] - log["yaw_sp_deg"])))
+    return {
+        "est_pos_error_mean_mm": np.abs(est_mm[w]).mean(axis=0).tolist(),
+        "est_pos_error_std_mm": np.abs(est_mm[w]).std(axis=0).tolist(),
+        "est_yaw_error_mean_deg": float(np.abs(est_yaw[w]).mean()),
+        "pos_error_signed_mean_mm": err_mm[w].mean(axis=0).tolist(),
     }
 
 

@@ -114,23 +114,30 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
 def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationResult:
     """Another run of an already built diagram, with another seed (Monte Carlo).
 
+    The seeds are Context parameters, so nothing is rebuilt, except when the scenario's
+    `uncertainty` has dispersions (`_sigma` fields): the true world (mass, camera
+    mounting, ...) is then drawn per seed at build time, and a diagram built for another
+    seed is rebuilt for this one.
+
     Parameters
     ----------
     built : BuiltDiagram
-        A diagram built from `scenario` (`build_diagram`).
+        A diagram built from `scenario` (by `build_diagram`).
     scenario : Scenario
         The scenario it was built from.
     seed : int
-        The run's seed.
+        This run's seed (camera frames, IMU errors, wind; and the true world's draws).
 
     Returns
     -------
     SimulationResult
-        As `run`; its scenario is a copy with ``simulation.seed = seed``.
+        What `run` would return for the scenario with `simulation.seed = seed`.
     """
+    seeded = _with_seed(scenario, seed)
+    if built.world_seed is not None and built.world_seed != seed:
+        built = build_diagram(seeded)
     built, simulator, wall = simulate(scenario, built, seed)
-    scenario_seeded = _with_seed(scenario, seed)
-    return _result(built, simulator, scenario_seeded, wall)
+    return _result(built, simulator, seeded, wall)
 
 
 def _with_seed(scenario: Scenario, seed: int) -> Scenario:
