@@ -1,5 +1,6 @@
 """The `hsvs` command: `simulate` a scenario, print its `metrics`, draw its `diagram`,
-read its `margins`, and `sweep` a field over values and seeds. (The paper reproduction
+read its `margins`, `sweep` a field over values and seeds, and draw up the error
+`budget` of its wind and uncertainty sources. (The paper reproduction
 is `analysis/reproduce.py` in the repository, which `make reproduce` runs.)
 
 Bad input (a scenario file, an argument) gives one line on stderr naming what is wrong
@@ -100,6 +101,33 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_budget(args: argparse.Namespace) -> int:
+    from hsvs_drake.studies.budget import budget
+
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds {args.seeds}: must be a positive integer")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
+    if args.scheduler and not args.scheduler.startswith("tcp://"):
+        raise ConfigError(f"--scheduler {args.scheduler}: must look like tcp://HOST:PORT")
+    out = Path(args.out or f"results/budget/{Path(args.scenario).stem}")
+    start = time.perf_counter()
+    rows, counts = budget(args.scenario, range(args.seeds), out, args.workers, args.scheduler)
+    print(
+        f"budget of {Path(args.scenario).name}: {counts['ran']} runs, {counts['reused']} reused"
+        + (f", {counts['stale']} stale rows dropped (scenario or version changed)" if counts["stale"] else "")
+        + f" ({time.perf_counter() - start:.0f} s); {out / 'budget.csv'}, {out / 'budget.png'}"
+    )
+    for r in rows:
+        if "truth_mean_x_mm" in r:
+            truth = " / ".join(f"{r[f'truth_mean_{a}_mm']:.2f}" for a in "xyz")
+            est = " / ".join(f"{r[f'est_mean_{a}_mm']:.2f}" for a in "xyz")
+            print(
+                f"  {r['case']:>24}: truth {truth} mm, estimate {est} mm, yaw {r['yaw_truth_mean_deg']:.3f} deg"
+            )
+    return 0
+
+
 def cmd_margins(args: argparse.Namespace) -> int:
     from hsvs_drake.studies.margins import margins, plot_margins
 
@@ -157,6 +185,13 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     p.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask distributed scheduler")
     p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("budget", help="error budget: ideal, each wind/uncertainty source alone, all")
+    p.add_argument("scenario")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--out", help="results directory (default results/budget/<scenario>)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask distributed scheduler")
+    p.set_defaults(func=cmd_budget)
     p = sub.add_parser("margins", help="gain, phase and delay margins of the position loop")
     p.add_argument("scenario")
     p.add_argument("--out", help="directory for the Bode and Nyquist plots")

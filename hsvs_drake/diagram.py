@@ -13,7 +13,6 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     DiscreteTimeDelay,
     LogVectorOutput,
-    MatrixGain,
     TrajectorySource,
     VectorLogSink,
     ZeroOrderHold,
@@ -30,7 +29,7 @@ from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
 from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
 from hsvs_drake.estimation.vision_feedback import VisionFeedback
 from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, R_WT_from_R_WO, relative_state, rot_z
-from hsvs_drake.imu import IMU, ImuSampler, add_imu
+from hsvs_drake.imu import ImuSampler, add_imu
 from hsvs_drake.plant import Quadrotor, add_quadrotor
 from hsvs_drake.target import TARGET_STATE, TargetPose, add_target, target_kinematics
 from hsvs_drake.uncertainty import TrueWorld, has_dispersion, true_world
@@ -222,11 +221,7 @@ def _add_imu_and_rate_gyro(builder, scenario: Scenario, quad, world: TrueWorld, 
     imu = add_imu(builder, quad, scenario.imu, sim.duration_s, sim.seed, world.R_BS_imu)
     out["imu"] = imu
     if scenario.controller.rate_gyro == "imu":
-        select = np.zeros((3, IMU.size))
-        select[:, IMU.w_B] = np.eye(3)
-        gyro = builder.AddNamedSystem("rate_gyro", MatrixGain(select))
-        builder.Connect(imu.GetOutputPort("imu"), gyro.get_input_port())
-        out["rate_gyro"] = gyro.get_output_port()
+        out["rate_gyro"] = imu.GetOutputPort("gyro")
     return imu
 
 

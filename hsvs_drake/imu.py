@@ -88,6 +88,14 @@ class ImuSampler(LeafSystem):
         self._force = self.DeclareVectorInputPort("specific_force", 3)
         self._rates = self.DeclareVectorInputPort("angular_velocity", 3)
         self.DeclareVectorOutputPort("imu", BasicVector(IMU.size), self._calc)
+        # The gyro alone, for the rate loop: it does not wait on the accelerometer, whose
+        # specific force needs the plant's accelerations (a forward-dynamics solve).
+        self.DeclareVectorOutputPort(
+            "gyro",
+            BasicVector(3),
+            self._calc_gyro,
+            {self.time_ticket(), self._rates.ticket(), self.abstract_state_ticket(self._errors)},
+        )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_errors)
 
     def set_seed(self, context, seed: int) -> None:
@@ -101,6 +109,12 @@ class ImuSampler(LeafSystem):
         seed = int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
         errors = imu_noise_sequences(self._config, self._duration, seed)
         state.get_mutable_abstract_state(int(self._errors)).set_value(errors)
+
+    def _calc_gyro(self, context, output) -> None:
+        errors = context.get_abstract_state(int(self._errors)).get_value()
+        k = min(int(round(context.get_time() * self._rate)), len(errors) - 1)
+        limit = self._limit[IMU.w_B]
+        output.SetFromVector(np.clip(self._rates.Eval(context) + errors[k, IMU.w_B], -limit, limit))
 
     def _calc(self, context, output) -> None:
         errors = context.get_abstract_state(int(self._errors)).get_value()

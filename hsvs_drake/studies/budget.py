@@ -1,0 +1,272 @@
+"""Error budget: a scenario run ideal, with each non-zero source of its `wind:` and
+`uncertainty:` sections alone, and with all of them, over seeds.
+
+Each run is appended to `budget_runs.csv` at once with the identity of what made it (a
+hash of the case's resolved scenario, the seed, the package version), so an interrupted
+budget resumes, and an edited scenario reruns only what changed. `budget.csv` has a row
+per case (means over the seeds), `budget.png` the contributions per axis and source
+with the all-sources total beside the root-sum-square of the singles.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses as dc
+import gc
+import hashlib
+import io
+import json
+import math
+import os
+from collections.abc import Iterable
+from concurrent.futures import as_completed
+from pathlib import Path
+
+import numpy as np
+
+from hsvs_drake import __version__
+from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario
+from hsvs_drake.plots import new_figure, save_figure
+from hsvs_drake.studies.sweep import executor, progress_bar
+
+RUNS_FILE = "budget_runs.csv"
+BUDGET_FILE = "budget.csv"
+AXES = "xyz"
+RUN_COLUMNS = (
+    "case",
+    "seed",
+    "identity",
+    "status",
+    *(f"truth_mean_{a}_mm" for a in AXES),
+    *(f"truth_rms_{a}_mm" for a in AXES),
+    *(f"truth_signed_{a}_mm" for a in AXES),
+    *(f"est_mean_{a}_mm" for a in AXES),
+    "yaw_truth_mean_deg",
+    "yaw_est_mean_deg",
+    "wall_time_s",
+)
+
+
+def _source_groups() -> list[tuple[str, str, tuple[str, ...]]]:
+    """(source name, section, its fields): a fixed offset and its `_sigma` twin are one
+    source; the wind's mean and its turbulence are two."""
+    groups = [("wind_mean", "wind", ("mean_mps",)), ("turbulence", "wind", ("turbulence_sigma_mps",))]
+    names = [f.name for f in dc.fields(UncertaintyConfig)]
+    seen: dict[str, list[str]] = {}
+    for n in names:
+        base = n.replace("_sigma", "")
+        for suffix in ("_deg", "_mm", "_percent", "_px", "_ms"):
+            base = base.removesuffix(suffix)
+        seen.setdefault(base, []).append(n)
+    groups += [(base, "uncertainty", tuple(fields)) for base, fields in seen.items()]
+    return groups
+
+
+def _is_zero(value) -> bool:
+    return all(v == 0 for v in value) if isinstance(value, list) else value == 0
+
+
+def ideal(scenario: Scenario) -> Scenario:
+    """The scenario with still air and the world exactly as the model (drag, gains and
+    everything else as they are)."""
+    s = copy.deepcopy(scenario)
+    s.wind = dc.replace(
+        WindConfig(), **{k: getattr(s.wind, k) for k in ("correlation_time_s", "rate_hz", "air_density_kgm3")}
+    )
+    s.uncertainty = UncertaintyConfig()
+    return s
+
+
+def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
+    """{case name: scenario}: "ideal", each non-zero source alone, and "all"."""
+    base = ideal(scenario)
+    cases = {"ideal": base}
+    for name, section, fields in _source_groups():
+        if all(_is_zero(getattr(getattr(scenario, section), f)) for f in fields):
+            continue
+        s = copy.deepcopy(base)
+        for f in fields:
+            setattr(getattr(s, section), f, copy.deepcopy(getattr(getattr(scenario, section), f)))
+        cases[name] = s
+    cases["all"] = copy.deepcopy(scenario)
+    return cases
+
+
+def scenario_identity(scenario: Scenario, seed: int) -> str:
+    """A short hash of the resolved scenario, the seed and the package version."""
+    payload = json.dumps(
+        {"scenario": dc.asdict(scenario), "seed": seed, "version": __version__}, sort_keys=True
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def run_case(case: str, scenario: Scenario, seed: int) -> dict:
+    """One budget run → one row (a failed run is a row too, with its status)."""
+    from hsvs_drake.simulate import run
+
+    s = copy.deepcopy(scenario)
+    s.simulation.seed = seed
+    row = {"case": case, "seed": seed, "identity": scenario_identity(scenario, seed)}
+    try:
+        m = run(s).metrics
+    except Exception as e:  # a diverged run can throw; record it and go on
+        row["status"] = f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}"
+        return row
+    for i, a in enumerate(AXES):
+        row[f"truth_mean_{a}_mm"] = m["pos_error_mean_mm"][i]
+        row[f"truth_rms_{a}_mm"] = m["pos_error_rms_mm"][i]
+        row[f"truth_signed_{a}_mm"] = m["pos_error_signed_mean_mm"][i]
+        row[f"est_mean_{a}_mm"] = m["est_pos_error_mean_mm"][i]
+    row.update(
+        status="ok",
+        yaw_truth_mean_deg=m["yaw_error_mean_deg"],
+        yaw_est_mean_deg=m["est_yaw_error_mean_deg"],
+        wall_time_s=m["wall_time_s"],
+    )
+    gc.collect()
+    return row
+
+
+def _read(path: Path, columns: Iterable[str]) -> list[dict]:
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]  # a torn last line: an interrupted write
+    rows = list(csv.DictReader(io.StringIO("".join(lines))))
+    return [r for r in rows if r.get("status")]
+
+
+def _write(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: "" if r.get(k) is None else r.get(k) for k in columns})
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _append(path: Path, row: dict) -> None:
+    new = not path.exists() or path.stat().st_size == 0
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=RUN_COLUMNS, extrasaction="ignore")
+    if new:
+        writer.writeheader()
+    writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in RUN_COLUMNS})
+    with path.open("a", newline="") as f:
+        f.write(buf.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def budget(
+    scenario_file: str | Path,
+    seeds: Iterable[int],
+    out_dir: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+) -> tuple[list[dict], dict]:
+    """Run (or resume) the error budget of a scenario.
+
+    Parameters
+    ----------
+    scenario_file : path
+        The scenario whose `wind:` and `uncertainty:` sources are budgeted.
+    seeds : iterable of int
+        Seeds of every case.
+    out_dir : path
+        Where `budget_runs.csv`, `budget.csv` and `budget.png` go.
+    workers, scheduler
+        Local worker processes, or a Dask scheduler address (tcp://HOST:PORT).
+
+    Returns
+    -------
+    (list of dict, dict)
+        The per-case rows of budget.csv, and {"reused": n, "ran": n, "stale": n}.
+    """
+    scenario = load_scenario(scenario_file)
+    cases = budget_cases(scenario)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_path = out / RUNS_FILE
+    seeds = sorted({int(s) for s in seeds})
+    wanted = {(c, seed): scenario_identity(s, seed) for c, s in cases.items() for seed in seeds}
+    existing = _read(runs_path, RUN_COLUMNS)
+    kept = [r for r in existing if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
+    done = {(r["case"], int(r["seed"])) for r in kept}
+    stale = len(existing) - len(kept)
+    if stale:
+        _write(runs_path, kept, RUN_COLUMNS)  # drop rows another scenario or version made
+    todo = [(c, seed) for (c, seed) in wanted if (c, seed) not in done]
+    if todo:
+        n = workers or min(len(todo), os.cpu_count() or 1)
+        with progress_bar(len(wanted), len(done), "budget") as bar, executor(n, scheduler) as pool:
+            futures = [pool.submit(run_case, c, cases[c], seed) for c, seed in todo]
+            for fut in as_completed(futures):
+                _append(runs_path, fut.result())
+                bar.update()
+    rows = summarize_budget(_read(runs_path, RUN_COLUMNS), list(cases))
+    _write(out / BUDGET_FILE, rows, tuple(rows[0]) if rows else ("case",))
+    plot_budget(rows, out / "budget.png", scenario.name)
+    return rows, {"reused": len(done), "ran": len(todo), "stale": stale}
+
+
+def summarize_budget(runs: list[dict], case_order: list[str]) -> list[dict]:
+    """A row per case: means over the ok seeds, and each source's contribution per axis,
+    √(rms² − rms_ideal²) (independent sources add in squares)."""
+    by_case: dict[str, list[dict]] = {}
+    for r in runs:
+        if r["status"] == "ok":
+            by_case.setdefault(r["case"], []).append(r)
+    rows = []
+    for case in case_order:
+        rs = by_case.get(case, [])
+        if not rs:
+            continue
+        row = {"case": case, "seeds": len(rs)}
+        for col in RUN_COLUMNS[4:-1]:
+            row[col] = float(np.mean([float(r[col]) for r in rs]))
+        rows.append(row)
+    ideal_row = next((r for r in rows if r["case"] == "ideal"), None)
+    for row in rows:
+        for a in AXES:
+            base = ideal_row[f"truth_rms_{a}_mm"] if ideal_row else 0.0
+            row[f"contribution_{a}_mm"] = math.sqrt(max(row[f"truth_rms_{a}_mm"] ** 2 - base**2, 0.0))
+    singles = [r for r in rows if r["case"] not in ("ideal", "all")]
+    if ideal_row and singles:
+        rss = {"case": "rss_of_singles", "seeds": min(r["seeds"] for r in singles)}
+        for a in AXES:
+            total = ideal_row[f"truth_rms_{a}_mm"] ** 2 + sum(r[f"contribution_{a}_mm"] ** 2 for r in singles)
+            rss[f"truth_rms_{a}_mm"] = math.sqrt(total)
+        rows.append(rss)
+    return rows
+
+
+def plot_budget(rows: list[dict], path: Path, name: str = "") -> Path:
+    """Bars per axis and source (its RMS contribution), the all-sources total beside the
+    root-sum-square of the singles."""
+    fig = new_figure(figsize=(11, 5))
+    ax_sources, ax_total = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 1]})
+    singles = [r for r in rows if r["case"] not in ("ideal", "all", "rss_of_singles")]
+    width = 0.27
+    x = np.arange(len(singles))
+    for i, a in enumerate(AXES):
+        ax_sources.bar(x + (i - 1) * width, [r[f"contribution_{a}_mm"] for r in singles], width, label=a)
+    ax_sources.set_xticks(x, [r["case"] for r in singles], rotation=45, ha="right")
+    ax_sources.set_ylabel("RMS truth error it adds [mm]")
+    ax_sources.set_title("each source alone (over the ideal run)")
+    ax_sources.legend()
+    totals = [r for r in rows if r["case"] in ("ideal", "all", "rss_of_singles")]
+    xt = np.arange(len(totals))
+    for i, a in enumerate(AXES):
+        ax_total.bar(xt + (i - 1) * width, [r[f"truth_rms_{a}_mm"] for r in totals], width, label=a)
+    ax_total.set_xticks(xt, [r["case"].replace("_", " ") for r in totals], rotation=45, ha="right")
+    ax_total.set_ylabel("RMS truth error [mm]")
+    ax_total.set_title("totals")
+    for ax in (ax_sources, ax_total):
+        ax.grid(True, axis="y", alpha=0.3)
+    fig.suptitle(f"{name}: error budget".replace("$", r"\$"))
+    return save_figure(fig, path)
