@@ -14,6 +14,7 @@ import argparse
 from pathlib import Path
 
 from analysis.latency_study import DIAGRAMS, study_point
+from analysis.paper import run_script
 from hsvs_drake.config import load_scenario
 from hsvs_drake.studies.margins import margins_against
 from hsvs_drake.studies.sweep import executor
@@ -39,10 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     with executor(args.workers) as pool:
         rows = filter_rows(args.diagrams / "tracking_fast.yaml", pool)
     for r in rows:
-        err = [r.get(f"pos_error_mean_{a}_mm") for a in "xyz"]
-        print(f"{r['value']:>15}: error x/y/z {err} mm, phase margin {r['phase_margin_deg']:.1f} deg")
+        err = " / ".join(f"{float(r.get(f'pos_error_mean_{a}_mm') or 'nan'):.2f}" for a in "xyz")
+        print(f"{r['value']:>15}: error x / y / z {err} mm, phase margin {r['phase_margin_deg']:.1f} deg")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_script(main))

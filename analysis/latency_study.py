@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.paper import run_script
 from hsvs_drake.config import load_scenario
 from hsvs_drake.plots import new_figure, save_figure
 from hsvs_drake.studies.margins import margins_against
@@ -86,4 +87,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_script(main))

@@ -1,4 +1,20 @@
-"""The paper's numbers (Applied Sciences 2019, 9, 4552; DESIGN §4) and its experiments."""
+"""The paper's numbers (Applied Sciences 2019, 9, 4552) and its experiments; and how the
+analysis scripts end on bad input."""
+
+import sys
+from collections.abc import Callable
+
+from hsvs_drake.config import ConfigError
+
+
+def run_script(main: Callable[[], int]) -> int:
+    """Run a script's main: bad input is one line on stderr and exit code 2."""
+    try:
+        return main()
+    except ConfigError as e:
+        print(f"{sys.argv[0]}: {e}", file=sys.stderr)
+        return 2
+
 
 # (scenario file stem in diagrams/, title in the report)
 EXPERIMENTS = [

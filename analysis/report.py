@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from analysis.paper import EXPERIMENTS, PAPER, PAPER_DELTA_P_MM, PAPER_TABLE2
 
 
@@ -17,37 +19,105 @@ def _fmt(v, nd=1) -> str:
     return f"{v:.{nd}f}"
 
 
+def _row(title: str, label: str, mean, std, yaw_mean, yaw_std) -> str:
+    return (
+        f"| {title} | {label} | "
+        + " | ".join(_fmt(v) for v in mean)
+        + " | "
+        + " | ".join(_fmt(v, 2) for v in std)
+        + f" | {_fmt(yaw_mean, 4)} | {_fmt(yaw_std, 4)} |"
+    )
+
+
+def _experiment_rows(title: str, m: dict, label: str) -> list[str]:
+    """Two rows per run: the paper's metric (estimate − setpoint) and the truth's."""
+    return [
+        _row(
+            title,
+            f"{label}, estimate − setpoint",
+            m["est_pos_error_mean_mm"],
+            m["est_pos_error_std_mm"],
+            m["est_yaw_error_mean_deg"],
+            m["est_yaw_error_std_deg"],
+        ),
+        _row(
+            "",
+            f"{label}, truth − setpoint",
+            m["pos_error_mean_mm"],
+            m["pos_error_std_mm"],
+            m["yaw_error_mean_deg"],
+            m["yaw_error_std_deg"],
+        ),
+    ]
+
+
 def _experiments(r) -> list[str]:
     L = ["## Experiments beside the paper\n"]
     L.append(
-        "| experiment | | x mean | y mean | z mean | x std | y std | z std | yaw mean [deg] | yaw std [deg] |"
+        "| experiment | metric | x mean | y mean | z mean | x std | y std | z std | yaw mean [deg] | yaw std [deg] |"
     )
     L.append("|---|---|---|---|---|---|---|---|---|---|")
     for name, title in EXPERIMENTS:
-        m = r.metrics[name]
-        L.append(
-            f"| {title} | ours [mm] | "
-            + " | ".join(_fmt(v) for v in m["pos_error_mean_mm"])
-            + " | "
-            + " | ".join(_fmt(v, 2) for v in m["pos_error_std_mm"])
-            + f" | {_fmt(m['yaw_error_mean_deg'], 4)} | {_fmt(m['yaw_error_std_deg'], 4)} |"
-        )
+        L.extend(_experiment_rows(title, r.metrics[name], "ideal"))
+        if name in r.realistic:
+            L.extend(_experiment_rows("", r.realistic[name], "realistic"))
         if name in PAPER:
             pm, ps, ym, ys = PAPER[name]
-            L.append(
-                "| | paper [mm] | "
-                + " | ".join(_fmt(v) for v in pm)
-                + " | "
-                + " | ".join(_fmt(v, 2) for v in ps)
-                + f" | {ym:.4f} | {ys:.4f} |"
-            )
+            L.append(_row("", "**paper** (estimate − setpoint)", pm, ps, ym, ys))
     L.append("")
     L.append(
-        "Errors are |relative position − setpoint| per axis in T over each scenario's evaluation window "
-        "(from 3 s); std is that of |error|.\n"
+        "Errors are mean |·| per axis in T over each scenario's evaluation window (from 3 s), in mm; std is "
+        "that of |·| over the window. *Estimate − setpoint* is the paper's metric: it had no external "
+        "tracker, and its figures plot the onboard estimate against the setpoint. *Truth − setpoint* is "
+        "what the vehicle really did. *Realistic* adds the error sources of "
+        "`diagrams/position_hold_realistic.yaml` (wind and drag, calibration, mounting, LED plate, "
+        "camera-IMU clock, mass, inertia, thrust and motor-lag errors, the rate loop on the IMU's gyro), "
+        "seed 1.\n"
     )
+    L.extend(_arm_profiles())
+    L.extend(_paper_std(r))
     for name, title in EXPERIMENTS:
         L.append(f"![{title}]({name}/trajectory.png)\n")
+    return L
+
+
+def _arm_profiles() -> list[str]:
+    """What the arm really does: a = 0.1 m/s² over the 0.6 m stroke never reaches 0.5 m/s."""
+    from hsvs_drake.target import trapezoid_leg
+
+    L = []
+    for a, label in ((0.1, "slow"), (1.0, "fast")):
+        leg = trapezoid_leg(0.6, 0.5, a)
+        shape = "triangular" if leg.triangular else "trapezoidal"
+        L.append(
+            f"- **Arm profile, {label} tracking** (a = {a} m/s², 0.6 m stroke, v_max = 0.5 m/s): each leg is "
+            f"{shape}, peak speed {leg.v_peak:.3f} m/s, {leg.duration:.2f} s long."
+        )
+    stroke = 0.5**2 / 0.1
+    L.append(
+        f"  At a = 0.1 m/s² the paper's v = 0.5 m/s would need a {stroke:.1f} m stroke: its v is a limit, not a "
+        "reached speed.\n"
+    )
+    return L
+
+
+def _paper_std(r) -> list[str]:
+    """What the paper's std can and cannot be, from the ratio std / mean."""
+    L = []
+    for name in ("position_hold", "tracking_fast"):
+        pm, ps, _, _ = PAPER[name]
+        paper_ratio = np.mean(np.divide(ps, pm))
+        ours = r.realistic.get(name) or r.metrics[name]
+        our_ratio = np.mean(np.divide(ours["est_pos_error_std_mm"], ours["est_pos_error_mean_mm"]))
+        n = (our_ratio / paper_ratio) ** 2
+        L.append(
+            f"- **The paper's std, {name}**: std/mean is {paper_ratio:.3f} in the paper against "
+            f"{our_ratio:.2f} in our {'realistic' if name in r.realistic else 'ideal'} run (estimate − setpoint). "
+            "A temporal spread that small would need a constant offset of the estimate from the setpoint, "
+            "which a loop with integral action does not hold. As the standard error of the mean "
+            f"(std/√N) it fits N ≈ {n:.0f} samples, {n / 120:.1f} s at the 120 Hz link or {n / 350:.1f} s at 350 Hz."
+        )
+    L.append("")
     return L
 
 
@@ -155,10 +225,89 @@ def _filters(r) -> list[str]:
     for row in r.filter_rows:
         errs = " | ".join(_fmt(row.get(f"pos_error_mean_{a}_mm")) for a in "xyz")
         L.append(f"| {row['value']} | {errs} | {_fmt(row['phase_margin_deg'])} |")
+    if r.filter_rows:
+        best_err = min(r.filter_rows, key=lambda row: float(row.get("pos_error_mean_z_mm") or math.inf))
+        best_pm = max(r.filter_rows, key=lambda row: row["phase_margin_deg"])
+        L.append(
+            f"\nThe lowest fast-tracking z error is with `{best_err['value']}`, the largest phase margin with "
+            f"`{best_pm['value']}`"
+            + (
+                ": smoothing the position only adds lag here, and the EKF already filters the noise."
+                if best_err["value"] == best_pm["value"] == "none"
+                else "."
+            )
+        )
     L.append(
         "\nFast tracking (feature-level camera, seed 1) and the position loop's margins with each filter; "
         "the low-pass's cutoff is `vision.low_pass_cutoff_hz`. The EKF fuses the unsmoothed per-frame "
         "estimates whatever the filter, so the filter acts only on the position the controller is fed.\n"
+    )
+    return L
+
+
+def _budget_table(rows: list[dict]) -> list[str]:
+    L = [
+        "| case | truth x / y / z [mm] | bias x / y / z [mm] | estimate − sp x / y / z [mm] | RMS it adds x / y / z [mm] | yaw [deg] |"
+    ]
+    L.append("|---|---|---|---|---|---|")
+    for row in rows:
+        if "truth_mean_x_mm" not in row:
+            rss = " / ".join(_fmt(row[f"truth_rms_{a}_mm"], 2) for a in "xyz")
+            L.append(f"| {row['case']} (RMS) | {rss} | | | | |")
+            continue
+        cells = [
+            " / ".join(_fmt(row[f"{k}_{a}_mm"], 2) for a in "xyz")
+            for k in ("truth_mean", "truth_signed", "est_mean", "contribution")
+        ]
+        L.append(f"| {row['case']} | " + " | ".join(cells) + f" | {_fmt(row['yaw_truth_mean_deg'], 3)} |")
+    return L
+
+
+def _pattern_paragraph(rows: list[dict]) -> str:
+    """Which sources give large means with tiny spreads (constant biases), and whether
+    the paper's metric can see them."""
+    by = {row["case"]: row for row in rows if "truth_mean_x_mm" in row}
+    ideal = by.get("ideal")
+    if not ideal:
+        return ""
+    biased, seen = [], []
+    for case, row in by.items():
+        if case in ("ideal", "all"):
+            continue
+        bias = max(abs(row[f"truth_signed_{a}_mm"] - ideal[f"truth_signed_{a}_mm"]) for a in "xyz")
+        est = max(row[f"est_mean_{a}_mm"] - ideal[f"est_mean_{a}_mm"] for a in "xyz")
+        if bias > 0.5:
+            biased.append(f"{case} ({bias:.1f} mm)")
+        if est > 0.5:
+            seen.append(f"{case} (+{est:.1f} mm)")
+    return (
+        "Sources that shift the truth by a near-constant bias (large mean, small spread): "
+        + (", ".join(biased) or "none above 0.5 mm")
+        + ". Sources that raise the paper's metric, estimate − setpoint, by more than 0.5 mm: "
+        + (", ".join(seen) or "none")
+        + ". A bias in the camera's calibration or mounting moves the vehicle, not its estimate: the loop "
+        "servos the estimate, so the paper's metric cannot see it. What the paper's metric sees is what "
+        "the loop cannot follow (turbulence, lag), and that has a spread of the order of its mean. So no "
+        "source modelled here produces the paper's pattern of large means with stds of a few percent in "
+        "the paper's own metric: the paper's means may well hold calibration biases (as our truth metric "
+        "shows), but its stds are not temporal spreads."
+    )
+
+
+def _budgets(r) -> list[str]:
+    if not r.budgets:
+        return []
+    L = [f"## Error budget (realistic scenarios, feature-level camera, {r.budget_seeds} seeds per case)\n"]
+    for name, (rows, png) in r.budgets.items():
+        L.append(f"### {name}\n")
+        L.append(f"![error budget of {name}]({Path(png).relative_to(r.out).as_posix()})\n")
+        L.extend(_budget_table(rows))
+        L.append("")
+        L.append(_pattern_paragraph(rows) + "\n")
+    L.append(
+        "*Bias* is the signed mean truth error; *RMS it adds* is √(RMS² − RMS²_ideal) per axis, which is how "
+        "independent sources add; `rss_of_singles` combines them so, beside `all` (all sources at once): "
+        "where the two differ, the sources are not independent (biases of opposite sign cancel).\n"
     )
     return L
 
@@ -199,6 +348,15 @@ def report_text(r) -> str:
         "Harris/section detector → LM PnP → moving average (m = 7) → 120 Hz link (4 ms) → EKF with a "
         "250 Hz IMU → PX4-style cascade (position/velocity 250 Hz, attitude 250 Hz, rate 1 kHz).\n"
     )
-    for section in (_experiments, _table2, _propagation, _margins, _latency, _filters, _differences):
+    for section in (
+        _experiments,
+        _table2,
+        _propagation,
+        _margins,
+        _latency,
+        _filters,
+        _budgets,
+        _differences,
+    ):
         L.extend(section(r))
     return "\n".join(L) + "\n"

@@ -16,7 +16,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ import numpy as np
 from analysis.filter_study import filter_rows
 from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_rows
 from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
+from analysis.realism import REALISTIC_TEMPLATE, realistic_variant, run_budgets
 from analysis.report import report_text
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
@@ -46,14 +47,20 @@ class Reproduction:
     crosscheck: tuple[float, float, float]  # τ* (s), growth at 0.75 τ*, at 1.25 τ*
     elapsed_s: float
     out: Path
+    realistic: dict[str, dict] = field(default_factory=dict)  # experiment name -> metrics, realistic
+    budgets: dict[str, tuple[list[dict], Path]] = field(default_factory=dict)  # name -> (rows, figure)
+    budget_seeds: int = 0
 
 
-def _run_experiment(args: tuple[str, str]) -> tuple[str, dict]:
+def _run_experiment(args: tuple[str, str, bool]) -> tuple[str, dict]:
+    """(experiment file, output folder, realistic?) → (name, metrics)."""
     from hsvs_drake.simulate import run
 
-    scenario_file, out = args
-    name = Path(scenario_file).stem
-    return name, run(load_scenario(scenario_file), Path(out) / name).metrics
+    scenario_file, out, realistic = args
+    s = load_scenario(scenario_file)
+    if realistic:
+        s = realistic_variant(s, load_scenario(Path(scenario_file).parent / REALISTIC_TEMPLATE))
+    return Path(scenario_file).stem, run(s, Path(out) / s.name).metrics
 
 
 def _small_offset_hold(diagrams: Path) -> Scenario:
@@ -90,7 +97,9 @@ def error_propagation(scenario: Scenario) -> dict:
     }
 
 
-def reproduce(out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int = 2) -> Path:
+def reproduce(
+    out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int = 2, budget_seeds: int = 3
+) -> Path:
     """Run everything and write OUT/report.md (and reproduce_metrics.json); returns the
     report's path. Scenario files are read from `diagrams`."""
     out, diagrams = Path(out_dir), Path(diagrams)
@@ -100,9 +109,9 @@ def reproduce(out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int
     fast = diagrams / "tracking_fast.yaml"
     with executor(workers) as pool:
         growth = pool.map(_growth_at, [(str(diagrams), 0.75 * tau), (str(diagrams), 1.25 * tau)])
-        metrics = dict(
-            pool.map(_run_experiment, [(str(diagrams / f"{n}.yaml"), str(out)) for n, _ in EXPERIMENTS])
-        )
+        files = [str(diagrams / f"{n}.yaml") for n, _ in EXPERIMENTS]
+        metrics = dict(pool.map(_run_experiment, [(f, str(out), False) for f in files]))
+        realistic = dict(pool.map(_run_experiment, [(f, str(out), True) for f in files]))
         rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
         filters = filter_rows(fast, pool)
         crosscheck = (tau, *growth)
@@ -119,6 +128,9 @@ def reproduce(out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int
         crosscheck=crosscheck,
         elapsed_s=0.0,
         out=out,
+        realistic=realistic,
+        budgets=run_budgets(diagrams, out, budget_seeds, workers),
+        budget_seeds=budget_seeds,
     )
     r.elapsed_s = time.perf_counter() - start
     (out / "reproduce_metrics.json").write_text(
@@ -139,12 +151,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results"), help="output directory (default results/)")
     ap.add_argument("--diagrams", type=Path, default=DIAGRAMS, help="folder of the scenario files")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--budget-seeds", type=int, default=3, help="seeds of each error-budget case (default 3)")
     args = ap.parse_args(argv)
     try:
         if args.workers < 1:
             raise ConfigError(f"--workers {args.workers}: must be a positive integer")
         start = time.perf_counter()
-        path = reproduce(args.out, args.diagrams, args.workers)
+        if args.budget_seeds < 1:
+            raise ConfigError(f"--budget-seeds {args.budget_seeds}: must be a positive integer")
+        path = reproduce(args.out, args.diagrams, args.workers, args.budget_seeds)
     except ConfigError as e:
         print(f"reproduce: {e}", file=sys.stderr)
         return 2

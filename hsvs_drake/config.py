@@ -11,6 +11,7 @@ relate fields of different sections (`Scenario.check_together`). Every problem i
 # No `from __future__ import annotations`: Drake's YAML loader reads the field types.
 import dataclasses as dc
 import math
+import re
 import typing
 from collections.abc import Callable
 from pathlib import Path
@@ -462,7 +463,9 @@ class SimulationConfig:
     integration_scheme: str = checked("runge_kutta2", one_of(*INTEGRATION_SCHEMES))
     max_step_s: float = checked(0.001, POSITIVE)  # s, at most the fastest controller period
     log_rate_hz: int = checked(250, RATE_HZ)  # Hz, VectorLogSink publish rate
-    seed: int = checked(0, integer(0, 2**63 - 1, "seed"))  # seeds every random source of the run
+    # seeds every random source of the run (held as a double in the Context, and seeding
+    # Drake's 32-bit generator: 0..2³²-1)
+    seed: int = checked(0, integer(0, 2**32 - 1, "seed"))
 
 
 @dc.dataclass
@@ -542,9 +545,19 @@ def _type_name(tp: object) -> str:
         return "an integer"
     if tp is str:
         return "a string"
+    if dc.is_dataclass(tp):
+        return "a mapping of fields"
     if typing.get_origin(tp) is list:
-        return f"a list of {_type_name(typing.get_args(tp)[0]).split(' ', 1)[1]}s"
+        item = typing.get_args(tp)[0]
+        if dc.is_dataclass(item):
+            return "a list of mappings of fields"
+        return f"a list of {_type_name(item).split(' ', 1)[1]}s"
     return str(tp)
+
+
+# YAML 1.2 numbers that PyYAML (YAML 1.1) reads as strings, e.g. 5e-4 (no dot); Drake's
+# own loader reads them as numbers.
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
 def _check_raw(node: object, schema: type, path: str) -> None:
@@ -568,7 +581,9 @@ def _check_value(value: object, tp: object, where: str) -> None:
     if tp is bool:
         ok = isinstance(value, bool)
     elif tp is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool)) or (
+            isinstance(value, str) and _NUMBER.fullmatch(value) is not None
+        )
     elif tp is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif tp is str:

@@ -69,6 +69,14 @@ def yaw_of_quat(q) -> float | np.ndarray:
     return float(yaw) if yaw.ndim == 0 else yaw
 
 
+def yaw_of_rotation(R) -> float | np.ndarray:
+    """Yaw (rad, about z, z-up frames) of a rotation matrix (3, 3), or of each of an
+    (N, 3, 3) stack: atan2(R_10, R_00), in [-π, π]."""
+    R = np.asarray(R, dtype=float)
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return float(yaw) if yaw.ndim == 0 else yaw
+
+
 # --- Quaternion algebra. Each formula is written once, on floats (the per-tick paths
 # call it directly: Python floats beat numpy on 4-vectors); the numpy functions wrap it.
 

@@ -18,6 +18,7 @@ from pydrake.systems.primitives import FirstOrderLowPassFilter
 from pydrake.systems.sensors import Gyroscope
 
 from hsvs_drake.config import VehicleConfig
+from hsvs_drake.vectors import VectorLayout
 
 # Unit vectors (x, y) of the rotors in FLU and their spin (+1 CCW seen from above).
 ROTOR_DIRECTIONS = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / np.sqrt(2.0)
@@ -29,6 +30,10 @@ STATE_P_WB = slice(4, 7)  # m
 STATE_W_WB = slice(7, 10)  # rad/s, in W
 STATE_V_WB = slice(10, 13)  # m/s, in W
 PLANT_STATE_SIZE = 13
+
+
+# The body wrench the allocation matrix gives: [collective thrust (N), torque (N·m) x, y, z].
+WRENCH = VectorLayout("wrench", thrust=1, tau_x=1, tau_y=1, tau_z=1)
 
 
 def rotor_positions(arm_length_m: float) -> np.ndarray:

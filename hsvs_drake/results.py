@@ -1,4 +1,4 @@
-"""What a run produces: the time-aligned log, the metrics of DESIGN §6, and the result
+"""What a run produces: the time-aligned log, the metrics (metrics.json), and the result
 that carries both. Pure post-processing of the loggers; no simulation here."""
 
 from __future__ import annotations
@@ -12,7 +12,14 @@ from hsvs_drake.control.position import ATTITUDE_SETPOINT
 from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
 from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
 from hsvs_drake.estimation.target_lost import TARGET_LOST
-from hsvs_drake.frames import REL_P_BT, REL_Q_TB, quat_to_matrix_batch, wrap_angle, yaw_of_quat
+from hsvs_drake.frames import (
+    REL_P_BT,
+    REL_Q_TB,
+    quat_to_matrix_batch,
+    wrap_angle,
+    yaw_of_quat,
+    yaw_of_rotation,
+)
 from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.target import TARGET_STATE
 
@@ -76,7 +83,7 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     fb = data["feedback"]
     log = {"time": t}
     _columns(log, "p_BT_{}", (target[:, TARGET_STATE.p_WO] - p_WB) @ R_TW.T)
-    log["yaw_deg"] = np.degrees(np.arctan2(R_TB[:, 1, 0], R_TB[:, 0, 0]))
+    log["yaw_deg"] = np.degrees(yaw_of_rotation(R_TB))
     _columns(log, "p_BT_sp_{}", np.tile(sp, (n, 1)))
     log["yaw_sp_deg"] = np.full(n, scenario.setpoint.yaw_deg)
     _columns(log, "v_TB_{}", (plant[:, STATE_V_WB] - target[:, TARGET_STATE.v_WO]) @ R_TW.T)
@@ -134,7 +141,7 @@ def settling_time(
 def compute_metrics(
     log: dict[str, np.ndarray], scenario: Scenario, wall: float, frames: dict[str, int] | None = None
 ) -> dict:
-    """The metrics of DESIGN §6 (metrics.json) from a run's log, over the evaluation window.
+    """The metrics (metrics.json) from a run's log, over the evaluation window.
 
     Parameters
     ----------
@@ -214,6 +221,7 @@ def _paper_metrics(log: dict[str, np.ndarray], err_mm: np.ndarray, w: np.ndarray
         "est_pos_error_mean_mm": np.abs(est_mm[w]).mean(axis=0).tolist(),
         "est_pos_error_std_mm": np.abs(est_mm[w]).std(axis=0).tolist(),
         "est_yaw_error_mean_deg": float(np.abs(est_yaw[w]).mean()),
+        "est_yaw_error_std_deg": float(np.abs(est_yaw[w]).std()),
         "pos_error_signed_mean_mm": err_mm[w].mean(axis=0).tolist(),
     }
 

@@ -211,3 +211,47 @@ def test_simulate_by_absolute_path_from_another_directory(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert (out / "metrics.json").is_file() and (out / "log.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    "argv_tail",
+    [
+        ["simulate", "SCENARIO", "--out", "/dev/null/x"],
+        ["simulate", "SCENARIO", "--out", "/proc/no_such_dir"],
+        ["diagram", "SCENARIO", "--out", "/dev/null/x/d.svg"],
+        ["margins", "SCENARIO", "--out", "/dev/null/x"],
+        ["sweep", "SCENARIO", "--param", "camera.rate_hz=30", "--out", "/dev/null/x"],
+        ["budget", "SCENARIO", "--out", "/dev/null/x"],
+    ],
+)
+def test_unwritable_output_is_one_line_and_exit_2_before_anything_runs(argv_tail, capsys):
+    argv = [str(DIAGRAMS / "position_hold_truth.yaml") if a == "SCENARIO" else a for a in argv_tail]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out" in err and "Traceback" not in err
+
+
+def test_an_existing_file_as_out_dir_is_refused(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("")
+    assert main(["simulate", str(DIAGRAMS / "position_hold_truth.yaml"), "--out", str(f)]) == 2
+    assert "exists and is not a directory" in capsys.readouterr().err
+
+
+def test_numbers_in_every_yaml_spelling_are_numbers(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(
+        "link: {delay_s: 4e-3}\nvision: {processing_delay_s: 5E-4}\nsetpoint: {p_BT_m: [6e-1, 1e-1, .1]}\n"
+    )
+    s = load_scenario(f)
+    assert s.link.delay_s == 0.004 and s.vision.processing_delay_s == 0.0005
+    assert s.setpoint.p_BT_m == [0.6, 0.1, 0.1]
+
+
+def test_a_list_of_sections_given_a_number_says_so(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("camera: {occlusions: 3}\n")
+    with pytest.raises(
+        ConfigError, match=r"camera.occlusions: got 3, expected a list of mappings of fields$"
+    ):
+        load_scenario(f)

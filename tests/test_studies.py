@@ -210,3 +210,8 @@ def test_margins_predict_the_simulated_instability_within_25_percent():
     assert 0.2 < tau < 2.0
     assert growth_ratio(s, 0.75 * tau) < 1.0
     assert growth_ratio(s, 1.25 * tau) > 1.0
+
+
+def test_the_seed_is_swept_with_seeds_not_param():
+    with pytest.raises(ConfigError, match="--param simulation.seed: seeds are swept with --seeds"):
+        apply_value(load_scenario(DIAGRAMS / "position_hold_truth.yaml"), "simulation.seed", "5")

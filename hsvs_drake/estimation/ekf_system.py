@@ -121,7 +121,9 @@ class EkfSystem(LeafSystem):
         filt = box.filt
         t = context.get_time()
         meas = self._vision.Eval(context)
-        if meas[MEASUREMENT.seq] != box.last_seq and meas[MEASUREMENT.valid] > 0.5:
+        # A new sequence number is a newly accepted frame, whose estimate the measurement
+        # carries even when a later frame (caught by the link's hold) was rejected.
+        if meas[MEASUREMENT.seq] != box.last_seq and meas[MEASUREMENT.seq] >= 1:
             filt.push_vision(
                 VisionSample(
                     float(meas[MEASUREMENT.time]),

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from hsvs_drake import __version__
-from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario
+from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
 from hsvs_drake.studies.sweep import executor, progress_bar
 
@@ -163,7 +163,7 @@ def _append(path: Path, row: dict) -> None:
 
 
 def budget(
-    scenario_file: str | Path,
+    scenario_file: str | Path | Scenario,
     seeds: Iterable[int],
     out_dir: str | Path,
     workers: int | None = None,
@@ -173,8 +173,9 @@ def budget(
 
     Parameters
     ----------
-    scenario_file : path
-        The scenario whose `wind:` and `uncertainty:` sources are budgeted.
+    scenario_file : path or Scenario
+        The scenario (file, or already loaded) whose `wind:` and `uncertainty:` sources
+        are budgeted.
     seeds : iterable of int
         Seeds of every case.
     out_dir : path
@@ -187,7 +188,8 @@ def budget(
     (list of dict, dict)
         The per-case rows of budget.csv, and {"reused": n, "ran": n, "stale": n}.
     """
-    scenario = load_scenario(scenario_file)
+    scenario = scenario_file if isinstance(scenario_file, Scenario) else load_scenario(scenario_file)
+    validate(scenario)
     cases = budget_cases(scenario)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -203,7 +205,7 @@ def budget(
     todo = [(c, seed) for (c, seed) in wanted if (c, seed) not in done]
     if todo:
         n = workers or min(len(todo), os.cpu_count() or 1)
-        with progress_bar(len(wanted), len(done), "budget") as bar, executor(n, scheduler) as pool:
+        with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
             futures = [pool.submit(run_case, c, cases[c], seed) for c, seed in todo]
             for fut in as_completed(futures):
                 _append(runs_path, fut.result())

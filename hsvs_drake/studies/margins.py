@@ -12,7 +12,6 @@ margin is PM/ω_c.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,14 @@ from pydrake.systems.primitives import Linearize
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.frames import GRAVITY
-from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, allocation_matrix, make_plant_diagram, set_hover_context
+from hsvs_drake.plant import (
+    STATE_P_WB,
+    STATE_Q_WB,
+    WRENCH,
+    allocation_matrix,
+    make_plant_diagram,
+    set_hover_context,
+)
 from hsvs_drake.plots import new_figure, save_figure
 
 AXES = ("x", "y", "z")
@@ -104,8 +110,8 @@ def linear_plant(scenario: Scenario) -> LinearPlant:
     C_x[0, STATE_P_WB.start + _X] = 1.0
     C_z = np.zeros((1, n))
     C_z[0, STATE_P_WB.start + _Z] = 1.0
-    b_tau_y = B @ A_inv[:, 2:3]
-    b_thrust = B @ A_inv[:, 0:1]
+    b_tau_y = B @ A_inv[:, [WRENCH.tau_y]]
+    b_thrust = B @ A_inv[:, [WRENCH.thrust]]
     return LinearPlant(
         control.ss(A, b_tau_y, C_pitch, 0),
         control.ss(A, b_tau_y, C_x, 0),
@@ -259,22 +265,26 @@ def margins_against(scenario: Scenario, field: str, values: list) -> list[float]
     scenario : Scenario
         The base scenario (not modified; each value is set on a copy).
     field : str
-        A top-level section's field, "section.name" (e.g. "camera.rate_hz").
+        Any scalar field a sweep takes (e.g. "camera.rate_hz", "controller.kp_position[2]").
     values : list
-        Values of the field, converted to the type of its current value.
+        Values of the field as text or numbers (a whole float is taken as an integer).
 
     Returns
     -------
     list of float
         The smallest phase margin of the x, y, z loops per value, deg.
+
+    Raises
+    ------
+    ConfigError
+        A value the field does not allow (range-checked as in a sweep).
     """
+    from hsvs_drake.studies.sweep import apply_value
+
     out = []
-    section, name = field.split(".")
     for v in values:
-        s = copy.deepcopy(scenario)
-        node = getattr(s, section)
-        setattr(node, name, type(getattr(node, name))(v))
-        out.append(min(m.phase_margin_deg for m in margins(s)))
+        text = str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
+        out.append(min(m.phase_margin_deg for m in margins(apply_value(scenario, field, text))))
     return out
 
 

@@ -100,6 +100,8 @@ def _field_type(scenario: Scenario, path: str) -> tuple[object, str | int, type]
         if not 0 <= index < len(values):
             raise ConfigError(f"--param {path}[{index}]: index out of range 0..{len(values) - 1}")
         return values, index, typing.get_args(tp)[0]
+    if path == "simulation.seed":
+        raise ConfigError("--param simulation.seed: seeds are swept with --seeds, not --param")
     if tp not in (int, float, bool, str):
         raise ConfigError(
             f"--param {path}: is {tp}, not a scalar; sweeps take int, float, bool or str fields"
@@ -338,7 +340,7 @@ def sweep(
     if not todo:
         return read_table(table)
     n = workers or min(len(todo), os.cpu_count() or 1)
-    with progress_bar(len(done) + len(todo), len(done)) as bar, executor(n, scheduler) as pool:
+    with executor(n, scheduler) as pool, progress_bar(len(done) + len(todo), len(done)) as bar:
         futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
         for fut in as_completed(futures):
             row = fut.result()

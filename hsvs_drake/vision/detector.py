@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from hsvs_drake.config import VisionConfig
+from hsvs_drake.frames import wrap_angle
 
 # Sections around C, in the paper's LED order: 1 top-left, 2 top-right, 3 bottom-left,
 # 4 bottom-right as the camera sees the upright plate (O_x right, O_y down).
@@ -32,10 +33,6 @@ N_LEDS = 4
 NOMINAL_ANGLES = np.arctan2([-0.075, -0.075, 0.075, 0.075], [-0.105, 0.105, -0.105, 0.105])
 # A point further than this from its section's direction breaks the layout.
 _ORDER_TOLERANCE = math.radians(30.0)
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass
@@ -58,7 +55,7 @@ def section_of(u: np.ndarray, v: np.ndarray, centre: np.ndarray, rotation: float
     bottom-right); with one, the sectors turn with the plate.
     """
     a = np.arctan2(np.asarray(v, float) - centre[1], np.asarray(u, float) - centre[0])
-    d = np.abs(_wrap(a[:, None] - NOMINAL_ANGLES[None, :] - rotation))
+    d = np.abs(wrap_angle(a[:, None] - NOMINAL_ANGLES[None, :] - rotation))
     return np.argmin(d, axis=1)
 
 
@@ -72,10 +69,16 @@ def _angles_about_mean(points) -> list[float]:
     return [math.atan2(v - cv, u - cu) for u, v in p]
 
 
+def _turns(points) -> tuple[list[float], float]:
+    """Each point's angle about their mean minus its LED's nominal direction, and the
+    circular mean of those: the plate's in-image rotation."""
+    d = [a - n for a, n in zip(_angles_about_mean(points), _NOMINAL)]
+    return d, math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
+
+
 def pattern_rotation(points: np.ndarray) -> float:
     """In-image rotation (rad) of four points in LED order, relative to the upright plate."""
-    d = [a - n for a, n in zip(_angles_about_mean(points), _NOMINAL)]
-    return math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
+    return _turns(points)[1]
 
 
 # DN above the window's background below which a pixel gets no centroid weight.
@@ -264,9 +267,8 @@ def _ordered(points: np.ndarray) -> bool:
     30° of its LED's direction from their mean."""
     if not np.isfinite(points).all():
         return False
-    d = [a - n for a, n in zip(_angles_about_mean(points), _NOMINAL)]
-    rot = math.atan2(sum(map(math.sin, d)), sum(map(math.cos, d)))
-    return all(abs((x - rot + math.pi) % (2 * math.pi) - math.pi) < _ORDER_TOLERANCE for x in d)
+    d, rot = _turns(points)
+    return all(abs(wrap_angle(x - rot)) < _ORDER_TOLERANCE for x in d)
 
 
 def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray | None:
@@ -285,7 +287,7 @@ def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray |
         candidate = peaks[order]
         if not _ordered(candidate):
             continue
-        turn = abs(_wrap(pattern_rotation(candidate) - prior_rotation))
+        turn = abs(wrap_angle(pattern_rotation(candidate) - prior_rotation))
         if turn < best_turn:
             best, best_turn = candidate, turn
     return best

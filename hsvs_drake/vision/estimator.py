@@ -59,13 +59,14 @@ def estimate_frame(
     memory: EstimatorMemory,
     vision: VisionConfig,
     p_BC: np.ndarray,
-) -> tuple[np.ndarray | None, PnpResult, str]:
-    """PnP of one frame's points: ([p_BT, yaw] or None, PnP result, rejection reason)."""
+) -> tuple[tuple[np.ndarray, float] | None, PnpResult, str]:
+    """PnP of one frame's points: ((p_BT (m, T), yaw (rad)) or None, PnP result,
+    rejection reason)."""
     result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px)
     if not result.ok:
         return None, result, result.reason
     p_BT, yaw, _ = relative_pose(result.R_CO, result.tvec, p_BC)
-    return np.array([*p_BT, yaw]), result, ""
+    return (p_BT, yaw), result, ""
 
 
 class VisionEstimator(LeafSystem):
@@ -154,8 +155,7 @@ class VisionEstimator(LeafSystem):
             return
 
         sample[SAMPLE.valid] = 1.0
-        sample[SAMPLE.p_BT] = estimate[0:3]
-        sample[SAMPLE.yaw] = estimate[3]
+        sample[SAMPLE.p_BT], sample[SAMPLE.yaw] = estimate
         sample[SAMPLE.time] = info[FRAME_INFO.time]
         sample[SAMPLE.seq] += 1.0
         memory_out.set_value(EstimatorMemory(detection, result, index))

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
-from hsvs_drake.frames import R_TO
+from hsvs_drake.frames import R_TO, yaw_of_rotation
 
 _OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
 
@@ -143,7 +143,7 @@ def relative_pose(
     p_BO = np.asarray(p_BC) + R_BC @ np.asarray(p_CO)
     R_TB = R_TO @ R_BO.T
     p_BT = R_TB @ p_BO
-    return p_BT, math.atan2(R_TB[1, 0], R_TB[0, 0]), R_TB
+    return p_BT, yaw_of_rotation(R_TB), R_TB
 
 
 def _pose_to_position(theta: np.ndarray, p_BC: np.ndarray) -> np.ndarray:
