@@ -165,13 +165,46 @@ class Blob:
 
 
 def led_blob_sigma(depth_m: float, c: CameraConfig, f_px: float) -> float:
-    """Blob sigma (px): the LED disc's image (radius/2 as a Gaussian sigma) with the optics' blur."""
+    """Blob sigma (px): the LED disc's image (radius/2 as a Gaussian sigma) with the optics' blur.
+
+    Parameters
+    ----------
+    depth_m : float
+        Depth of the LED along the optical axis C_z, m (floored at 1 mm).
+    c : CameraConfig
+        LED radius `led_radius_m` (m) and optical blur `psf_sigma_px` (px).
+    f_px : float
+        Focal length, px.
+
+    Returns
+    -------
+    float
+        Gaussian sigma of the blob, px: sqrt(psf_sigma_px² + (f_px led_radius_m / (2 depth))²).
+    """
     disc = 0.5 * f_px * c.led_radius_m / max(depth_m, 1e-3)
     return math.sqrt(c.psf_sigma_px**2 + disc * disc)
 
 
 def led_blob_peak(depth_m: float, sigma: float, c: CameraConfig, f_px: float) -> float:
-    """Peak DN: the LED's flux falls as 1/depth², spread over the blob's area."""
+    """Peak DN: the LED's flux falls as 1/depth², spread over the blob's area.
+
+    Parameters
+    ----------
+    depth_m : float
+        Depth of the LED along the optical axis C_z, m.
+    sigma : float
+        The blob's Gaussian sigma at that depth (`led_blob_sigma`), px.
+    c : CameraConfig
+        Peak brightness `led_peak_dn` (DN) at the reference depth `led_ref_depth_m` (m).
+    f_px : float
+        Focal length, px.
+
+    Returns
+    -------
+    float
+        Peak of the blob above the black level, DN, before saturation:
+        led_peak_dn (led_ref_depth_m / depth)² (sigma at the reference depth / sigma)².
+    """
     ref_sigma = led_blob_sigma(c.led_ref_depth_m, c, f_px)
     return c.led_peak_dn * (c.led_ref_depth_m / depth_m) ** 2 * (ref_sigma / sigma) ** 2
 

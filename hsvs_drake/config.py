@@ -75,7 +75,23 @@ NONNEGATIVE = Rule(lambda v: _is_number(v) and math.isfinite(v) and v >= 0, "fin
 
 
 def between(lo: float, hi: float, closed: str = "[]") -> Rule:
-    """A number in [lo, hi] (or half-open with closed="[)", "(]", "()")."""
+    """A number in [lo, hi] (or half-open with closed="[)", "(]", "()").
+
+    Parameters
+    ----------
+    lo : float
+        Lower bound.
+    hi : float
+        Upper bound.
+    closed : str, optional
+        Which ends are included: "[]" (default), "[)", "(]" or "()".
+
+    Returns
+    -------
+    Rule
+        Allows finite numbers (not booleans) within the bounds; its `allowed` text reads
+        e.g. "in [0.0, 1.0)".
+    """
     left = (lambda v: v >= lo) if closed[0] == "[" else (lambda v: v > lo)
     right = (lambda v: v <= hi) if closed[1] == "]" else (lambda v: v < hi)
     return Rule(
@@ -85,7 +101,22 @@ def between(lo: float, hi: float, closed: str = "[]") -> Rule:
 
 
 def integer(lo: int, hi: int, kind: str) -> Rule:
-    """An integer `kind` (e.g. "rate in Hz", "pixel count") in lo..hi."""
+    """An integer `kind` (e.g. "rate in Hz", "pixel count") in lo..hi.
+
+    Parameters
+    ----------
+    lo : int
+        Smallest allowed value.
+    hi : int
+        Largest allowed value.
+    kind : str
+        What the integer is, for the error message.
+
+    Returns
+    -------
+    Rule
+        Allows ints (not booleans) with lo <= value <= hi.
+    """
     return Rule(
         lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi,
         f"an integer {kind}, {lo}..{hi}",
@@ -97,11 +128,38 @@ def one_of(*options) -> Rule:
 
 
 def vector(length: int, item: Rule = FINITE) -> VectorRule:
+    """A list of `length` numbers, each obeying `item`.
+
+    Parameters
+    ----------
+    length : int
+        Required number of entries.
+    item : Rule, optional
+        Rule every entry must obey (default: FINITE).
+
+    Returns
+    -------
+    VectorRule
+        The rule for the whole list.
+    """
     return VectorRule(length, item)
 
 
 def checked(default, rule: Rule | VectorRule):
-    """A dataclass field with its range rule; a callable default is a default factory."""
+    """A dataclass field with its range rule; a callable default is a default factory.
+
+    Parameters
+    ----------
+    default : object or callable
+        The field's default value, or a zero-argument callable making it (e.g. a list).
+    rule : Rule or VectorRule
+        The range rule, stored in the field's metadata under "rule" (see `check_fields`).
+
+    Returns
+    -------
+    dataclasses.Field
+        The field, to assign in a dataclass body.
+    """
     if callable(default):
         return dc.field(default_factory=default, metadata={"rule": rule})
     return dc.field(default=default, metadata={"rule": rule})
@@ -643,7 +701,21 @@ def load_scenario(filename: str | Path) -> Scenario:
 
 
 def vision_age_on_arrival_s(s: Scenario) -> float:
-    """Worst age (s) of a vision measurement when it reaches the EKF."""
+    """Worst age (s) of a vision measurement when it reaches the EKF.
+
+    Processing, transport and link delays, plus one link period when the link holds samples
+    (rate_hz > 0).
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario (its vision and link sections are read).
+
+    Returns
+    -------
+    float
+        The age, s.
+    """
     age = s.vision.processing_delay_s + s.vision.transport_delay_s + s.link.delay_s
     if s.link.rate_hz > 0:
         age += 1.0 / s.link.rate_hz
@@ -651,7 +723,20 @@ def vision_age_on_arrival_s(s: Scenario) -> float:
 
 
 def ekf_horizon_s(s: Scenario) -> float:
-    """The EKF's fusion horizon (s): as configured, or automatic when negative."""
+    """The EKF's fusion horizon (s): as configured, or automatic when negative.
+
+    Automatic: the worst vision age on arrival (`vision_age_on_arrival_s`) plus one IMU period.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario (its ekf, vision, link and imu sections are read).
+
+    Returns
+    -------
+    float
+        The horizon, s (>= 0).
+    """
     if s.ekf.delay_horizon_s >= 0:
         return s.ekf.delay_horizon_s
     return vision_age_on_arrival_s(s) + 1.0 / s.imu.rate_hz

@@ -300,7 +300,21 @@ def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:
-    """The UAV's start pose: the setpoint, offset by the scenario's initial offsets."""
+    """The UAV's start pose: the setpoint, offset by the scenario's initial offsets.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Setpoint (p_BT in T, m; relative yaw, deg), initial offsets (of p_TB in T, m; of the
+        yaw, deg) and the target's position at t = 0.
+    R_WT : (3, 3) ndarray
+        Orientation of the servo frame T in W.
+
+    Returns
+    -------
+    RigidTransform
+        X_WB: R_WB = R_WT rot_z(yaw_sp + yaw offset), p_WB = p_WT + R_WT (-p_BT_sp + offset), m.
+    """
     p_WT = target_kinematics(0.0, scenario.target)[TARGET_STATE.p_WO]
     p_TB = -np.asarray(scenario.setpoint.p_BT_m) + np.asarray(scenario.simulation.initial_offset_m)
     yaw = math.radians(scenario.setpoint.yaw_deg + scenario.simulation.initial_yaw_offset_deg)

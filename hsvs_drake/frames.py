@@ -25,17 +25,56 @@ RELATIVE_STATE_SIZE = 13
 
 
 def rot_z(yaw: float) -> np.ndarray:
+    """Rotation matrix of a rotation by `yaw` about the z axis.
+
+    Parameters
+    ----------
+    yaw : float
+        Rotation angle, rad (positive counter-clockwise seen from +z).
+
+    Returns
+    -------
+    (3, 3) ndarray
+        R_AB for a frame B yawed by `yaw` about A_z.
+    """
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def R_WO_from_yaw(yaw_WT: float) -> np.ndarray:
-    """Orientation of an upright plate whose normal O_z points along yaw_WT in W."""
+    """Orientation of an upright plate whose normal O_z points along yaw_WT in W.
+
+    Parameters
+    ----------
+    yaw_WT : float
+        Heading in W of the plate normal O_z (= T_x), rad.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        R_WO = rot_z(yaw_WT) R_TO.
+    """
     return rot_z(yaw_WT) @ R_TO
 
 
 def R_WT_from_R_WO(R_WO: np.ndarray) -> np.ndarray:
-    """The gravity-levelled servo frame T: T_x = O_z projected on the horizontal."""
+    """The gravity-levelled servo frame T: T_x = O_z projected on the horizontal.
+
+    Parameters
+    ----------
+    R_WO : (3, 3) ndarray
+        Orientation of the plate frame O in W.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        R_WT, a pure yaw about W_z.
+
+    Raises
+    ------
+    ValueError
+        If O_z is (within 1e-9) vertical, so has no horizontal heading.
+    """
     x = R_WO[:, 2].copy()
     x[2] = 0.0
     n = np.linalg.norm(x)
@@ -45,7 +84,18 @@ def R_WT_from_R_WO(R_WO: np.ndarray) -> np.ndarray:
 
 
 def wrap_angle(a):
-    """Angle(s) wrapped into [-π, π); works on floats and arrays alike."""
+    """Angle(s) wrapped into [-π, π); works on floats and arrays alike.
+
+    Parameters
+    ----------
+    a : float or ndarray
+        Angle(s), rad.
+
+    Returns
+    -------
+    float or ndarray
+        The angle(s) wrapped, rad, same shape as `a`.
+    """
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
@@ -71,7 +121,18 @@ def yaw_of_quat(q) -> float | np.ndarray:
 
 def yaw_of_rotation(R) -> float | np.ndarray:
     """Yaw (rad, about z, z-up frames) of a rotation matrix (3, 3), or of each of an
-    (N, 3, 3) stack: atan2(R_10, R_00), in [-π, π]."""
+    (N, 3, 3) stack: atan2(R_10, R_00), in [-π, π].
+
+    Parameters
+    ----------
+    R : (3, 3) or (N, 3, 3) array_like
+        Rotation matrix R_AB, or a stack of them.
+
+    Returns
+    -------
+    float or (N,) ndarray
+        Yaw of B in A, rad: a float for one matrix, an array for a stack.
+    """
     R = np.asarray(R, dtype=float)
     yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
     return float(yaw) if yaw.ndim == 0 else yaw
@@ -82,7 +143,20 @@ def yaw_of_rotation(R) -> float | np.ndarray:
 
 
 def quat_multiply_floats(a, b) -> tuple[float, float, float, float]:
-    """Hamilton product a ⊗ b of two [w, x, y, z] sequences, as a tuple of floats."""
+    """Hamilton product a ⊗ b of two [w, x, y, z] sequences, as a tuple of floats.
+
+    Parameters
+    ----------
+    a : sequence of 4 floats
+        Left quaternion [w, x, y, z] (e.g. q_AB).
+    b : sequence of 4 floats
+        Right quaternion [w, x, y, z] (e.g. q_BC).
+
+    Returns
+    -------
+    tuple of 4 floats
+        a ⊗ b, [w, x, y, z] (q_AC for the examples above); not renormalised.
+    """
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return (
@@ -94,11 +168,36 @@ def quat_multiply_floats(a, b) -> tuple[float, float, float, float]:
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b (numpy)."""
+    """Hamilton product a ⊗ b (numpy).
+
+    Parameters
+    ----------
+    a : (4,) array_like
+        Left quaternion [w, x, y, z] (e.g. q_AB).
+    b : (4,) array_like
+        Right quaternion [w, x, y, z] (e.g. q_BC).
+
+    Returns
+    -------
+    (4,) ndarray
+        a ⊗ b, [w, x, y, z] (q_AC for the examples above); not renormalised.
+    """
     return np.array(quat_multiply_floats(a, b))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion [w, x, y, z] (normalised first).
+
+    Parameters
+    ----------
+    q : (4,) ndarray
+        Quaternion q_AB [w, x, y, z], any nonzero norm.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        R_AB.
+    """
     w, x, y, z = q / np.linalg.norm(q)
     return np.array(
         [
@@ -111,7 +210,22 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float, float, float]:
     """Unit quaternion (w >= 0) of the rotation whose columns are x, y and z (Shepperd's
-    method, stable for any rotation), as a tuple of floats."""
+    method, stable for any rotation), as a tuple of floats.
+
+    Parameters
+    ----------
+    xx, xy, xz : float
+        First column of the rotation matrix R_AB (B_x expressed in A).
+    yx, yy, yz : float
+        Second column (B_y expressed in A).
+    zx, zy, zz : float
+        Third column (B_z expressed in A).
+
+    Returns
+    -------
+    tuple of 4 floats
+        q_AB [w, x, y, z], unit norm, w >= 0.
+    """
     tr = xx + yy + zz
     if tr > 0:
         r = 2.0 * math.sqrt(tr + 1.0)
@@ -152,6 +266,19 @@ def quat_from_two_vectors_floats(src, dst) -> tuple[float, float, float, float]:
 
     Uses the half-way vector h = (src + dst)/|src + dst|, q = [src·h, src × h], which stays
     accurate as the two approach antiparallel (1 + src·dst loses all its digits there).
+
+    Parameters
+    ----------
+    src : sequence of 3 floats
+        Unit vector to rotate from.
+    dst : sequence of 3 floats
+        Unit vector to rotate onto, in the same frame.
+
+    Returns
+    -------
+    tuple of 4 floats
+        Unit quaternion [w, x, y, z] q with R(q) src = dst (exactly antiparallel: a
+        half-turn about an axis perpendicular to src).
     """
     sx, sy, sz = src
     hx, hy, hz = sx + dst[0], sy + dst[1], sz + dst[2]
@@ -231,7 +358,18 @@ def relative_state(
 
 
 def quat_to_matrix_batch(q: np.ndarray) -> np.ndarray:
-    """quat_to_matrix for an (N, 4) array, giving (N, 3, 3)."""
+    """quat_to_matrix for an (N, 4) array, giving (N, 3, 3).
+
+    Parameters
+    ----------
+    q : (N, 4) ndarray
+        Quaternions [w, x, y, z] in rows, any nonzero norms (each is normalised).
+
+    Returns
+    -------
+    (N, 3, 3) ndarray
+        The rotation matrices, R[i] = quat_to_matrix(q[i]).
+    """
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
     R = np.empty((len(q), 3, 3))

@@ -37,12 +37,36 @@ WRENCH = VectorLayout("wrench", thrust=1, tau_x=1, tau_y=1, tau_z=1)
 
 
 def rotor_positions(arm_length_m: float) -> np.ndarray:
-    """(4, 2) rotor (x, y) in B, m."""
+    """(4, 2) rotor (x, y) in B, m.
+
+    Parameters
+    ----------
+    arm_length_m : float
+        Distance from the centre to each motor axis, m.
+
+    Returns
+    -------
+    (4, 2) ndarray
+        Rotor positions (x, y) in B, m, rotors 1-4 (PX4 quad-X order) in rows.
+    """
     return arm_length_m * ROTOR_DIRECTIONS
 
 
 def allocation_matrix(arm_length_m: float, yaw_moment_ratio_m: float) -> np.ndarray:
-    """A with [F, tau_x, tau_y, tau_z] = A @ rotor_thrusts (N, N·m)."""
+    """A with [F, tau_x, tau_y, tau_z] = A @ rotor_thrusts (N, N·m).
+
+    Parameters
+    ----------
+    arm_length_m : float
+        Distance from the centre to each motor axis, m.
+    yaw_moment_ratio_m : float
+        Rotor drag torque per newton of thrust, m.
+
+    Returns
+    -------
+    (4, 4) ndarray
+        A: rows [F (N), tau_x, tau_y, tau_z (N·m)] in B, columns rotors 1-4 (per N of thrust).
+    """
     xy = rotor_positions(arm_length_m)
     return np.vstack(
         [
@@ -72,6 +96,22 @@ def add_quadrotor(builder: DiagramBuilder, vehicle: VehicleConfig, thrust_ratio:
     the vehicle as it is (the true world: mass, inertia, motor lag); `thrust_ratio` is
     the thrust (and rotor drag moment) it produces per commanded newton, 1 when the
     controller's model is exact.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+        Builder the systems are added to and connected in.
+    vehicle : VehicleConfig
+        The true vehicle: mass (kg), inertia (kg·m²), arm length (m), yaw moment ratio (m)
+        and motor time constant (s).
+    thrust_ratio : float, optional
+        Thrust produced per commanded newton, N/N (default 1).
+
+    Returns
+    -------
+    Quadrotor
+        Handles to the plant, its body, the propellers, the motor lag (4 inputs, N) and the
+        gyro.
     """
     plant = builder.AddNamedSystem("plant", MultibodyPlant(time_step=0.0))
     I = RotationalInertia(*vehicle.inertia_kgm2)
@@ -104,7 +144,21 @@ def add_quadrotor(builder: DiagramBuilder, vehicle: VehicleConfig, thrust_ratio:
 
 
 def make_plant_diagram(vehicle: VehicleConfig) -> tuple[Diagram, Quadrotor]:
-    """The open-loop plant alone: input rotor thrust commands (4), output the state (13)."""
+    """The open-loop plant alone: input rotor thrust commands (4), output the state (13).
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        The vehicle to build.
+
+    Returns
+    -------
+    diagram : Diagram
+        ``quadrotor_plant``: input ``rotor_thrust_cmd`` (4, N, rotors 1-4), output ``state``
+        (13: q_WB [w, x, y, z], p_WB (m), w_WB (rad/s, in W), v_WB (m/s, in W)).
+    quad : Quadrotor
+        Handles to its systems.
+    """
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, vehicle)
     builder.ExportInput(quad.motor_lag.get_input_port(), "rotor_thrust_cmd")

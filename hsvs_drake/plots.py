@@ -17,7 +17,22 @@ def new_figure(**kwargs) -> Figure:
 
 
 def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
-    """Write the figure (PNG by the path's suffix); returns the path."""
+    """Write the figure (PNG by the path's suffix); returns the path.
+
+    Parameters
+    ----------
+    fig : Figure
+        The figure to write.
+    path : Path
+        Output file; its parent directories are created. The suffix picks the format.
+    dpi : int, optional
+        Resolution, dots per inch.
+
+    Returns
+    -------
+    Path
+        `path`, as a Path.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
@@ -30,7 +45,21 @@ def _title(text: str) -> str:
 
 
 def plot_trajectory(result: SimulationResult, path: Path) -> Path:
-    """World-frame trajectory per axis (UAV, its setpoint, the target) and relative yaw."""
+    """World-frame trajectory per axis (UAV, its setpoint, the target) and relative yaw.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A finished run; its log columns time (s), p_WB_*, p_WB_sp_*, p_WO_* (m, in W) and
+        yaw_deg, yaw_est_deg, yaw_sp_deg (deg) are drawn.
+    path : Path
+        Output image file.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
     log = result.log
     t = log["time"]
     fig = new_figure(figsize=(11, 7))
@@ -56,7 +85,21 @@ def plot_trajectory(result: SimulationResult, path: Path) -> Path:
 
 
 def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
-    """Relative position error per axis (mm) and yaw error (deg) with the evaluation window."""
+    """Relative position error per axis (mm) and yaw error (deg) with the evaluation window.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A finished run; its log columns p_BT_* and p_BT_sp_* (m, in T; drawn in mm),
+        yaw_deg and yaw_sp_deg (deg), and the metric "evaluation_window_s" (s) are used.
+    path : Path
+        Output image file.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
     log = result.log
     t = log["time"]
     ev = result.metrics["evaluation_window_s"]

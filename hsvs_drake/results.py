@@ -37,7 +37,22 @@ class SimulationResult:
 
 def logged_data(loggers: dict, context) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(sample times, {logger name: (N, width) samples}) from VectorLogSinks that share
-    one publish period, cut to the shortest."""
+    one publish period, cut to the shortest.
+
+    Parameters
+    ----------
+    loggers : dict of str to VectorLogSink
+        The log sinks by name; must include "plant_state" (its sample times are used).
+    context : Context
+        The root context the simulation ran in.
+
+    Returns
+    -------
+    t : (N,) ndarray
+        Sample times, s.
+    data : dict of str to (N, width) ndarray
+        Each logger's samples, one row per time, in its vector's units.
+    """
     raw = {name: lg.FindLog(context) for name, lg in loggers.items()}
     n = min(r.num_samples() for r in raw.values())
     t = raw["plant_state"].sample_times()[:n]

@@ -76,7 +76,24 @@ def trapezoid_leg(distance: float, v_max: float, a_max: float) -> TrapezoidLeg:
 
 
 def leg_state(leg: TrapezoidLeg, t: float) -> tuple[float, float, float]:
-    """(s, v, a) along the leg at time t since its start; clamped outside [0, duration]."""
+    """(s, v, a) along the leg at time t since its start; clamped outside [0, duration].
+
+    Parameters
+    ----------
+    leg : TrapezoidLeg
+        The leg's profile.
+    t : float
+        Time since the start of the leg, s.
+
+    Returns
+    -------
+    s : float
+        Distance travelled along the leg, m (0 before the start, `distance` after the end).
+    v : float
+        Speed along the leg, m/s.
+    a : float
+        Acceleration along the leg, m/s².
+    """
     ta, tc, v, a = leg.t_accel, leg.t_cruise, leg.v_peak, leg.a
     if t <= 0.0:
         return 0.0, 0.0, 0.0
@@ -154,7 +171,22 @@ def target_kinematics(t: float, target: TargetConfig) -> np.ndarray:
 
 
 def phase_times(target: TargetConfig, duration: float) -> list[float]:
-    """Every time the arm profile changes phase (and 0, and a time past `duration`)."""
+    """Every time the arm profile changes phase (and 0, and a time past `duration`).
+
+    Parameters
+    ----------
+    target : TargetConfig
+        The plate's motion (only "arm" with a nonzero stroke has phases), its limits, dwell
+        and start times.
+    duration : float
+        Simulated duration to cover, s.
+
+    Returns
+    -------
+    list of float
+        Sorted, distinct times, s: 0, the arm's start and phase changes up to past
+        `duration`, and a last time at least 1 s past `duration`.
+    """
     times = [0.0]
     stroke = float(np.linalg.norm(target.stroke_m))
     if target.motion == "arm" and stroke > 0.0:
@@ -177,6 +209,19 @@ def target_trajectory(target: TargetConfig, duration: float) -> PiecewisePolynom
     Cubic Hermite interpolation through the exact position and velocity at every phase
     change reproduces each quadratic piece exactly, so a C++ TrajectorySource can give
     [p, v, a] without a Python callback.
+
+    Parameters
+    ----------
+    target : TargetConfig
+        The plate's start position and motion.
+    duration : float
+        Simulated duration to cover, s.
+
+    Returns
+    -------
+    PiecewisePolynomial
+        p_WO(t) (3 rows, m, in W) with breaks at `phase_times`; its derivatives are v_WO
+        (m/s) and a_WO (m/s²).
     """
     breaks = phase_times(target, duration)
     kin = np.array([target_kinematics(t, target) for t in breaks])
@@ -186,7 +231,24 @@ def target_trajectory(target: TargetConfig, duration: float) -> PiecewisePolynom
 def add_target(
     builder: DiagramBuilder, target: TargetConfig, duration: float
 ) -> tuple[TrajectorySource, TargetPose]:
-    """Add the `target` TrajectorySource (target_state) and the `target_pose` (X_WO)."""
+    """Add the `target` TrajectorySource (target_state) and the `target_pose` (X_WO).
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+        Builder the two systems are added to and connected in.
+    target : TargetConfig
+        The plate's start position, heading and motion.
+    duration : float
+        Simulated duration to cover, s.
+
+    Returns
+    -------
+    source : TrajectorySource
+        ``target``, output [p_WO (m), v_WO (m/s), a_WO (m/s²)] in W (9,).
+    pose : TargetPose
+        ``target_pose``, output X_WO.
+    """
     source = builder.AddNamedSystem(
         "target", TrajectorySource(target_trajectory(target, duration), output_derivative_order=2)
     )

@@ -36,7 +36,18 @@ class TrueWorld:
 
 
 def rotation_from_rpy_deg(rpy_deg) -> np.ndarray:
-    """Rotation about B's axes by roll, pitch, yaw (deg), Drake's RollPitchYaw convention."""
+    """Rotation about B's axes by roll, pitch, yaw (deg), Drake's RollPitchYaw convention.
+
+    Parameters
+    ----------
+    rpy_deg : sequence of 3 floats
+        Roll, pitch and yaw, deg.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        The rotation matrix (e.g. R_BB' of a mounting error).
+    """
     return RotationMatrix(RollPitchYaw(*(math.radians(a) for a in rpy_deg))).matrix()
 
 
@@ -123,7 +134,18 @@ def true_world(scenario: Scenario, seed: int | None = None) -> TrueWorld:
 
 
 def has_dispersion(u: UncertaintyConfig) -> bool:
-    """Whether any `_sigma` field is non-zero (the true world then depends on the seed)."""
+    """Whether any `_sigma` field is non-zero (the true world then depends on the seed).
+
+    Parameters
+    ----------
+    u : UncertaintyConfig
+        The `uncertainty:` section.
+
+    Returns
+    -------
+    bool
+        True if any `_sigma` field (a scalar, or a list by its largest magnitude) is non-zero.
+    """
     import dataclasses as dc
 
     return any(

@@ -53,5 +53,16 @@ class VectorLayout:
 
 def as_floats(v: np.ndarray | Iterable[float]) -> list[float]:
     """A new list of Python floats (the fast paths' arithmetic on floats beats numpy's on
-    3-vectors); an array goes through `tolist`, anything else element by element."""
+    3-vectors); an array goes through `tolist`, anything else element by element.
+
+    Parameters
+    ----------
+    v : ndarray or iterable of float
+        The vector (any shape for an array: `tolist` nests a multi-dimensional one).
+
+    Returns
+    -------
+    list of float
+        The entries as Python floats, in order; units unchanged.
+    """
     return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]

@@ -76,7 +76,25 @@ def dryden_continuous(sigma: tuple[float, float, float], T: float) -> tuple[np.n
 
 def discretize_white(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact discretisation of x' = A x + B n (n unit white noise) at step h: (Φ, Q_d)
-    with x_{k+1} = Φ x_k + w_k, w_k ~ N(0, Q_d) (Van Loan, 1978)."""
+    with x_{k+1} = Φ x_k + w_k, w_k ~ N(0, Q_d) (Van Loan, 1978).
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+        Continuous state matrix, 1/s.
+    B : (n, m) ndarray
+        Input matrix of the m unit white noises (unit two-sided PSD).
+    h : float
+        Step, s.
+
+    Returns
+    -------
+    Phi : (n, n) ndarray
+        State transition e^{A h}, dimensionless.
+    Q_d : (n, n) ndarray
+        Covariance of the discrete process noise w_k (symmetrised), in the state's units
+        squared.
+    """
     n = A.shape[0]
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = -A
@@ -100,13 +118,37 @@ class WindModel:
 
 
 def turbulence_axes_W(mean_W: np.ndarray) -> np.ndarray:
-    """R_W,uvw: u along the horizontal mean wind (W's x if there is none), w up."""
+    """R_W,uvw: u along the horizontal mean wind (W's x if there is none), w up.
+
+    Parameters
+    ----------
+    mean_W : (3,) array_like
+        Mean wind in W, m/s (only its horizontal part sets the heading).
+
+    Returns
+    -------
+    (3, 3) ndarray
+        R_W,uvw, a pure yaw about W_z: its columns are the u, v, w axes expressed in W.
+    """
     heading = math.atan2(mean_W[1], mean_W[0]) if math.hypot(mean_W[0], mean_W[1]) > 1e-9 else 0.0
     return rot_z(heading)
 
 
 def wind_model(wind: WindConfig) -> WindModel:
-    """The Dryden filter of a `WindConfig`, discretised at its rate."""
+    """The Dryden filter of a `WindConfig`, discretised at its rate.
+
+    Parameters
+    ----------
+    wind : WindConfig
+        Turbulence sigmas [u, v, w] (m/s), correlation time (s), mean wind (m/s, in W) and
+        the filter's rate (Hz).
+
+    Returns
+    -------
+    WindModel
+        Phi (5, 5), L (5, 5) (Cholesky factor of Q_d), C_W (3, 5) (filter state to wind in
+        W, m/s), the stationary covariance P_stationary (5, 5) and the period (s).
+    """
     h = 1.0 / wind.rate_hz
     A, B, C = dryden_continuous(tuple(wind.turbulence_sigma_mps), wind.correlation_time_s)
     Phi, Qd = discretize_white(A, B, h)
@@ -119,6 +161,18 @@ def wind_model(wind: WindConfig) -> WindModel:
 
 
 def wind_enabled(wind: WindConfig) -> bool:
+    """Whether the wind section has a non-zero mean wind or turbulence sigma.
+
+    Parameters
+    ----------
+    wind : WindConfig
+        The `wind:` section.
+
+    Returns
+    -------
+    bool
+        True if any entry of `mean_mps` or `turbulence_sigma_mps` is non-zero.
+    """
     return any(v != 0 for v in wind.mean_mps) or any(v != 0 for v in wind.turbulence_sigma_mps)
 
 
@@ -133,7 +187,22 @@ class Wind:
 
 
 def add_wind(builder: DiagramBuilder, wind: WindConfig) -> Wind:
-    """RandomSource → discrete Dryden LinearSystem → + mean, all C++ and named."""
+    """RandomSource → discrete Dryden LinearSystem → + mean, all C++ and named.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+        Builder the blocks (``wind_noise``, ``wind_turbulence``, ``wind_mean``, ``wind``)
+        are added to and connected in.
+    wind : WindConfig
+        The `wind:` section.
+
+    Returns
+    -------
+    Wind
+        Handles of the blocks, the discrete model, and `output`: the wind at the vehicle,
+        (3,) m/s, in W.
+    """
     model = wind_model(wind)
     noise = builder.AddNamedSystem(
         "wind_noise", RandomSource(RandomDistribution.kGaussian, 5, model.period_s)
@@ -151,7 +220,22 @@ def add_wind(builder: DiagramBuilder, wind: WindConfig) -> Wind:
 
 def seed_wind(wind: Wind, root_context, seed: int) -> None:
     """Seed the white noise and draw the filter's start from its stationary distribution
-    (so the run has no start-up transient), both from `seed`."""
+    (so the run has no start-up transient), both from `seed`.
+
+    Parameters
+    ----------
+    wind : Wind
+        Handles from `add_wind`.
+    root_context : Context
+        The diagram's root context, modified in place (the noise source's random context
+        and the filter's discrete state).
+    seed : int
+        The run's seed (taken modulo 2³² for Drake's generator).
+
+    Returns
+    -------
+    None
+    """
     noise_ctx = wind.noise.GetMyMutableContextFromRoot(root_context)
     wind.noise.SetRandomContext(noise_ctx, RandomGenerator(int(seed) % (2**32)))
     rng = np.random.default_rng([int(seed), 0x817D])
@@ -162,7 +246,27 @@ def seed_wind(wind: Wind, root_context, seed: int) -> None:
 def drag_force_W(R_WB: np.ndarray, v_rel_W: np.ndarray, mass_kg: float, vehicle: VehicleConfig, rho: float):
     """Airframe drag (N, in W) for the air velocity relative to the body `v_rel_W` (m/s):
     rotor drag -m R D Rᵀ v_rel (D = diag(d_x, d_y, 0), 1/s) plus body drag
-    -½ ρ C_d A |v_rel| v_rel."""
+    -½ ρ C_d A |v_rel| v_rel.
+
+    Parameters
+    ----------
+    R_WB : (3, 3) ndarray
+        Orientation of B in W.
+    v_rel_W : (3,) ndarray
+        Velocity of B relative to the air, v_WB - wind_W, expressed in W, m/s.
+    mass_kg : float
+        The true mass, kg.
+    vehicle : VehicleConfig
+        Rotor drag coefficients `rotor_drag_per_s` [d_x, d_y] (1/s) and the body drag area
+        C_d A `body_drag_area_m2` (m²).
+    rho : float
+        Air density, kg/m³.
+
+    Returns
+    -------
+    (3,) ndarray
+        Drag force on B, expressed in W, N.
+    """
     d_x, d_y = vehicle.rotor_drag_per_s
     v_B = R_WB.T @ v_rel_W
     rotor = -mass_kg * (R_WB @ np.array([d_x * v_B[0], d_y * v_B[1], 0.0]))

@@ -36,11 +36,35 @@ G_T = np.array([0.0, 0.0, -GRAVITY])
 
 
 def skew(w: np.ndarray) -> np.ndarray:
+    """Skew-symmetric cross-product matrix [w]× of a 3-vector, so that skew(w) @ v = w × v.
+
+    Parameters
+    ----------
+    w : (3,) array_like
+        The vector (any unit; in the EKF a specific force in m/s² or a rate in rad/s).
+
+    Returns
+    -------
+    (3, 3) ndarray
+        [[0, -w_z, w_y], [w_z, 0, -w_x], [-w_y, w_x, 0]], in the units of w.
+    """
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def quat_exp(theta: np.ndarray) -> np.ndarray:
-    """Unit quaternion of the rotation vector theta (rad)."""
+    """Unit quaternion of the rotation vector theta (rad).
+
+    Parameters
+    ----------
+    theta : (3,) ndarray
+        Rotation vector (axis times angle), rad.
+
+    Returns
+    -------
+    (4,) ndarray
+        Quaternion [w, x, y, z] of the rotation; below 1e-12 rad the first-order
+        [1, θ/2] (not renormalised).
+    """
     a = float(np.linalg.norm(theta))
     if a < 1e-12:
         return np.array([1.0, 0.5 * theta[0], 0.5 * theta[1], 0.5 * theta[2]])
@@ -78,6 +102,19 @@ class EkfNoise:
 
 
 def initial_covariance(ekf: EkfConfig) -> np.ndarray:
+    """Diagonal initial error-state covariance from the configured initial sigmas.
+
+    Parameters
+    ----------
+    ekf : EkfConfig
+        Initial sigmas of position (m), velocity (m/s), attitude (rad), accelerometer bias
+        (m/s²) and gyro bias (rad/s), the same on each axis.
+
+    Returns
+    -------
+    (15, 15) ndarray
+        diag(σ²) over [δp (m²), δv ((m/s)²), δθ (rad²), δb_a ((m/s²)²), δb_g ((rad/s)²)].
+    """
     sig = np.concatenate(
         [
             np.full(3, ekf.initial_position_sigma_m),
@@ -160,7 +197,24 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
 
 def propagate_state_reference(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
     """`propagate_state` written plainly in numpy: the reference the float path is tested
-    (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against."""
+    (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    f_B : (3,) ndarray
+        Specific force measured by the accelerometer, in B, m/s².
+    w_B : (3,) ndarray
+        Body rate measured by the gyro, in B, rad/s.
+    dt : float
+        Time step, s.
+
+    Returns
+    -------
+    (16,) ndarray
+        The propagated state, a new array (q_TB renormalised; the biases unchanged).
+    """
     out = np.array(x, dtype=float)
     a = quat_R(x[Q_]) @ (f_B - x[BA_]) + G_T
     out[P_] = x[P_] + x[V_] * dt + 0.5 * a * dt * dt
@@ -289,7 +343,18 @@ def ekf_update_position(
 
 
 def yaw_jacobian(q: np.ndarray) -> np.ndarray:
-    """∂yaw/∂δθ (body-frame attitude error), a (3,) row."""
+    """∂yaw/∂δθ (body-frame attitude error), a (3,) row.
+
+    Parameters
+    ----------
+    q : (4,) ndarray
+        Attitude q_TB [w, x, y, z] at which to linearise.
+
+    Returns
+    -------
+    (3,) ndarray
+        ∂yaw/∂δθ, rad/rad: the row of H over the error state's δθ block (its x entry is 0).
+    """
     R = quat_R(q)
     den = R[0, 0] ** 2 + R[1, 0] ** 2
     return np.array(
@@ -346,7 +411,19 @@ def structured_copy(obj):
     """A copy of a dataclass instance deep enough for the EKF's state: arrays are copied,
     lists and deques are copied one level (their items, IMU tuples and `VisionSample`s,
     are never mutated, so they are shared), nested dataclasses recurse, and the rest
-    (numbers, the frozen noise model) is shared. Generic: a new field needs no code here."""
+    (numbers, the frozen noise model) is shared. Generic: a new field needs no code here.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        The object to copy (e.g. a `DelayedEkf`).
+
+    Returns
+    -------
+    same type as obj
+        The copy; mutating its arrays, lists, deques, dicts or nested mutable dataclasses
+        leaves `obj` unchanged.
+    """
     clone = copy.copy(obj)
     for f in dc.fields(obj):
         value = getattr(obj, f.name)

@@ -16,6 +16,23 @@ def update_target_lost(state: np.ndarray, seq: float, t: float, timeout_s: float
     A new sequence number means a newly accepted frame has arrived (the estimator counts
     only accepted frames), whatever the latest frame's own validity. Lost means nothing
     new has *arrived* for longer than `timeout_s`: a long but steady latency is not a loss.
+
+    Parameters
+    ----------
+    state : (3,) ndarray
+        The `TARGET_LOST` vector [lost (0/1), arrival time of the newest accepted
+        measurement (s), its sequence number]; updated in place.
+    seq : float
+        Sequence number of the newest accepted measurement now at the input.
+    t : float
+        Current time, s.
+    timeout_s : float
+        Longest time without a new measurement before vision counts as lost, s.
+
+    Returns
+    -------
+    bool
+        Whether vision is lost (also written to ``state[TARGET_LOST.lost]`` as 1.0 / 0.0).
     """
     if seq != state[TARGET_LOST.seq]:
         state[TARGET_LOST.seq] = seq

@@ -35,13 +35,37 @@ TRUTH_INPUT_SIZE = _GYRO + 3
 
 
 def quat_left_matrix(q: np.ndarray) -> np.ndarray:
-    """L(q) with q ⊗ p = L(q) @ p."""
+    """L(q) with q ⊗ p = L(q) @ p.
+
+    Parameters
+    ----------
+    q : (4,) array_like
+        Quaternion [w, x, y, z].
+
+    Returns
+    -------
+    (4, 4) ndarray
+        L(q), the matrix of left multiplication by q on [w, x, y, z] vectors.
+    """
     w, x, y, z = q
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
 def truth_feedback_matrix(R_WT: np.ndarray) -> np.ndarray:
-    """The (13, 25) gain from [plant state, target state, body rates] to the relative state."""
+    """The (13, 25) gain from [plant state, target state, body rates] to the relative state.
+
+    Parameters
+    ----------
+    R_WT : (3, 3) array_like
+        Orientation of the servo frame T in W (constant).
+
+    Returns
+    -------
+    (13, 25) ndarray
+        M with [p_BT (m, in T), v_TB (m/s, in T), q_TB ([w, x, y, z]), w_B (rad/s, in B)] =
+        M @ [plant state (13: q_WB, p_WB (m), w_WB (rad/s, W), v_WB (m/s, W)),
+        target state (9: p_WO (m), v_WO (m/s), a_WO (m/s²), in W), body rates (3, rad/s, B)].
+    """
     R_TW = np.asarray(R_WT).T
     M = np.zeros((RELATIVE_STATE_SIZE, TRUTH_INPUT_SIZE))
     M[REL_P_BT, _TARGET : _TARGET + 3] = R_TW
@@ -76,7 +100,29 @@ def add_truth_feedback(
     R_WT: np.ndarray,
     rate_hz: int,
 ) -> TruthFeedback:
-    """Relative state [p_BT, v_TB, q_TB, w_B] sampled and held at `rate_hz`."""
+    """Relative state [p_BT, v_TB, q_TB, w_B] sampled and held at `rate_hz`.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+        Builder the three blocks (``truth_mux``, ``truth_relative_state``,
+        ``truth_feedback``) are added to and connected in.
+    plant_state : OutputPort
+        The plant's 13-vector state [q_WB, p_WB (m), w_WB (rad/s), v_WB (m/s)].
+    target_state : OutputPort
+        The target's [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
+    body_rates : OutputPort
+        The (ideal) gyro's body rates w_B, in B, rad/s.
+    R_WT : (3, 3) ndarray
+        Orientation of the servo frame T in W.
+    rate_hz : int
+        Sample rate of the hold, Hz.
+
+    Returns
+    -------
+    TruthFeedback
+        Handles of the blocks; its `output` is the held 13-vector relative state.
+    """
     mux = builder.AddNamedSystem("truth_mux", Multiplexer([PLANT_STATE_SIZE, TARGET_STATE_SIZE, 3]))
     gain = builder.AddNamedSystem("truth_relative_state", MatrixGain(truth_feedback_matrix(R_WT)))
     hold = builder.AddNamedSystem("truth_feedback", ZeroOrderHold(1.0 / rate_hz, RELATIVE_STATE_SIZE))

@@ -21,7 +21,20 @@ VELOCITY_FILTER = VectorLayout("velocity_filter", p_BT=3, pdot_BT=3, seq=1, time
 
 
 def replace_yaw(q: np.ndarray, yaw: float) -> np.ndarray:
-    """The attitude q (w, x, y, z) with its yaw replaced: q_z(yaw - yaw(q)) ⊗ q."""
+    """The attitude q (w, x, y, z) with its yaw replaced: q_z(yaw - yaw(q)) ⊗ q.
+
+    Parameters
+    ----------
+    q : (4,) ndarray
+        Attitude q_TB [w, x, y, z] (unit norm).
+    yaw : float
+        The yaw to give it, rad.
+
+    Returns
+    -------
+    (4,) ndarray
+        q_TB [w, x, y, z] with the same tilt and yaw `yaw`.
+    """
     w, x, y, z = q
     h = 0.5 * (yaw - yaw_of_quat(q))
     cw, sz = math.cos(h), math.sin(h)

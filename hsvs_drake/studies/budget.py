@@ -69,7 +69,19 @@ def _is_zero(value) -> bool:
 
 def ideal(scenario: Scenario) -> Scenario:
     """The scenario with still air and the world exactly as the model (drag, gains and
-    everything else as they are)."""
+    everything else as they are).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario to idealise (not modified).
+
+    Returns
+    -------
+    Scenario
+        A deep copy with zero mean wind and turbulence (the turbulence's correlation time,
+        rate and the air density kept) and a default (all-zero) `uncertainty:` section.
+    """
     s = copy.deepcopy(scenario)
     s.wind = dc.replace(
         WindConfig(), **{k: getattr(s.wind, k) for k in ("correlation_time_s", "rate_hz", "air_density_kgm3")}
@@ -79,7 +91,20 @@ def ideal(scenario: Scenario) -> Scenario:
 
 
 def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
-    """{case name: scenario}: "ideal", each non-zero source alone, and "all"."""
+    """{case name: scenario}: "ideal", each non-zero source alone, and "all".
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose `wind:` and `uncertainty:` sources are budgeted (not modified).
+
+    Returns
+    -------
+    dict of str to Scenario
+        Independent copies, in order: "ideal" (`ideal`), one per source with a non-zero
+        field (the ideal scenario with that source's fields restored), and "all" (the
+        scenario as given).
+    """
     base = ideal(scenario)
     cases = {"ideal": base}
     for name, section, fields in _source_groups():
@@ -94,7 +119,20 @@ def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
 
 
 def scenario_identity(scenario: Scenario, seed: int) -> str:
-    """A short hash of the resolved scenario, the seed and the package version."""
+    """A short hash of the resolved scenario, the seed and the package version.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The case's resolved scenario.
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-256 of the JSON of all three.
+    """
     payload = json.dumps(
         {"scenario": dc.asdict(scenario), "seed": seed, "version": __version__}, sort_keys=True
     )
@@ -102,7 +140,25 @@ def scenario_identity(scenario: Scenario, seed: int) -> str:
 
 
 def run_case(case: str, scenario: Scenario, seed: int) -> dict:
-    """One budget run → one row (a failed run is a row too, with its status)."""
+    """One budget run → one row (a failed run is a row too, with its status).
+
+    Parameters
+    ----------
+    case : str
+        The case's name (see `budget_cases`).
+    scenario : Scenario
+        The case's scenario (not modified; the seed is set on a copy).
+    seed : int
+        Seed of the run.
+
+    Returns
+    -------
+    dict
+        "case", "seed", "identity" (`scenario_identity`) and "status" ("ok", or "failed: ..."
+        with nothing else); when ok, the truth error's mean, RMS and signed mean and the
+        estimate's mean error per axis (mm), the yaw errors' means (deg) and the wall time
+        (s), under the names of RUN_COLUMNS.
+    """
     from hsvs_drake.simulate import run
 
     s = copy.deepcopy(scenario)
@@ -218,7 +274,24 @@ def budget(
 
 def summarize_budget(runs: list[dict], case_order: list[str]) -> list[dict]:
     """A row per case: means over the ok seeds, and each source's contribution per axis,
-    √(rms² − rms_ideal²) (independent sources add in squares)."""
+    √(rms² − rms_ideal²) (independent sources add in squares).
+
+    Parameters
+    ----------
+    runs : list of dict
+        Run rows (`run_case`'s, or as read back from budget_runs.csv, values as strings);
+        rows whose status is not "ok" are ignored.
+    case_order : list of str
+        Case names, in the order the rows are wanted; cases with no ok run are left out.
+
+    Returns
+    -------
+    list of dict
+        One row per case: "case", "seeds" (number of ok runs), the mean over them of each
+        error column of RUN_COLUMNS (mm, deg) and "contribution_{x,y,z}_mm" (mm); then,
+        when there are "ideal" and single-source rows, a "rss_of_singles" row with "seeds"
+        and "truth_rms_{x,y,z}_mm" only.
+    """
     by_case: dict[str, list[dict]] = {}
     for r in runs:
         if r["status"] == "ok":
@@ -249,7 +322,22 @@ def summarize_budget(runs: list[dict], case_order: list[str]) -> list[dict]:
 
 def plot_budget(rows: list[dict], path: Path, name: str = "") -> Path:
     """Bars per axis and source (its RMS contribution), the all-sources total beside the
-    root-sum-square of the singles."""
+    root-sum-square of the singles.
+
+    Parameters
+    ----------
+    rows : list of dict
+        `summarize_budget`'s rows.
+    path : Path
+        Output image file.
+    name : str, optional
+        The scenario's name, for the title.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
     fig = new_figure(figsize=(11, 5))
     ax_sources, ax_total = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 1]})
     singles = [r for r in rows if r["case"] not in ("ideal", "all", "rss_of_singles")]

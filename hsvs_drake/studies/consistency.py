@@ -178,7 +178,27 @@ def simulate_run(
 
 
 def nees_bounds(runs: int, dof: int = 6, probability: float = 0.95) -> tuple[float, float]:
-    """Two-sided bounds of the run-averaged NEES of a consistent filter."""
+    """Two-sided bounds of the run-averaged NEES of a consistent filter.
+
+    The sum of `runs` NEES values of `dof` degrees of freedom is chi-square with
+    dof · runs degrees of freedom; the bounds are its central `probability` interval / runs.
+
+    Parameters
+    ----------
+    runs : int
+        Number of runs averaged.
+    dof : int, optional
+        Degrees of freedom of one NEES (6: position and velocity).
+    probability : float, optional
+        Probability that a consistent filter's average lies inside, in (0, 1).
+
+    Returns
+    -------
+    lo : float
+        Lower bound of the run-averaged NEES, dimensionless.
+    hi : float
+        Upper bound, dimensionless.
+    """
     lo = chi2.ppf((1 - probability) / 2, dof * runs) / runs
     hi = chi2.ppf(1 - (1 - probability) / 2, dof * runs) / runs
     return float(lo), float(hi)

@@ -40,28 +40,98 @@ _QY = 2  # entry y of a quaternion [w, x, y, z]
 
 
 def zoh(s: np.ndarray, period: float) -> np.ndarray:
-    """Zero-order hold (1 - e^{-sT})/(sT): the hold's averaging, half a period of lag."""
+    """Zero-order hold (1 - e^{-sT})/(sT): the hold's averaging, half a period of lag.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s; nonzero).
+    period : float
+        Hold period T, s.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        The hold's response at `s`, dimensionless.
+    """
     return (1.0 - np.exp(-s * period)) / (s * period)
 
 
 def delay(s: np.ndarray, seconds: float) -> np.ndarray:
+    """Pure delay e^{-sτ}.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s).
+    seconds : float
+        The delay τ, s.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        e^{-sτ} at `s`, dimensionless.
+    """
     return np.exp(-s * seconds)
 
 
 def moving_average_response(s: np.ndarray, order: int, period: float) -> np.ndarray:
-    """Eq 5 as an FIR filter at the camera rate: mean of e^{-sjT}, j = 0..m."""
+    """Eq 5 as an FIR filter at the camera rate: mean of e^{-sjT}, j = 0..m.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s).
+    order : int
+        m of eq 5 (the mean is over m + 1 samples).
+    period : float
+        Camera period T, s.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        The filter's response at `s`, dimensionless.
+    """
     return np.mean([np.exp(-s * j * period) for j in range(order + 1)], axis=0)
 
 
 def low_pass_response(s: np.ndarray, cutoff_hz: float, period: float) -> np.ndarray:
     """The smoothing filter's first-order low-pass at the camera rate, as the system runs
-    it: y_k = y_{k-1} + a (x_k - y_{k-1}), a = 1 - e^{-2π f_c T}, so a / (1 - (1 - a) z⁻¹)."""
+    it: y_k = y_{k-1} + a (x_k - y_{k-1}), a = 1 - e^{-2π f_c T}, so a / (1 - (1 - a) z⁻¹).
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s).
+    cutoff_hz : float
+        Cutoff frequency f_c, Hz.
+    period : float
+        Camera period T, s.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        The filter's response at `s`, dimensionless.
+    """
     a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period)
     return a / (1.0 - (1.0 - a) * np.exp(-s * period))
 
 
 def smoothing_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """The frequency response of the scenario's `vision.smoothing` at the camera rate."""
+    """The frequency response of the scenario's `vision.smoothing` at the camera rate.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s).
+    scenario : Scenario
+        Its `vision` smoothing settings and `camera.rate_hz` (Hz).
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        The response at `s`, dimensionless (ones for "none").
+    """
     vi, T_cam = scenario.vision, 1.0 / scenario.camera.rate_hz
     if vi.smoothing == "moving_average":
         return moving_average_response(s, vi.moving_average_order, T_cam)
@@ -126,7 +196,20 @@ def _response(sys: control.StateSpace, omega: np.ndarray) -> np.ndarray:
 def loop_latency_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
     """What sits between the UAV's true position and the position the controller uses:
     the camera's hold, the smoothing filter, the processing, transport and link delays,
-    the link's hold (`vision_ekf` only) and the controller-side feedback sampler."""
+    the link's hold (`vision_ekf` only) and the controller-side feedback sampler.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable, 1/s (s = jω with ω in rad/s; nonzero).
+    scenario : Scenario
+        Camera, vision, link, controller rates (Hz) and delays (s), and the feedback mode.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        The product of those holds, filters and delays at `s`, dimensionless (m per m).
+    """
     T_cam = 1.0 / scenario.camera.rate_hz
     vi, link = scenario.vision, scenario.link
     through_link = scenario.feedback == "vision_ekf"

@@ -59,7 +59,26 @@ DIVERGED_M = 0.5
 
 
 def parse_param(text: str) -> tuple[str, list[str]]:
-    """'camera.rate_hz=30,60,120' → ('camera.rate_hz', ['30', '60', '120'])."""
+    """'camera.rate_hz=30,60,120' → ('camera.rate_hz', ['30', '60', '120']).
+
+    Parameters
+    ----------
+    text : str
+        The --param argument, FIELD=V1,V2,... (spaces around the values and empty values
+        are dropped).
+
+    Returns
+    -------
+    field : str
+        The field's dotted path.
+    values : list of str
+        Its values, as text, in the given order.
+
+    Raises
+    ------
+    ConfigError
+        If there is no "=", no field, or no value.
+    """
     if "=" not in text:
         raise ConfigError(f"--param {text!r}: expected FIELD=V1,V2,... (e.g. camera.rate_hz=30,120,350)")
     field, values = text.split("=", 1)
@@ -208,7 +227,19 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
 
 
 def read_table(path: Path) -> list[dict]:
-    """Rows of a results table; a torn last line (interrupted mid-write) is dropped."""
+    """Rows of a results table; a torn last line (interrupted mid-write) is dropped.
+
+    Parameters
+    ----------
+    path : Path
+        The results.csv file (missing: no rows).
+
+    Returns
+    -------
+    list of dict
+        One dict per row with a non-empty "status", column name to text (as
+        csv.DictReader reads it).
+    """
     if not path.exists():
         return []
     text = path.read_text()
@@ -279,7 +310,23 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
 
 
 def progress_bar(total: int, done: int, what: str = "sweep"):
-    """A tqdm bar on stderr (in a log, refreshed at most every 10 s)."""
+    """A tqdm bar on stderr (in a log, refreshed at most every 10 s).
+
+    Parameters
+    ----------
+    total : int
+        Number of runs in all.
+    done : int
+        Runs already done (the bar's starting count).
+    what : str, optional
+        The bar's label.
+
+    Returns
+    -------
+    tqdm
+        The bar, to use as a context manager and `update()` once per finished run;
+        refreshed at most every 0.5 s on a terminal.
+    """
     tty = sys.stderr.isatty()
     return tqdm(
         total=total, initial=done, desc=what, unit="run", file=sys.stderr, mininterval=0.5 if tty else 10.0
@@ -352,7 +399,22 @@ def sweep(
 
 
 def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, float, float]]:
-    """Per value: (mean, std, min, max) of a metric over the seeds (ok runs only)."""
+    """Per value: (mean, std, min, max) of a metric over the seeds (ok runs only).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Table rows (`read_table`'s, or `run_one`'s); rows whose status is not "ok" or whose
+        metric is empty are skipped.
+    metric : str
+        A metric column, e.g. "pos_error_mean_z_mm".
+
+    Returns
+    -------
+    dict of str to (float, float, float, float)
+        Per value (as text, in order of first appearance): mean, population std, min and
+        max of the metric over its seeds, in the metric's unit.
+    """
     by_value: dict[str, list[float]] = {}
     for r in rows:
         if r["status"] == "ok" and r.get(metric) not in ("", None):
@@ -365,7 +427,23 @@ def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, fl
 
 def plot_sweep(rows: list[dict], param: str, path: Path) -> Path:
     """Mean |error| per axis against the swept value, with the seeds' min-max band;
-    string values (a filter's name, say) are placed side by side in their given order."""
+    string values (a filter's name, say) are placed side by side in their given order.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Table rows of one swept parameter (see `summarize`).
+    param : str
+        The swept field's path, for the axis label and title.
+    path : Path
+        Output image file.
+
+    Returns
+    -------
+    Path
+        The written file. Numeric values are sorted on the x axis (log scale if all are
+        positive); errors are drawn in mm.
+    """
     fig = new_figure(figsize=(7, 4.5))
     ax = fig.subplots()
     values = list(dict.fromkeys(r["value"] for r in rows))

@@ -53,6 +53,22 @@ def section_of(u: np.ndarray, v: np.ndarray, centre: np.ndarray, rotation: float
 
     With no rotation these are the quadrants (top-left, top-right, bottom-left,
     bottom-right); with one, the sectors turn with the plate.
+
+    Parameters
+    ----------
+    u : (N,) array_like
+        Pixel columns, px.
+    v : (N,) array_like
+        Pixel rows (v down), px.
+    centre : (2,) array_like
+        The centre C [u, v] the sections are around, px.
+    rotation : float, optional
+        In-image rotation of the plate, rad (see `pattern_rotation`).
+
+    Returns
+    -------
+    (N,) ndarray of int
+        For each pixel, the section (0..3, i.e. LED 1..4) whose direction is nearest to it.
     """
     a = np.arctan2(np.asarray(v, float) - centre[1], np.asarray(u, float) - centre[0])
     d = np.abs(wrap_angle(a[:, None] - NOMINAL_ANGLES[None, :] - rotation))
@@ -77,7 +93,19 @@ def _turns(points) -> tuple[list[float], float]:
 
 
 def pattern_rotation(points: np.ndarray) -> float:
-    """In-image rotation (rad) of four points in LED order, relative to the upright plate."""
+    """In-image rotation (rad) of four points in LED order, relative to the upright plate.
+
+    Parameters
+    ----------
+    points : (4, 2) array_like
+        Image points [u, v] (px) of LEDs 1-4, in order.
+
+    Returns
+    -------
+    float
+        Circular mean of the points' angles about their mean minus the LEDs' nominal
+        directions, rad in [-π, π] (0 for the upright plate).
+    """
     return _turns(points)[1]
 
 
@@ -131,7 +159,25 @@ _RAMP = np.arange(1024, dtype=np.float32)
 
 
 def harris_features(image: np.ndarray, u: float, v: float, half: int, config: VisionConfig):
-    """Eq 1-3 in a window: Harris response, threshold, centroid of the features by moments."""
+    """Eq 1-3 in a window: Harris response, threshold, centroid of the features by moments.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        Grey image, DN.
+    u, v : float
+        Window centre (px): column and row, rounded to the nearest pixel.
+    half : int
+        Window half-size, px (padded for the Harris filters' support, clipped to the image).
+    config : VisionConfig
+        Harris block size, aperture, k and relative threshold.
+
+    Returns
+    -------
+    (float, float) or None
+        Centroid (u, v) of the thresholded features in image pixels, px; None if the clipped
+        window is too small, the response has no positive maximum or no feature survives.
+    """
     h, w = image.shape
     pad = config.harris_block_size // 2 + config.harris_aperture // 2 + 1
     x0, x1 = max(int(round(u)) - half - pad, 0), min(int(round(u)) + half + pad + 1, w)

@@ -61,7 +61,32 @@ def estimate_frame(
     p_BC: np.ndarray,
 ) -> tuple[tuple[np.ndarray, float] | None, PnpResult, str]:
     """PnP of one frame's points: ((p_BT (m, T), yaw (rad)) or None, PnP result,
-    rejection reason)."""
+    rejection reason).
+
+    Parameters
+    ----------
+    points : (4, 2) ndarray
+        Image points [u, v] (px) of LEDs 1-4, in order.
+    camera : CameraModel
+        The nominal intrinsics and distortion.
+    memory : EstimatorMemory
+        Its `pnp` (the last accepted solution, if any) starts the iterative solve.
+    vision : VisionConfig
+        The largest accepted reprojection RMS `reprojection_rms_max_px` (px).
+    p_BC : (3,) ndarray
+        The camera C from the body B, expressed in B, m (nominal mount).
+
+    Returns
+    -------
+    estimate : ((3,) ndarray, float) or None
+        p_BT (LED 1 from B, expressed in T, m) and the relative yaw of B in T (rad), or
+        None if PnP rejected the frame.
+    result : PnpResult
+        The PnP solution (``ok`` False when rejected).
+    reason : str
+        "" if accepted, else the PnP reason ("too_few_points", "solver", "behind" or
+        "reprojection").
+    """
     result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px)
     if not result.ok:
         return None, result, result.reason
@@ -162,5 +187,17 @@ class VisionEstimator(LeafSystem):
 
 
 def frames_summary(counters: np.ndarray) -> dict[str, int]:
-    """The counters output as a dict {name: count}."""
+    """The counters output as a dict {name: count}.
+
+    Parameters
+    ----------
+    counters : (7,) ndarray
+        The ``counters`` output, laid out as `COUNTERS`.
+
+    Returns
+    -------
+    dict of str to int
+        Count per counter name (frames, rejected, dropped, no_detection, pnp_failed,
+        reprojection, tracked), in that order.
+    """
     return {name: int(round(counters[getattr(COUNTERS, name)])) for name in COUNTERS.names}
