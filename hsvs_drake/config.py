@@ -124,6 +124,7 @@ def integer(lo: int, hi: int, kind: str) -> Rule:
 
 
 def one_of(*options) -> Rule:
+    """A value equal to one of `options` (a choice of strings or numbers)."""
     return Rule(lambda v: v in options, "one of " + ", ".join(str(o) for o in options))
 
 

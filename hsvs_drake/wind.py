@@ -244,7 +244,7 @@ def seed_wind(wind: Wind, root_context, seed: int) -> None:
 
 
 def drag_force_W(R_WB: np.ndarray, v_rel_W: np.ndarray, mass_kg: float, vehicle: VehicleConfig, rho: float):
-    """Airframe drag (N, in W) for the air velocity relative to the body `v_rel_W` (m/s):
+    """Airframe drag (N, in W) for the body's velocity relative to the air `v_rel_W` (m/s):
     rotor drag -m R D Rᵀ v_rel (D = diag(d_x, d_y, 0), 1/s) plus body drag
     -½ ρ C_d A |v_rel| v_rel.
 
