@@ -21,6 +21,7 @@ from pathlib import Path
 from hsvs_drake.config import ConfigError, load_scenario
 
 EXIT_BAD_INPUT = 2
+EXIT_RUN_FAILED = 3  # the run diverged or the simulator stopped; outputs are written
 
 
 class _Parser(argparse.ArgumentParser):
@@ -105,6 +106,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     for p in paths:
         print(f"  wrote {p}")
+    if m["status"] in ("diverged", "failed"):
+        print(
+            f"hsvs: {scenario.name}: {m['status']} at t = {m['status_time_s']:.2f} s ({m['status_reason']}); "
+            f"outputs written to {args.out}",
+            file=sys.stderr,
+        )
+        return EXIT_RUN_FAILED
     return 0
 
 
@@ -147,13 +155,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     field, values = parse_param(args.param)
     out = writable_dir(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
     start = time.perf_counter()
-    rows = [
-        r
-        for r in sweep(args.scenario, field, values, range(args.seeds), out, args.workers, args.scheduler)
-        if r["param"] == field
-    ]  # a table another --param also wrote into is summarised for this one only
+    counts: dict = {}
+    table = sweep(
+        args.scenario, field, values, range(args.seeds), out, args.workers, args.scheduler, counts=counts
+    )
+    rows = [r for r in table if r["param"] == field]  # another --param's rows are not this summary's
     plot = plot_sweep(rows, field, out / "sweep.png")
-    print(f"{len(rows)} runs in {out / 'results.csv'} ({time.perf_counter() - start:.0f} s); plot {plot}")
+    print(
+        f"{len(rows)} runs of {field} in {out / 'results.csv'}: {counts['ran']} run now, {counts['reused']} reused"
+        + (
+            f", {counts['stale']} stale rows rerun (scenario, value or version changed)"
+            if counts["stale"]
+            else ""
+        )
+        + f" ({time.perf_counter() - start:.0f} s); plot {plot}"
+    )
     for value, (mean, std, lo, hi) in summarize(rows, "pos_error_mean_z_mm").items():
         print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f})")
     return 0

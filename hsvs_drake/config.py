@@ -48,7 +48,7 @@ class Rule:
 
     def check(self, where: str, value: object) -> None:
         if not self.test(value):
-            raise ConfigError(f"{where}: {value!r} is not allowed; must be {self.allowed}")
+            raise ConfigError(f"{where}: {_short(value)} is not allowed; must be {self.allowed}")
 
 
 @dc.dataclass(frozen=True)
@@ -216,11 +216,14 @@ class TargetConfig:
     """The 4-LED plate and how the robot arm moves it."""
 
     motion: str = checked("static", one_of(*TARGET_MOTIONS))  # "static" or "arm" (back and forth)
-    p_WO_m: list[float] = checked(lambda: [0.0, 0.0, 1.5], vector(3))  # m, LED 1 in W
+    p_WO_m: list[float] = checked(
+        lambda: [0.0, 0.0, 1.5], vector(3, between(-1000.0, 1000.0))
+    )  # m, LED 1 in W
     yaw_deg: float = checked(0.0, FINITE)  # deg, heading in W of the plate normal O_z (= T_x)
-    stroke_m: list[float] = checked(lambda: [0.2, 0.4, 0.4], vector(3))  # m, in W (|.| = 0.6)
-    v_max_mps: float = checked(0.5, POSITIVE)  # m/s, arm cruise speed (paper §6.3)
-    a_max_mps2: float = checked(1.0, POSITIVE)  # m/s², arm acceleration (paper: 0.1 or 1.0)
+    # m, in W (|.| = 0.6); a robot arm's reach
+    stroke_m: list[float] = checked(lambda: [0.2, 0.4, 0.4], vector(3, between(-10.0, 10.0)))
+    v_max_mps: float = checked(0.5, between(0.0, 20.0, "(]"))  # m/s, arm cruise speed (paper §6.3)
+    a_max_mps2: float = checked(1.0, between(0.0, 100.0, "(]"))  # m/s², arm acceleration (paper: 0.1 or 1.0)
     dwell_s: float = checked(1.0, NONNEGATIVE)  # s, pause at each end of the stroke
     start_s: float = checked(3.0, NONNEGATIVE)  # s, time the arm starts its first leg
 
@@ -248,8 +251,8 @@ class CameraConfig:
     mode: str = checked(
         "image", one_of(*CAMERA_MODES)
     )  # "image": render and detect; "features": project + noise
-    width_px: int = checked(648, integer(8, 100_000, "pixel count"))  # px, paper Table 1
-    height_px: int = checked(488, integer(8, 100_000, "pixel count"))  # px, paper Table 1
+    width_px: int = checked(648, integer(8, 8192, "pixel count"))  # px, paper Table 1
+    height_px: int = checked(488, integer(8, 8192, "pixel count"))  # px, paper Table 1
     focal_length_mm: float = checked(1.7, POSITIVE)  # mm, paper Table 1
     pixel_pitch_um: float = checked(7.4, POSITIVE)  # µm, sensor datasheet (assumption)
     distortion_k1: float = checked(0.0, FINITE)  # -, OpenCV radial coefficient (0: the lens is rectified)
@@ -275,6 +278,11 @@ class CameraConfig:
     feature_noise_px: float = checked(0.016, NONNEGATIVE)  # px
 
     def check_together(self, where: str) -> None:
+        if self.mode == "features" and self.spurious_spots_per_frame > 0:
+            raise ConfigError(
+                f"{where}spurious_spots_per_frame: reflections are rendered light; they have no effect with "
+                f"{where}mode: features (use mode: image)"
+            )
         if self.exposure_s >= 1.0 / self.rate_hz:
             raise ConfigError(
                 f"{where}exposure_s: {self.exposure_s!r} is not allowed; must be shorter than 1/rate_hz"
@@ -514,7 +522,7 @@ class SetpointConfig:
 class SimulationConfig:
     """How long and how the diagram is integrated, and the initial condition."""
 
-    duration_s: float = checked(15.0, POSITIVE)  # s
+    duration_s: float = checked(15.0, between(0.0, 3600.0, "(]"))  # s, at most an hour
     # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m).
     initial_offset_m: list[float] = checked(lambda: [0.2, -0.2, 0.1], vector(3))
     initial_yaw_offset_deg: float = checked(10.0, FINITE)  # deg
@@ -590,6 +598,12 @@ class Scenario:
             raise ConfigError(
                 "evaluation.start_s: the window must start before it ends and before simulation.duration_s"
             )
+        end = min(e.end_s or m.duration_s, m.duration_s)
+        if end - e.start_s < 1.0 / m.log_rate_hz:
+            raise ConfigError(
+                f"evaluation.start_s: the window [{e.start_s}, {end}] s holds no log sample; it must span at "
+                f"least 1/simulation.log_rate_hz = {1.0 / m.log_rate_hz:g} s"
+            )
 
 
 # --- Loading -------------------------------------------------------------------------
@@ -622,7 +636,7 @@ _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 def _check_raw(node: object, schema: type, path: str) -> None:
     """Walk raw YAML against a dataclass schema; name the first bad key or type."""
     if not isinstance(node, dict):
-        raise ConfigError(f"{path or 'scenario'}: expected a mapping of fields, got {node!r}")
+        raise ConfigError(f"{path or 'scenario'}: expected a mapping of fields, got {_short(node)}")
     hints = typing.get_type_hints(schema)
     for key, value in node.items():
         where = f"{path}.{key}" if path else str(key)
@@ -654,9 +668,9 @@ def _check_value(value: object, tp: object, where: str) -> None:
             for i, v in enumerate(value):
                 _check_value(v, item, f"{where}[{i}]")
     if not ok and tp is bool:
-        raise ConfigError(f"{where}: got {value!r}, expected true or false")
+        raise ConfigError(f"{where}: got {_short(value)}, expected true or false")
     if not ok:
-        raise ConfigError(f"{where}: got {value!r}, expected {_type_name(tp)}")
+        raise ConfigError(f"{where}: got {_short(value)}, expected {_type_name(tp)}")
 
 
 def load_scenario(filename: str | Path) -> Scenario:
@@ -676,11 +690,7 @@ def load_scenario(filename: str | Path) -> Scenario:
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such scenario file")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        first = str(e).strip().splitlines()[0]
-        raise ConfigError(f"{path}: not valid YAML ({first})") from None
+    raw = _read_yaml(path)
     try:
         _check_raw(raw, Scenario, "")
         scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
@@ -696,6 +706,70 @@ def load_scenario(filename: str | Path) -> Scenario:
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
     return scenario
+
+
+MAX_SCENARIO_BYTES = 1_000_000  # a scenario is a page of YAML, not a data file
+MAX_YAML_NODES = 20_000  # mappings, lists and scalars, counting each alias use
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML would
+    keep the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(
+                    f"{_short(key)}: given twice (line {key_node.start_mark.line + 1}); give each key once"
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _count_nodes(node, budget: list[int]) -> None:
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise ConfigError(f"more than {MAX_YAML_NODES} values (nested aliases?); a scenario is far smaller")
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _count_nodes(k, budget)
+            _count_nodes(v, budget)
+    elif isinstance(node, list):
+        for v in node:
+            _count_nodes(v, budget)
+
+
+def _read_yaml(path: Path) -> dict:
+    """The raw YAML of a scenario file: UTF-8 text of bounded size, each key once, a
+    bounded number of values; ConfigError naming the file otherwise."""
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"{path}: {size} bytes; a scenario file must be under {MAX_SCENARIO_BYTES} bytes")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{path}: not UTF-8 text (byte {e.start}); a scenario is a YAML text file"
+        ) from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+    try:
+        raw = yaml.load(text, Loader=_UniqueKeyLoader) or {}
+        _count_nodes(raw, [MAX_YAML_NODES])
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    except yaml.YAMLError as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"{path}: not valid YAML ({_short(first, 120)})") from None
+    return raw
+
+
+def _short(value, limit: int = 60) -> str:
+    """A value as a message shows it: its repr, cut to `limit` characters."""
+    text = value if isinstance(value, str) and limit > 60 else repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 # --- Validation ----------------------------------------------------------------------

@@ -59,6 +59,7 @@ class BuiltDiagram:
     ekf: EkfSystem | None = None
     wind: Wind | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
+    failure: str | None = None  # why the last simulation stopped early (None: it ran to the end)
 
 
 def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
@@ -266,6 +267,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth, w
     builder.Connect(measurement, feedback.GetInputPort("vision"))
     builder.Connect(ekf.GetOutputPort("estimate"), feedback.GetInputPort("estimate"))
     builder.Connect(imu.GetOutputPort("imu"), feedback.GetInputPort("imu"))
+    builder.Connect(ekf.GetOutputPort("velocity_W"), feedback.GetInputPort("velocity_W"))
     out.update(
         ekf=ekf,
         relative_state=feedback.GetOutputPort("relative_state"),

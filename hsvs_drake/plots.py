@@ -4,6 +4,8 @@ import): the paper-style run figures (paper Fig 12, 15-17) and the helpers the s
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 from matplotlib.figure import Figure
@@ -35,7 +37,15 @@ def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    # Through a temporary file and a rename: a link at `path` is replaced, not followed.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 

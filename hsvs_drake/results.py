@@ -153,8 +153,42 @@ def settling_time(
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
+# A run counts as diverged once the vehicle is this far from its setpoint or this tilted.
+DIVERGED_DISTANCE_M = 1.0
+DIVERGED_TILT_DEG = 80.0
+
+
+def run_status(log: dict[str, np.ndarray], failure: str | None = None) -> dict:
+    """How the run ended: "ok", "diverged" (too far or too tilted, or not finite),
+    "target_lost" (vision lost at the end) or "failed" (the simulator stopped), with the
+    reason and the time (s) it began."""
+    t = log["time"]
+    if failure:
+        return {"status": "failed", "status_reason": failure, "status_time_s": float(t[-1])}
+    dist = np.linalg.norm(np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in AXES]), axis=1)
+    tilt = log["tilt_deg"]
+    bad = ~np.isfinite(dist) | (dist > DIVERGED_DISTANCE_M) | (tilt > DIVERGED_TILT_DEG)
+    if bad.any():
+        k = int(np.argmax(bad))
+        reason = f"{dist[k]:.2f} m from the setpoint, tilt {tilt[k]:.0f} deg (limits {DIVERGED_DISTANCE_M} m, {DIVERGED_TILT_DEG:.0f} deg)"
+        return {"status": "diverged", "status_reason": reason, "status_time_s": float(t[k])}
+    if "target_lost" in log and log["target_lost"][-1] > 0.5:
+        lost = log["target_lost"] > 0.5
+        k = len(lost) - int(np.argmax(~lost[::-1])) if (~lost).any() else 0
+        return {
+            "status": "target_lost",
+            "status_reason": "vision lost at the end of the run",
+            "status_time_s": float(t[k]),
+        }
+    return {"status": "ok", "status_reason": "", "status_time_s": None}
+
+
 def compute_metrics(
-    log: dict[str, np.ndarray], scenario: Scenario, wall: float, frames: dict[str, int] | None = None
+    log: dict[str, np.ndarray],
+    scenario: Scenario,
+    wall: float,
+    frames: dict[str, int] | None = None,
+    failure: str | None = None,
 ) -> dict:
     """The metrics (metrics.json) from a run's log, over the evaluation window.
 
@@ -168,6 +202,8 @@ def compute_metrics(
         Wall-clock time of the simulation, s.
     frames : dict of str to int, optional
         The vision estimator's frame counters (`frames_summary`); None without vision.
+    failure : str, optional
+        Why the simulator stopped early (the log is then partial; metrics over what exists).
 
     Returns
     -------
@@ -182,6 +218,8 @@ def compute_metrics(
     ev = scenario.evaluation
     end = ev.end_s or scenario.simulation.duration_s
     w = (t >= ev.start_s - 1e-9) & (t <= end + 1e-9)
+    if not w.any():  # a run that stopped before its window: what exists
+        w = np.ones(len(t), dtype=bool)
     abs_err = np.abs(err_mm[w])
     abs_yaw = np.abs(yaw_err_deg[w])
     v = scenario.vehicle
@@ -194,9 +232,10 @@ def compute_metrics(
         run_len = run_len + 1 if s else 0
         longest = max(longest, run_len)
     dt_log = 1.0 / scenario.simulation.log_rate_hz
-    sim_time = float(scenario.simulation.duration_s)
+    sim_time = float(t[-1]) if failure else float(scenario.simulation.duration_s)
     return {
         "scenario": scenario.name,
+        **run_status(log, failure),
         "feedback": scenario.feedback,
         "recognition_rate_hz": None if scenario.feedback == "truth" else scenario.camera.rate_hz,
         "feedback_rate_hz": scenario.truth_feedback.rate_hz if scenario.feedback == "truth" else None,

@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import json
+import os
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from tqdm import tqdm
 
 from hsvs_drake.config import Scenario, validate
 from hsvs_drake.diagram import BuiltDiagram, build_diagram, set_initial_conditions, set_seed
@@ -62,8 +67,32 @@ def simulate(
     set_initial_conditions(built, scenario, context)
     start = time.perf_counter()
     simulator.Initialize()
-    simulator.AdvanceTo(m.duration_s)
+    built.failure = _advance(simulator, m.duration_s, scenario.name)
     return built, simulator, time.perf_counter() - start
+
+
+def _advance(simulator: Simulator, duration_s: float, name: str) -> str | None:
+    """AdvanceTo in steps of a second, with a progress bar on a terminal once a run takes
+    more than a few seconds; the simulator's own error (NaN state, say) is returned as one
+    line and the run stops there."""
+    bar = tqdm(
+        total=duration_s,
+        desc=name or "simulate",
+        unit="sim s",
+        delay=3.0,
+        disable=not sys.stderr.isatty(),
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
+    )
+    try:
+        with bar:
+            t = simulator.get_context().get_time()
+            while t < duration_s - 1e-12:
+                t = min(t + 1.0, duration_s)
+                simulator.AdvanceTo(t)
+                bar.update(t - bar.n)
+    except RuntimeError as e:
+        return f"the simulator stopped at t = {simulator.get_context().get_time():.3f} s: {str(e).strip().splitlines()[0][:200]}"
+    return None
 
 
 def _result(built: BuiltDiagram, simulator: Simulator, scenario: Scenario, wall: float) -> SimulationResult:
@@ -74,7 +103,7 @@ def _result(built: BuiltDiagram, simulator: Simulator, scenario: Scenario, wall:
     if built.estimator is not None:
         ctx = built.estimator.GetMyContextFromRoot(context)
         frames = frames_summary(built.estimator.GetOutputPort("counters").Eval(ctx))
-    metrics = compute_metrics(log, scenario, wall, frames)
+    metrics = compute_metrics(log, scenario, wall, frames, built.failure)
     if built.ekf is not None:
         stats = built.ekf.GetOutputPort("stats").Eval(built.ekf.GetMyContextFromRoot(context))
         metrics["ekf"] = {
@@ -146,6 +175,20 @@ def _with_seed(scenario: Scenario, seed: int) -> Scenario:
     return s
 
 
+def replace_file(path: Path, text: str) -> None:
+    """Write `text` to a temporary file beside `path`, then rename it over `path`: a
+    reader never sees half a file, and a symbolic link at `path` is replaced, never
+    followed out of the output directory."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
     """metrics.json, log.csv and the paper-style figures; returns the paths written.
 
@@ -164,13 +207,14 @@ def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "metrics.json", out / "log.csv"]
-    paths[0].write_text(json.dumps(result.metrics, indent=2) + "\n")
+    replace_file(paths[0], json.dumps(result.metrics, indent=2) + "\n")
     names = list(result.log)
     cols = np.column_stack([result.log[k] for k in names])
-    with paths[1].open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(names)
-        writer.writerows([f"{x:.9g}" for x in row] for row in cols)
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(names)
+    writer.writerows([f"{x:.9g}" for x in row] for row in cols)
+    replace_file(paths[1], buf.getvalue())
     paths.append(plot_trajectory(result, out / "trajectory.png"))
     paths.append(plot_relative_errors(result, out / "relative_error.png"))
     return paths

@@ -215,3 +215,43 @@ def test_margins_predict_the_simulated_instability_within_25_percent():
 def test_the_seed_is_swept_with_seeds_not_param():
     with pytest.raises(ConfigError, match="--param simulation.seed: seeds are swept with --seeds"):
         apply_value(load_scenario(DIAGRAMS / "position_hold_truth.yaml"), "simulation.seed", "5")
+
+
+def test_values_are_normalised_and_deduplicated():
+    from hsvs_drake.studies.sweep import normalized_values
+
+    s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
+    assert normalized_values(s, "camera.rate_hz", ["120", "120", "0120", "350"]) == ["120", "350"]
+    assert normalized_values(s, "link.delay_s", ["0.004", "4e-3", ".004"]) == ["0.004"]
+    assert normalized_values(s, "vision.tracking", ["True", "1", "false"]) == ["true", "false"]
+    assert normalized_values(s, "vision.smoothing", ["none", "none", "low_pass"]) == ["none", "low_pass"]
+
+
+def test_identity_follows_the_resolved_scenario():
+    from hsvs_drake.studies.sweep import run_identity
+
+    s = load_scenario(DIAGRAMS / "position_hold_truth.yaml")
+    a = run_identity(s, "vehicle.mass_kg", "0.9", 0)
+    assert a == run_identity(
+        load_scenario(DIAGRAMS / "position_hold_truth.yaml"), "vehicle.mass_kg", "0.9", 0
+    )
+    assert a != run_identity(s, "vehicle.mass_kg", "0.9", 1)
+    assert a != run_identity(s, "vehicle.mass_kg", "0.91", 0)
+    s.simulation.duration_s = 12.0
+    assert a != run_identity(s, "vehicle.mass_kg", "0.9", 0)
+
+
+@pytest.mark.slow
+def test_resume_after_a_scenario_edit_reruns_what_changed(tmp_path):
+    scenario = short_truth(tmp_path)
+    out = tmp_path / "sweep"
+    counts: dict = {}
+    sweep(scenario, "vehicle.mass_kg", ["0.8", "0.9"], range(1), out, workers=2, counts=counts)
+    assert counts == {"reused": 0, "ran": 2, "stale": 0}
+    sweep(scenario, "vehicle.mass_kg", ["0.8", "0.90", "0.9"], range(1), out, workers=2, counts=counts)
+    assert counts == {"reused": 2, "ran": 0, "stale": 0}  # 0.90 is 0.9: nothing new
+    text = scenario.read_text()
+    scenario.write_text(text.replace("duration_s: 2.0", "duration_s: 2.5"))
+    rows = sweep(scenario, "vehicle.mass_kg", ["0.8", "0.9"], range(1), out, workers=2, counts=counts)
+    assert counts == {"reused": 0, "ran": 2, "stale": 2}
+    assert len(rows) == 2 and all(float(r["sim_time_s"]) == 2.5 for r in rows)

@@ -25,7 +25,9 @@ from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import EkfConfig, ImuConfig
 from hsvs_drake.estimation.ekf import (
+    BA_,
     BG_,
+    G_T,
     NOMINAL_SIZE,
     P_,
     Q_,
@@ -34,6 +36,7 @@ from hsvs_drake.estimation.ekf import (
     EkfNoise,
     VisionSample,
     initial_covariance,
+    quat_R,
     structured_copy,
 )
 from hsvs_drake.estimation.target_lost import TARGET_LOST, update_target_lost
@@ -71,11 +74,14 @@ class EkfSystem(LeafSystem):
         - estimate
         - covariance_diagonal
         - stats
+        - velocity_W
 
     ``imu`` is [f_B, w_B]; ``vision`` the smoothing filter's `MEASUREMENT` vector (as the
     link delivers it). ``estimate`` is the current nominal state [p_TB, v_TB, q_TB, b_a,
     b_g] (predicted through the horizon); ``covariance_diagonal`` the 15 error variances
-    of the delayed filter; ``stats`` follows `EKF_STATS`. The filter starts, at the
+    of the delayed filter; ``stats`` follows `EKF_STATS`; ``velocity_W`` is the vehicle's
+    own velocity (m/s, in T's axes), the IMU integrated from rest, for the target-lost
+    failsafe (the relative velocity keeps the target's last velocity). The filter starts, at the
     simulator's initialization, from the ``estimate`` state the context holds then
     (`set_initial_state` sets it; the default is at rest at T's origin).
     """
@@ -97,9 +103,12 @@ class EkfSystem(LeafSystem):
         self._estimate = self.DeclareDiscreteState(x0)
         self._cov = self.DeclareDiscreteState(np.diag(self._P0).copy())
         self._stats = self.DeclareDiscreteState(EKF_STATS.size)
+        # The vehicle's own (inertial) velocity, T's axes: the IMU integrated from rest.
+        self._velocity_W = self.DeclareDiscreteState(3)
         self.DeclareStateOutputPort("estimate", self._estimate)
         self.DeclareStateOutputPort("covariance_diagonal", self._cov)
         self.DeclareStateOutputPort("stats", self._stats)
+        self.DeclareStateOutputPort("velocity_W", self._velocity_W)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._start)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
 
@@ -134,7 +143,14 @@ class EkfSystem(LeafSystem):
         box.last_seq = float(meas[MEASUREMENT.seq])
         imu = self._imu.Eval(context)
         filt.push_imu(t, imu[IMU.f_B].copy(), imu[IMU.w_B].copy(), self._dt)
-        state.get_mutable_discrete_state(self._estimate).SetFromVector(filt.current(self._dt))
+        current = filt.current(self._dt)
+        state.get_mutable_discrete_state(self._estimate).SetFromVector(current)
+        # Inertial velocity: the bias-corrected specific force, rotated by the estimated
+        # attitude, plus gravity. T is levelled and does not rotate, so this is the world
+        # velocity in T's axes; it drifts only with the bias's residual (cm/s over seconds).
+        a_T = quat_R(current[Q_]) @ (imu[IMU.f_B] - current[BA_]) + G_T
+        v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
+        v_W += a_T * self._dt
         state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
         state.get_mutable_discrete_state(self._stats).SetFromVector(
             [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]
@@ -151,6 +167,7 @@ class VisionEkfFeedback(LeafSystem):
         - vision
         - estimate
         - imu
+        - velocity_W
         output_ports:
         - relative_state
         - target_lost
@@ -168,6 +185,7 @@ class VisionEkfFeedback(LeafSystem):
         self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
         self._estimate = self.DeclareVectorInputPort("estimate", NOMINAL_SIZE)
         self._imu = self.DeclareVectorInputPort("imu", IMU.size)
+        self._velocity_W = self.DeclareVectorInputPort("velocity_W", 3)
         initial = np.zeros(RELATIVE_STATE_SIZE)
         initial[REL_Q_TB.start] = 1.0
         self._output = self.DeclareDiscreteState(initial)
@@ -189,6 +207,8 @@ class VisionEkfFeedback(LeafSystem):
         out = discrete_state.get_mutable_value(self._output)
         use_vision = self._use_vision_position and meas[MEASUREMENT.seq] > 0 and not lost
         out[REL_P_BT] = meas[MEASUREMENT.p_BT] if use_vision else -est[P_]
-        out[REL_V_TB] = est[V_]
+        # Lost: the velocity relative to a target that was moving would have the brake
+        # follow the target's last velocity; the vehicle's own velocity stops it in the world.
+        out[REL_V_TB] = self._velocity_W.Eval(context) if lost else est[V_]
         out[REL_Q_TB] = est[Q_]
         out[REL_W_B] = self._imu.Eval(context)[IMU.w_B] - est[BG_]

@@ -20,7 +20,6 @@ import json
 import math
 import os
 from collections.abc import Iterable
-from concurrent.futures import as_completed
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ import numpy as np
 from hsvs_drake import __version__
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
-from hsvs_drake.studies.sweep import executor, progress_bar
+from hsvs_drake.studies.sweep import executor, progress_bar, wait_all
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -175,7 +174,7 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
         row[f"truth_signed_{a}_mm"] = m["pos_error_signed_mean_mm"][i]
         row[f"est_mean_{a}_mm"] = m["est_pos_error_mean_mm"][i]
     row.update(
-        status="ok",
+        status=m["status"],
         yaw_truth_mean_deg=m["yaw_error_mean_deg"],
         yaw_est_mean_deg=m["est_yaw_error_mean_deg"],
         wall_time_s=m["wall_time_s"],
@@ -263,7 +262,7 @@ def budget(
         n = workers or min(len(todo), os.cpu_count() or 1)
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
             futures = [pool.submit(run_case, c, cases[c], seed) for c, seed in todo]
-            for fut in as_completed(futures):
+            for fut in wait_all(pool, futures, "budget"):
                 _append(runs_path, fut.result())
                 bar.update()
     rows = summarize_budget(_read(runs_path, RUN_COLUMNS), list(cases))

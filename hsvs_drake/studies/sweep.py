@@ -16,12 +16,13 @@ import csv
 import dataclasses as dc
 import gc
 import io
-import math
 import os
 import sys
+import threading
+import time
 import typing
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from multiprocessing import get_context
 from pathlib import Path
@@ -33,7 +34,7 @@ from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
 
 RESULTS_FILE = "results.csv"
-KEY_COLUMNS = ("param", "value", "seed")
+KEY_COLUMNS = ("param", "value", "seed", "identity")
 METRIC_COLUMNS = (
     "pos_error_mean_x_mm",
     "pos_error_mean_y_mm",
@@ -54,8 +55,6 @@ METRIC_COLUMNS = (
     "wall_time_s",
 )
 COLUMNS = KEY_COLUMNS + METRIC_COLUMNS
-# A run counts as diverged when the UAV strays this far from its setpoint (m).
-DIVERGED_M = 0.5
 
 
 def parse_param(text: str) -> tuple[str, list[str]]:
@@ -172,6 +171,34 @@ def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
     return s
 
 
+def normalize_value(scenario: Scenario, path: str, value: str) -> str:
+    """The canonical text of a value for a field: "0120" → "120", "1e2" → "100.0" for a
+    float, "True" → "true", strings as given; ConfigError if it is not valid there."""
+    _, _, tp = _field_type(copy.deepcopy(scenario), path)
+    apply_value(scenario, path, value)  # the same checks as a run
+    if tp is bool:
+        return "true" if value.lower() in ("true", "1") else "false"
+    if tp is int:
+        return str(int(value))
+    if tp is float:
+        return repr(float(value))
+    return value
+
+
+def normalized_values(scenario: Scenario, path: str, values: list[str]) -> list[str]:
+    """Each value in canonical text, duplicates dropped, the given order kept."""
+    return list(dict.fromkeys(normalize_value(scenario, path, v) for v in values))
+
+
+def run_identity(scenario: Scenario, param: str, value: str, seed: int) -> str:
+    """What a run depends on: a hash of the scenario resolved with the override, the
+    parameter, the value, the seed and the package version (16 hex digits)."""
+    from hsvs_drake.studies.budget import scenario_identity
+
+    resolved = apply_value(scenario, param, value)
+    return scenario_identity(resolved, seed)
+
+
 def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
     """One sweep run → one table row (never raises: a failure is a row too).
 
@@ -197,7 +224,12 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
 
     s = apply_value(scenario, param, value)
     s.simulation.seed = seed
-    row = {"param": param, "value": value, "seed": seed}
+    row = {
+        "param": param,
+        "value": value,
+        "seed": seed,
+        "identity": run_identity(scenario, param, value, seed),
+    }
     try:
         m = run(s).metrics
         err_max = max(m["pos_error_max_mm"])
@@ -212,8 +244,8 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
                 "frames": m["frames"],
                 "frames_rejected": m["frames_rejected"],
                 "settling_time_s": m["settling_time_s"],
-                "diverged": bool(not math.isfinite(err_max) or err_max > 1000 * DIVERGED_M),
-                "status": "ok",
+                "diverged": m["status"] in ("diverged", "failed"),
+                "status": m["status"],
                 "sim_time_s": m["sim_time_s"],
                 "wall_time_s": m["wall_time_s"],
             }
@@ -261,6 +293,18 @@ def _drop_torn_tail(path: Path) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
+def _rewrite(path: Path, rows: list[dict]) -> None:
+    """Replace the table by these rows (through a temporary file and a rename)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+
+
 def _append(path: Path, row: dict) -> None:
     new = not path.exists() or path.stat().st_size == 0
     buf = io.StringIO()
@@ -286,8 +330,8 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
     scheduler : str, optional
         Address of a Dask scheduler, tcp://HOST:PORT.
 
-    Returns
-    -------
+    Yields
+    ------
     context manager of concurrent.futures.Executor
         Use as ``with executor(...) as pool``; the pool (or the Dask client) is shut
         down on exit. ConfigError if the scheduler cannot be reached.
@@ -300,13 +344,62 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
         except (OSError, TimeoutError) as e:
             raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
         with client:
-            yield client.get_executor(pure=False)
+            try:
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except (TimeoutError, OSError):
+                raise ConfigError(
+                    f"--scheduler {scheduler}: no worker joined in {WORKER_WAIT_S:.0f} s; start dask workers"
+                ) from None
+            # A task whose worker dies is rerun elsewhere (retries); a cluster left with
+            # no worker at all is noticed by `wait_all`.
+            pool = client.get_executor(pure=False, retries=2)
+            pool.alive = lambda: bool(client.scheduler_info().get("workers"))
+            yield pool
         return
-    # spawn, not fork: the parent has pydrake (and maybe threads) loaded already.
+    # spawn, not fork: the parent has pydrake (and maybe threads) loaded already. The
+    # workers end with their parent, even one killed with SIGKILL.
     with ProcessPoolExecutor(
-        max_workers=workers or os.cpu_count() or 1, mp_context=get_context("spawn")
+        max_workers=workers or os.cpu_count() or 1,
+        mp_context=get_context("spawn"),
+        initializer=_end_with_parent,
+        initargs=(os.getpid(),),
     ) as pool:
+        pool.alive = lambda: True
         yield pool
+
+
+WORKER_WAIT_S = 60.0  # s, how long a Dask cluster may have no worker
+
+
+def _end_with_parent(parent_pid: int) -> None:
+    """In a worker process: exit as soon as the parent is gone (a killed parent's pool
+    would otherwise leave its workers running, re-parented)."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def wait_all(pool: Executor, futures: list, what: str):
+    """Yield each future as it finishes; ConfigError if the pool has had no worker for
+    `WORKER_WAIT_S` while runs are left (the rows finished so far are kept)."""
+    pending = set(futures)
+    idle_since = None
+    while pending:
+        finished, pending = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
+        yield from finished
+        if finished or pool.alive():
+            idle_since = None
+        elif idle_since is None:
+            idle_since = time.monotonic()
+        elif time.monotonic() - idle_since > WORKER_WAIT_S:
+            raise ConfigError(
+                f"{what}: no worker for {WORKER_WAIT_S:.0f} s, {len(pending)} runs left undone; "
+                "the finished ones are in the table: rerun to resume"
+            )
 
 
 def progress_bar(total: int, done: int, what: str = "sweep"):
@@ -343,6 +436,7 @@ def sweep(
     scheduler: str | None = None,
     stop_after: int | None = None,
     on_row: Callable[[dict], None] | None = None,
+    counts: dict | None = None,
 ) -> list[dict]:
     """Run the sweep (resuming what `out_dir` already holds); return the whole table.
 
@@ -366,6 +460,10 @@ def sweep(
         Run at most this many of the runs left.
     on_row : callable, optional
         Called with each finished row, in the order the runs finish.
+    counts : dict, optional
+        Filled with {"reused", "ran", "stale"}: rows reused because their identity (see
+        `run_identity`) matches, runs made now, and rows dropped because the scenario,
+        the value or the package changed since they were made.
 
     Returns
     -------
@@ -374,22 +472,37 @@ def sweep(
         as the text csv.DictReader reads.
     """
     scenario = load_scenario(scenario_file)
-    for v in values:
-        apply_value(scenario, param, v)  # every value is checked before anything runs
+    values = normalized_values(scenario, param, values)  # every value checked before anything runs
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = out / RESULTS_FILE
     _drop_torn_tail(table)
-    done = {(r["value"], int(r["seed"])) for r in read_table(table) if r["param"] == param}
-    todo = [(v, int(s)) for v in values for s in seeds if (v, int(s)) not in done]
+    seeds = list(dict.fromkeys(int(s) for s in seeds))
+    wanted = {(v, s): run_identity(scenario, param, v, s) for v in values for s in seeds}
+    rows = read_table(table)
+
+    def is_stale(r: dict) -> bool:  # made by another scenario, value text or version
+        if not r.get("identity"):
+            return True
+        key = (r["value"], int(r["seed"]))
+        return r["param"] == param and key in wanted and r["identity"] != wanted[key]
+
+    stale = [r for r in rows if is_stale(r)]
+    if stale:
+        rows = [r for r in rows if not is_stale(r)]
+        _rewrite(table, rows)
+    done = {(r["value"], int(r["seed"])) for r in rows if r["param"] == param} & set(wanted)
+    todo = [key for key in wanted if key not in done]
     if stop_after is not None:
         todo = todo[:stop_after]
+    if counts is not None:
+        counts.update(reused=len(done), ran=len(todo), stale=len(stale))
     if not todo:
         return read_table(table)
     n = workers or min(len(todo), os.cpu_count() or 1)
     with executor(n, scheduler) as pool, progress_bar(len(done) + len(todo), len(done)) as bar:
         futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
-        for fut in as_completed(futures):
+        for fut in wait_all(pool, futures, "sweep"):
             row = fut.result()
             _append(table, row)
             bar.update()
