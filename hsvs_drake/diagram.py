@@ -111,6 +111,7 @@ def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
         signals.append(("target_lost", vision["target_lost"]))
     if "ekf" in vision:
         signals.append(("ekf_estimate", vision["ekf"].GetOutputPort("estimate")))
+        signals.append(("ekf_velocity_W", vision["ekf"].GetOutputPort("velocity_W")))
     if wind is not None:
         signals.append(("wind", wind.output))
     period = 1.0 / scenario.simulation.log_rate_hz

@@ -119,6 +119,8 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     if "ekf_estimate" in data:
         _columns(log, "p_BT_ekf_{}", -data["ekf_estimate"][:, EKF_P_TB])
         _columns(log, "v_TB_ekf_{}", data["ekf_estimate"][:, EKF_V_TB])
+        # The vehicle's own velocity from the IMU (T's axes), what the lost-target brake uses.
+        _columns(log, "v_WB_ekf_{}", data["ekf_velocity_W"] @ R_WT.T)
     _columns(log, "wind_{}_mps", data["wind"] if "wind" in data else np.zeros((n, 3)))
     return log
 

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -290,3 +291,46 @@ def test_values_sweep_run_once_for_120_and_0120(tmp_path):
     assert normalized_values(
         load_scenario(DIAGRAMS / "tracking_fast.yaml"), "camera.rate_hz", ["120", "0120"]
     ) == ["120"]
+
+
+# --- §4: the target-lost failsafe stops the vehicle in the world ------------------------
+
+
+@pytest.fixture(scope="module")
+def lost_mid_leg():
+    """tracking_fast (feature-level camera) with every LED hidden for 2 s from mid-leg."""
+    from hsvs_drake.config import OcclusionConfig
+    from hsvs_drake.simulate import run
+
+    s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
+    s.camera.mode = "features"
+    t0 = 3.0 + 0.85  # half-way through the first 1.7 s leg
+    s.camera.occlusions = [OcclusionConfig(led=i, start_s=t0, end_s=t0 + 2.0) for i in (1, 2, 3, 4)]
+    r = run(s)
+    log = r.log
+    lost = log["target_lost"] > 0.5
+    k0 = int(np.argmax(lost))
+    k1 = k0 + int(np.argmax(~lost[k0:]))
+    p_W = np.column_stack([log[f"p_WB_{a}"] for a in "xyz"])
+    return r, k0, k1, p_W
+
+
+@pytest.mark.slow
+def test_lost_target_brakes_in_the_world_and_is_reacquired(lost_mid_leg):
+    r, k0, k1, p_W = lost_mid_leg
+    assert r.metrics["target_reacquired"] and len(r.metrics["target_lost_episodes_s"]) == 1
+    assert np.abs(p_W[k0:k1, 2] - p_W[k0, 2]).max() < 0.3  # altitude held
+    t = r.log["time"]
+    err = np.column_stack([r.log[f"p_BT_{a}"] - r.log[f"p_BT_sp_{a}"] for a in "xyz"])
+    assert np.abs(err[t > t[k1] + 3.0]).max() < 0.1  # servoing again
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured 0.507 m: the IMU-integrated velocity the brake uses drifts ~0.17 m/s² once the EKF's "
+    "accelerometer bias has absorbed the arm's acceleration (issue 10 §4 is open)",
+)
+def test_lost_target_strays_less_than_half_a_metre_in_the_world(lost_mid_leg):
+    _, k0, k1, p_W = lost_mid_leg
+    assert np.linalg.norm(p_W[k0:k1] - p_W[k0], axis=1).max() < 0.5
