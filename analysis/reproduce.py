@@ -26,6 +26,7 @@ from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_ro
 from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
 from analysis.realism import REALISTIC_TEMPLATE, realistic_variant, run_budgets
 from analysis.report import report_text
+from hsvs_drake.cli import writable_dir
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
 from hsvs_drake.studies.margins import AxisMargins, margins, plot_margins
@@ -157,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.workers < 1:
             raise ConfigError(f"--workers {args.workers}: must be a positive integer")
         start = time.perf_counter()
+        writable_dir(args.out)
         if args.budget_seeds < 1:
             raise ConfigError(f"--budget-seeds {args.budget_seeds}: must be a positive integer")
         path = reproduce(args.out, args.diagrams, args.workers, args.budget_seeds)

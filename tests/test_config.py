@@ -169,7 +169,7 @@ def test_each_rule_rejects_a_bad_value_naming_its_field(path):
     [
         (
             "camera:\n  width_px: 4\n",
-            "camera.width_px: 4 is not allowed; must be an integer pixel count, 8..100000",
+            "camera.width_px: 4 is not allowed; must be an integer pixel count, 8..8192",
         ),
         (
             "camera:\n  rate_hz: 0\n",

@@ -334,3 +334,36 @@ def test_lost_target_brakes_in_the_world_and_is_reacquired(lost_mid_leg):
 def test_lost_target_strays_less_than_half_a_metre_in_the_world(lost_mid_leg):
     _, k0, k1, p_W = lost_mid_leg
     assert np.linalg.norm(p_W[k0:k1] - p_W[k0], axis=1).max() < 0.5
+
+
+@pytest.mark.slow
+def test_a_dask_sweep_survives_a_worker_killed_mid_sweep(tmp_path):
+    from distributed import LocalCluster
+
+    from hsvs_drake.studies.sweep import sweep
+
+    f = write(tmp_path, "feedback: truth\nsimulation: {duration_s: 2.0}\nevaluation: {start_s: 1.0}\n")
+    values = ["0.80", "0.85", "0.90", "0.95", "1.00", "1.05"]
+    killed = []
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+
+        def kill_one(row):
+            if not killed:
+                pid = next(iter(cluster.scheduler_info["workers"].values()))["pid"]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+
+        rows = sweep(
+            f,
+            "vehicle.mass_kg",
+            values,
+            range(1),
+            tmp_path / "o",
+            scheduler=cluster.scheduler_address,
+            on_row=kill_one,
+        )
+    assert killed
+    assert sorted(r["value"] for r in rows) == sorted(repr(float(v)) for v in values)
+    assert all(r["status"] == "ok" for r in rows)

@@ -14,9 +14,7 @@ import copy
 import csv
 import dataclasses as dc
 import gc
-import hashlib
 import io
-import json
 import math
 import os
 from collections.abc import Iterable
@@ -24,10 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hsvs_drake import __version__
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
-from hsvs_drake.studies.sweep import executor, progress_bar, wait_all
+from hsvs_drake.studies.sweep import executor, progress_bar, scenario_identity, wait_all
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -115,27 +112,6 @@ def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
         cases[name] = s
     cases["all"] = copy.deepcopy(scenario)
     return cases
-
-
-def scenario_identity(scenario: Scenario, seed: int) -> str:
-    """A short hash of the resolved scenario, the seed and the package version.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The case's resolved scenario.
-    seed : int
-        The run's seed.
-
-    Returns
-    -------
-    str
-        The first 16 hex digits of the SHA-256 of the JSON of all three.
-    """
-    payload = json.dumps(
-        {"scenario": dc.asdict(scenario), "seed": seed, "version": __version__}, sort_keys=True
-    )
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def run_case(case: str, scenario: Scenario, seed: int) -> dict:

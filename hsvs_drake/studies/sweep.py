@@ -15,7 +15,9 @@ import copy
 import csv
 import dataclasses as dc
 import gc
+import hashlib
 import io
+import json
 import os
 import sys
 import threading
@@ -30,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from hsvs_drake import __version__
 from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
 
@@ -190,11 +193,30 @@ def normalized_values(scenario: Scenario, path: str, values: list[str]) -> list[
     return list(dict.fromkeys(normalize_value(scenario, path, v) for v in values))
 
 
+def scenario_identity(scenario: Scenario, seed: int) -> str:
+    """A short hash of the resolved scenario, the seed and the package version.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The case's resolved scenario.
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-256 of the JSON of all three.
+    """
+    payload = json.dumps(
+        {"scenario": dc.asdict(scenario), "seed": seed, "version": __version__}, sort_keys=True
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
 def run_identity(scenario: Scenario, param: str, value: str, seed: int) -> str:
     """What a run depends on: a hash of the scenario resolved with the override, the
     parameter, the value, the seed and the package version (16 hex digits)."""
-    from hsvs_drake.studies.budget import scenario_identity
-
     resolved = apply_value(scenario, param, value)
     return scenario_identity(resolved, seed)
 
