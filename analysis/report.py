@@ -129,12 +129,31 @@ def _table2(r) -> list[str]:
     )
     L.append("|---|---|---|---|---|---|---|---|---|")
     for rate, name in ((350, "tracking_fast"), (30, "tracking_fast_30hz")):
-        m = r.metrics[name]
         pz, pzs, py, pys = PAPER_TABLE2[rate]
-        L.append(
-            f"| {rate} Hz | {_fmt(m['pos_error_mean_mm'][2])} | {_fmt(m['pos_error_std_mm'][2])} | "
-            f"{_fmt(m['yaw_error_mean_deg'], 4)} | {_fmt(m['yaw_error_std_deg'], 4)} | {pz} | {pzs} | {py} | {pys} |"
+        runs = [("ideal", r.metrics[name])] + (
+            [("realistic", r.realistic[name])] if name in r.realistic else []
         )
+        for label, m in runs:
+            for metric, z, zs, yaw, yaws in (
+                (
+                    "estimate − setpoint",
+                    "est_pos_error_mean_mm",
+                    "est_pos_error_std_mm",
+                    "est_yaw_error_mean_deg",
+                    "est_yaw_error_std_deg",
+                ),
+                (
+                    "truth − setpoint",
+                    "pos_error_mean_mm",
+                    "pos_error_std_mm",
+                    "yaw_error_mean_deg",
+                    "yaw_error_std_deg",
+                ),
+            ):
+                L.append(
+                    f"| {rate} Hz, {label}, {metric} | {_fmt(m[z][2])} | {_fmt(m[zs][2])} | "
+                    f"{_fmt(m[yaw], 4)} | {_fmt(m[yaws], 4)} | {pz} | {pzs} | {py} | {pys} |"
+                )
     z350 = r.metrics["tracking_fast"]["pos_error_mean_mm"][2]
     z30 = r.metrics["tracking_fast_30hz"]["pos_error_mean_mm"][2]
     L.append(
@@ -247,25 +266,40 @@ def _filters(r) -> list[str]:
 
 def _budget_table(rows: list[dict]) -> list[str]:
     L = [
-        "| case | truth x / y / z [mm] | bias x / y / z [mm] | estimate − sp x / y / z [mm] | RMS it adds x / y / z [mm] | yaw [deg] |"
+        "| case | truth x / y / z [mm] | bias x / y / z [mm] | estimate − sp x / y / z [mm] | its std x / y / z [mm] "
+        "| RMS it adds x / y / z [mm] | yaw [deg] | runs not ok |"
     ]
-    L.append("|---|---|---|---|---|---|")
+    L.append("|---|---|---|---|---|---|---|---|")
     for row in rows:
         if "truth_mean_x_mm" not in row:
             rss = " / ".join(_fmt(row[f"truth_rms_{a}_mm"], 2) for a in "xyz")
-            L.append(f"| {row['case']} (RMS) | {rss} | | | | |")
+            L.append(f"| {row['case']} (RMS) | {rss} | | | | | | |")
             continue
         cells = [
             " / ".join(_fmt(row[f"{k}_{a}_mm"], 2) for a in "xyz")
-            for k in ("truth_mean", "truth_signed", "est_mean", "contribution")
+            for k in ("truth_mean", "truth_signed", "est_mean", "est_std", "contribution")
         ]
-        L.append(f"| {row['case']} | " + " | ".join(cells) + f" | {_fmt(row['yaw_truth_mean_deg'], 3)} |")
+        L.append(
+            f"| {row['case']} | " + " | ".join(cells) + f" | {_fmt(row['yaw_truth_mean_deg'], 3)} | "
+            f"{row.get('runs_not_ok', 0)} |"
+        )
     return L
+
+
+def _paper_like(row: dict) -> tuple[float, str]:
+    """The smallest std/mean of the paper's metric over the axes whose mean is over 5 mm
+    (the paper's pattern is a large mean with a std of a few percent of it)."""
+    ratios = [
+        (row[f"est_std_{a}_mm"] / row[f"est_mean_{a}_mm"], a)
+        for a in "xyz"
+        if row.get(f"est_std_{a}_mm") is not None and row[f"est_mean_{a}_mm"] > 5.0
+    ]
+    return min(ratios) if ratios else (math.inf, "")
 
 
 def _pattern_paragraph(rows: list[dict]) -> str:
     """Which sources give large means with tiny spreads (constant biases), and whether
-    the paper's metric can see them."""
+    the paper's metric can see them, from the budget's numbers."""
     by = {row["case"]: row for row in rows if "truth_mean_x_mm" in row}
     ideal = by.get("ideal")
     if not ideal:
@@ -280,17 +314,32 @@ def _pattern_paragraph(rows: list[dict]) -> str:
             biased.append(f"{case} ({bias:.1f} mm)")
         if est > 0.5:
             seen.append(f"{case} (+{est:.1f} mm)")
+    paper_like = []
+    best = (math.inf, "", "")
+    for case, row in by.items():
+        ratio, axis = _paper_like(row)
+        if ratio < best[0]:
+            best = (ratio, case, axis)
+        if ratio <= 0.1:
+            paper_like.append(f"{case} ({axis}: std/mean {ratio:.2f})")
+    verdict = (
+        "Sources whose estimate − setpoint has the paper's pattern (mean over 5 mm, std at most a tenth of "
+        "it): " + ", ".join(paper_like) + "."
+        if paper_like
+        else "No case gives the paper's pattern in the paper's own metric (a mean over 5 mm with a std at most a "
+        "tenth of it): the nearest is "
+        + (f"{best[1]} ({best[2]}: std/mean {best[0]:.2f})" if best[1] else "none (no mean over 5 mm)")
+        + ", against the paper's 0.02-0.04."
+    )
     return (
-        "Sources that shift the truth by a near-constant bias (large mean, small spread): "
-        + (", ".join(biased) or "none above 0.5 mm")
+        "Sources that shift the truth by more than 0.5 mm of signed bias: "
+        + (", ".join(biased) or "none")
         + ". Sources that raise the paper's metric, estimate − setpoint, by more than 0.5 mm: "
         + (", ".join(seen) or "none")
-        + ". A bias in the camera's calibration or mounting moves the vehicle, not its estimate: the loop "
-        "servos the estimate, so the paper's metric cannot see it. What the paper's metric sees is what "
-        "the loop cannot follow (turbulence, lag), and that has a spread of the order of its mean. So no "
-        "source modelled here produces the paper's pattern of large means with stds of a few percent in "
-        "the paper's own metric: the paper's means may well hold calibration biases (as our truth metric "
-        "shows), but its stds are not temporal spreads."
+        + ". "
+        + verdict
+        + " A constant calibration or mounting bias moves the vehicle, not its estimate (the loop servos the "
+        "estimate), so it shows in the truth metric and not in the paper's."
     )
 
 
@@ -317,12 +366,12 @@ def _differences(r) -> list[str]:
     fast = r.metrics["tracking_fast"]["pos_error_mean_mm"]
     return [
         "## Differences from the paper, and their likely causes\n",
-        f"- **Position hold** ({_fmt(hold[0])}, {_fmt(hold[1])}, {_fmt(hold[2])} mm against 30.2, 63.2, 19.0): "
-        "the simulation has no wind, no propeller wash off the arm and plate, no vibration, no "
-        "camera-IMU misalignment or calibration error and a perfectly known LED geometry; what is left "
-        "is sensor noise and the EKF's slow tilt/accelerometer-bias split (unobservable in a steady "
-        "hover), which shows as a few-mm offset in x. The paper's large means with tiny stds point to "
-        "constant biases of that kind, which a simulation without them cannot reproduce.\n",
+        f"- **Position hold** (ideal {_fmt(hold[0])}, {_fmt(hold[1])}, {_fmt(hold[2])} mm against 30.2, 63.2, "
+        "19.0): the ideal run has no wind, no calibration or mounting error and a perfectly known LED "
+        "plate; what is left is sensor noise and the EKF's slow tilt/accelerometer-bias split "
+        "(unobservable in a steady hover), a few-mm offset in x. The realistic run and the error budget "
+        "above add those sources with published magnitudes; no vibration or propeller wash off the arm "
+        "and plate is modelled yet.\n",
         f"- **Tracking** (fast: {_fmt(fast[0])}, {_fmt(fast[1])}, {_fmt(fast[2])} mm against 50.5, 80.1, "
         "129.1): the errors come from the cascade's lag behind the arm's accelerations; ours are smaller "
         "mainly because our arm motion is a clean trapezoid and our vehicle's attitude loop is stiffer "

@@ -502,6 +502,21 @@ class UncertaintyConfig:
     motor_time_constant_percent: float = checked(0.0, between(-50.0, 200.0))  # %, true minus the model's
     motor_time_constant_sigma_percent: float = checked(0.0, between(0.0, 50.0))  # %
 
+    def check_together(self, where: str) -> None:
+        # A fixed offset plus three sigmas stays within each field's own limit.
+        for fixed, sigma, limit, unit in (
+            ("camera_rotation_deg", "camera_rotation_sigma_deg", 10.0, "deg"),
+            ("imu_rotation_deg", "imu_rotation_sigma_deg", 10.0, "deg"),
+            ("focal_length_percent", "focal_length_sigma_percent", 20.0, "%"),
+        ):
+            value = getattr(self, fixed)
+            size = math.sqrt(sum(v * v for v in value)) if isinstance(value, list) else abs(value)
+            if size + 3 * getattr(self, sigma) > limit:
+                raise ConfigError(
+                    f"{where}{sigma}: {size:g} {unit} fixed + 3 × {getattr(self, sigma):g} {unit} is more than "
+                    f"{limit:g} {unit}; the total error must stay within {limit:g} {unit}"
+                )
+
 
 @dc.dataclass
 class TruthFeedbackConfig:
@@ -576,9 +591,15 @@ class Scenario:
         if windy and not (
             any(d > 0 for d in self.vehicle.rotor_drag_per_s) or self.vehicle.body_drag_area_m2 > 0
         ):
+            field = "mean_mps" if any(v != 0 for v in self.wind.mean_mps) else "turbulence_sigma_mps"
             raise ConfigError(
-                "wind.mean_mps: wind acts on the vehicle only through drag; "
+                f"wind.{field}: wind acts on the vehicle only through drag; "
                 "set vehicle.rotor_drag_per_s or vehicle.body_drag_area_m2 above 0"
+            )
+        if self.controller.rate_gyro == "imu" and self.feedback == "truth":
+            raise ConfigError(
+                "controller.rate_gyro: 'imu' needs an IMU, which feedback: truth does not have; "
+                "use feedback: vision or vision_ekf, or rate_gyro: ideal"
             )
         c, vi, m, e = self.camera, self.vision, self.simulation, self.evaluation
         if vi.processing_delay_s >= 1.0 / c.rate_hz:

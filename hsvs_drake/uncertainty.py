@@ -35,6 +35,19 @@ class TrueWorld:
     R_BS_imu: np.ndarray  # true IMU mounting (3, 3)
 
 
+MIN_FACTOR = 0.1  # a drawn mass, inertia, thrust or motor lag is at least 10% of nominal
+
+
+def physical_inertia(moments: list[float]) -> list[float]:
+    """Principal moments clipped so that each is at most the sum of the other two (a
+    rigid body's triangle inequality), which independent per-axis draws can break."""
+    m = list(moments)
+    for i in range(3):
+        others = sum(m) - m[i]
+        m[i] = min(m[i], 0.999 * others)
+    return m
+
+
 def rotation_from_rpy_deg(rpy_deg) -> np.ndarray:
     """Rotation about B's axes by roll, pitch, yaw (deg), Drake's RollPitchYaw convention.
 
@@ -90,14 +103,19 @@ def true_world(scenario: Scenario, seed: int | None = None) -> TrueWorld:
     """
     u: UncertaintyConfig = scenario.uncertainty
     z = _unit_draws(scenario.simulation.seed if seed is None else seed)
-    pct = lambda fixed, sigma, draw: 1.0 + (fixed + sigma * float(draw[0])) / 100.0  # noqa: E731
+
+    def pct(fixed: float, sigma: float, draw) -> float:
+        # A far tail draw must still be a vehicle: at least a tenth of the nominal.
+        return max(1.0 + (fixed + sigma * float(draw[0])) / 100.0, MIN_FACTOR)
 
     vehicle = copy.deepcopy(scenario.vehicle)
     vehicle.mass_kg *= pct(u.mass_percent, u.mass_sigma_percent, z["mass"])
-    vehicle.inertia_kgm2 = [
-        I * (1.0 + (u.inertia_percent + u.inertia_sigma_percent * float(d)) / 100.0)
-        for I, d in zip(vehicle.inertia_kgm2, z["inertia"])
-    ]
+    vehicle.inertia_kgm2 = physical_inertia(
+        [
+            I * pct(u.inertia_percent, u.inertia_sigma_percent, [d])
+            for I, d in zip(vehicle.inertia_kgm2, z["inertia"])
+        ]
+    )
     vehicle.motor_time_constant_s *= pct(
         u.motor_time_constant_percent, u.motor_time_constant_sigma_percent, z["motor_time_constant"]
     )

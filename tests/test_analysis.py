@@ -70,13 +70,14 @@ def _budget_rows():
             r[f"truth_rms_{a}_mm"] = r[f"truth_mean_{a}_mm"] * 1.2
             r[f"truth_signed_{a}_mm"] = signed_x if a == "x" else 0.0
             r[f"est_mean_{a}_mm"] = est_x if a == "x" else 1.0
+            r[f"est_std_{a}_mm"] = 0.5 * r[f"est_mean_{a}_mm"]
             r[f"contribution_{a}_mm"] = contribution_x if a == "x" else 0.0
         return r
 
     return [
         row("ideal", 0.0, 1.0, 0.0),
         row("camera_offset", 8.0, 1.1, 8.0),  # a bias the paper's metric does not see
-        row("turbulence", 0.2, 4.0, 3.0),  # seen by the paper's metric, no bias
+        row("turbulence", 0.2, 6.0, 3.0),  # seen by the paper's metric, no bias
         row("all", 8.1, 4.1, 8.5),
         {
             "case": "rss_of_singles",
@@ -123,9 +124,10 @@ def test_report_has_the_realistic_rows_and_the_budget(tmp_path):
     assert "|  | realistic, truth − setpoint | 9.0 | 17.0 | 1.0 |" in text
     assert "|  | **paper** (estimate − setpoint) | 30.2 | 63.2 | 19.0 |" in text
     assert "## Error budget" in text and "](budget_position_hold_realistic/budget.png)" in text
-    assert "near-constant bias (large mean, small spread): camera_offset (8.0 mm)" in text
-    assert "by more than 0.5 mm: turbulence (+3.0 mm)" in text
+    assert "more than 0.5 mm of signed bias: camera_offset (8.0 mm)" in text
+    assert "by more than 0.5 mm: turbulence (+5.0 mm)" in text
     assert "| rss_of_singles (RMS) | 8.60 / 1.20 / 1.20 |" in text
+    assert "No case gives the paper's pattern" in text and "std/mean 0.50" in text
 
 
 def test_report_states_the_arm_profiles_and_the_paper_std(tmp_path):

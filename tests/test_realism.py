@@ -219,3 +219,34 @@ def test_truth_hold_golden_metrics():
     m = run(load_scenario(DIAGRAMS / "position_hold_truth.yaml")).metrics
     np.testing.assert_allclose(m["pos_error_mean_mm"], [0.3591519, 0.3258441, 0.1036954], rtol=1e-6)
     assert m["yaw_error_mean_deg"] == pytest.approx(0.0018, abs=0.0005)
+
+
+@pytest.mark.parametrize("seed", range(300))
+def test_dispersed_true_worlds_are_physical(seed):
+    """Large dispersions never make an impossible plant (Drake refuses a negative mass, a
+    negative lag or an inertia breaking the triangle inequality)."""
+    s = Scenario()
+    u = s.uncertainty
+    u.mass_sigma_percent = u.inertia_sigma_percent = u.motor_time_constant_sigma_percent = 50.0
+    u.thrust_coefficient_sigma_percent = 50.0
+    w = true_world(s, seed)
+    I = sorted(w.vehicle.inertia_kgm2)
+    assert w.vehicle.mass_kg > 0 and w.vehicle.motor_time_constant_s > 0 and w.thrust_ratio > 0
+    assert I[2] <= I[0] + I[1]
+
+
+def test_a_fixed_error_plus_three_sigmas_must_stay_in_bounds(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("uncertainty: {camera_rotation_deg: [8, 0, 0], camera_rotation_sigma_deg: 1.0}\n")
+    with pytest.raises(ConfigError, match="uncertainty.camera_rotation_sigma_deg: 8 deg fixed"):
+        load_scenario(f)
+    f.write_text("uncertainty: {camera_rotation_deg: [6, 6, 6]}\n")
+    with pytest.raises(ConfigError, match="is more than 10 deg"):
+        load_scenario(f)
+
+
+def test_the_imu_rate_gyro_needs_an_imu(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("feedback: truth\ncontroller: {rate_gyro: imu}\n")
+    with pytest.raises(ConfigError, match="controller.rate_gyro: 'imu' needs an IMU"):
+        load_scenario(f)

@@ -351,7 +351,7 @@ def test_a_dask_sweep_survives_a_worker_killed_mid_sweep(tmp_path):
 
         def kill_one(row):
             if not killed:
-                pid = next(iter(cluster.scheduler_info["workers"].values()))["pid"]
+                pid = next(iter(cluster.workers.values())).pid  # the nanny's worker process
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
 

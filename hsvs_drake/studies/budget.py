@@ -37,7 +37,9 @@ RUN_COLUMNS = (
     *(f"truth_mean_{a}_mm" for a in AXES),
     *(f"truth_rms_{a}_mm" for a in AXES),
     *(f"truth_signed_{a}_mm" for a in AXES),
+    *(f"truth_std_{a}_mm" for a in AXES),
     *(f"est_mean_{a}_mm" for a in AXES),
+    *(f"est_std_{a}_mm" for a in AXES),
     "yaw_truth_mean_deg",
     "yaw_est_mean_deg",
     "wall_time_s",
@@ -83,6 +85,7 @@ def ideal(scenario: Scenario) -> Scenario:
         WindConfig(), **{k: getattr(s.wind, k) for k in ("correlation_time_s", "rate_hz", "air_density_kgm3")}
     )
     s.uncertainty = UncertaintyConfig()
+    s.controller.rate_gyro = "ideal"
     return s
 
 
@@ -110,6 +113,10 @@ def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
         for f in fields:
             setattr(getattr(s, section), f, copy.deepcopy(getattr(getattr(scenario, section), f)))
         cases[name] = s
+    if scenario.controller.rate_gyro != base.controller.rate_gyro:
+        s = copy.deepcopy(base)
+        s.controller.rate_gyro = scenario.controller.rate_gyro
+        cases["rate_gyro"] = s  # the rate loop on the IMU's gyro (noise, biases, mounting)
     cases["all"] = copy.deepcopy(scenario)
     return cases
 
@@ -148,7 +155,9 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
         row[f"truth_mean_{a}_mm"] = m["pos_error_mean_mm"][i]
         row[f"truth_rms_{a}_mm"] = m["pos_error_rms_mm"][i]
         row[f"truth_signed_{a}_mm"] = m["pos_error_signed_mean_mm"][i]
+        row[f"truth_std_{a}_mm"] = m["pos_error_std_mm"][i]
         row[f"est_mean_{a}_mm"] = m["est_pos_error_mean_mm"][i]
+        row[f"est_std_{a}_mm"] = m["est_pos_error_std_mm"][i]
     row.update(
         status=m["status"],
         yaw_truth_mean_deg=m["yaw_error_mean_deg"],
@@ -268,15 +277,18 @@ def summarize_budget(runs: list[dict], case_order: list[str]) -> list[dict]:
         and "truth_rms_{x,y,z}_mm" only.
     """
     by_case: dict[str, list[dict]] = {}
+    not_ok: dict[str, int] = {}
     for r in runs:
-        if r["status"] == "ok":
+        if r["status"] != "ok":
+            not_ok[r["case"]] = not_ok.get(r["case"], 0) + 1
+        if r.get("truth_mean_x_mm") not in (None, ""):  # diverged runs have metrics too: they count
             by_case.setdefault(r["case"], []).append(r)
     rows = []
     for case in case_order:
         rs = by_case.get(case, [])
         if not rs:
             continue
-        row = {"case": case, "seeds": len(rs)}
+        row = {"case": case, "seeds": len(rs), "runs_not_ok": not_ok.get(case, 0)}
         for col in RUN_COLUMNS[4:-1]:
             row[col] = float(np.mean([float(r[col]) for r in rs]))
         rows.append(row)
