@@ -268,35 +268,7 @@ def position_control_reference(
     path is tested against (tests/test_fast_paths.py) and benchmarked against
     (benchmarks/fast_paths.py).
 
-    Parameters
-    ----------
-    p_TB : (3,) array_like
-        The UAV's position in T (= -p_BT), m.
-    v_TB : (3,) array_like
-        Its velocity relative to T, in T, m/s.
-    p_TB_sp : (3,) array_like
-        Position setpoint in T, m.
-    integral : (3,) array_like
-        Velocity-loop integrator, m/s².
-    v_prev : (3,) array_like
-        v_TB at the previous tick, m/s (for the D term).
-    vdot : (3,) array_like
-        Previous filtered velocity derivative, m/s².
-    g : PositionGains
-        Gains and limits.
-    dt : float
-        Position-loop period, s.
-    brake : bool, optional
-        Target lost: zero velocity setpoint, integrators held.
-
-    Returns
-    -------
-    thrust_T : (3,) ndarray
-        Thrust vector in T, N.
-    integral : (3,) ndarray
-        The new integrator, m/s².
-    vdot : (3,) ndarray
-        The new filtered velocity derivative, m/s².
+    Parameters and returns are those of `position_control_step`.
     """
     p, v, p_sp, it, vp, vd = (
         np.asarray(x, dtype=float) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)

@@ -115,29 +115,7 @@ def rate_control_reference(
     """`rate_control_step` written plainly in numpy: the reference the 1 kHz float path
     is tested (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against.
 
-    Parameters
-    ----------
-    rate_sp : (3,) array_like
-        Body-rate setpoint in B, rad/s.
-    rate : (3,) array_like
-        Measured body rate (gyro) in B, rad/s.
-    rate_prev : (3,) array_like
-        The measured rate at the previous tick, rad/s (for the D term).
-    integral : (3,) array_like
-        Rate-loop integrator, rad/s².
-    saturation : (3,) array_like
-        The mixer's last saturation flags per torque axis, -1, 0 or +1.
-    g : RateGains
-        Inertia (kg·m²), gains and integrator limits (rad/s²).
-    dt : float
-        Rate-loop period, s.
-
-    Returns
-    -------
-    torque : (3,) ndarray
-        Torque demand [τ_x, τ_y, τ_z] in B, N·m.
-    integral : (3,) ndarray
-        The new integrator, rad/s², clamped to ±g.integrator_limit.
+    Parameters and returns are those of `rate_control_step`.
     """
     sp, r, rp, it, sat = (
         np.asarray(x, dtype=float) for x in (rate_sp, rate, rate_prev, integral, saturation)

@@ -199,21 +199,7 @@ def propagate_state_reference(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, d
     """`propagate_state` written plainly in numpy: the reference the float path is tested
     (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against.
 
-    Parameters
-    ----------
-    x : (16,) ndarray
-        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
-    f_B : (3,) ndarray
-        Specific force measured by the accelerometer, in B, m/s².
-    w_B : (3,) ndarray
-        Body rate measured by the gyro, in B, rad/s.
-    dt : float
-        Time step, s.
-
-    Returns
-    -------
-    (16,) ndarray
-        The propagated state, a new array (q_TB renormalised; the biases unchanged).
+    Parameters and returns are those of `propagate_state`.
     """
     out = np.array(x, dtype=float)
     a = quat_R(x[Q_]) @ (f_B - x[BA_]) + G_T

@@ -24,7 +24,14 @@ import numpy as np
 
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.plots import new_figure, save_figure
-from hsvs_drake.studies.sweep import executor, progress_bar, scenario_identity, wait_all
+from hsvs_drake.studies.sweep import (
+    append_row,
+    executor,
+    progress_bar,
+    rewrite_table,
+    scenario_identity,
+    wait_all,
+)
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -178,30 +185,6 @@ def _read(path: Path, columns: Iterable[str]) -> list[dict]:
     return [r for r in rows if r.get("status")]
 
 
-def _write(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
-    writer.writeheader()
-    for r in rows:
-        writer.writerow({k: "" if r.get(k) is None else r.get(k) for k in columns})
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
-
-
-def _append(path: Path, row: dict) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=RUN_COLUMNS, extrasaction="ignore")
-    if new:
-        writer.writeheader()
-    writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in RUN_COLUMNS})
-    with path.open("a", newline="") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def budget(
     scenario_file: str | Path | Scenario,
     seeds: Iterable[int],
@@ -241,19 +224,24 @@ def budget(
     done = {(r["case"], int(r["seed"])) for r in kept}
     stale = len(existing) - len(kept)
     if stale:
-        _write(runs_path, kept, RUN_COLUMNS)  # drop rows another scenario or version made
+        rewrite_table(runs_path, kept, RUN_COLUMNS)  # drop rows another scenario or version made
     todo = [(c, seed) for (c, seed) in wanted if (c, seed) not in done]
     if todo:
         n = workers or min(len(todo), os.cpu_count() or 1)
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
             futures = [pool.submit(run_case, c, cases[c], seed) for c, seed in todo]
             for fut in wait_all(pool, futures, "budget"):
-                _append(runs_path, fut.result())
+                append_row(runs_path, fut.result(), RUN_COLUMNS)
                 bar.update()
     rows = summarize_budget(_read(runs_path, RUN_COLUMNS), list(cases))
-    _write(out / BUDGET_FILE, rows, tuple(rows[0]) if rows else ("case",))
+    rewrite_table(out / BUDGET_FILE, rows, _summary_columns(rows))
     plot_budget(rows, out / "budget.png", scenario.name)
     return rows, {"reused": len(done), "ran": len(todo), "stale": stale}
+
+
+def _summary_columns(rows: list[dict]) -> tuple[str, ...]:
+    """Every key of the summary rows, in first-seen order (the RSS row has fewer)."""
+    return tuple(dict.fromkeys(k for r in rows for k in r)) or ("case",)
 
 
 def summarize_budget(runs: list[dict], case_order: list[str]) -> list[dict]:

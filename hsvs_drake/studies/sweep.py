@@ -315,25 +315,27 @@ def _drop_torn_tail(path: Path) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
-def _rewrite(path: Path, rows: list[dict]) -> None:
-    """Replace the table by these rows (through a temporary file and a rename)."""
+def rewrite_table(path: Path, rows: list[dict], columns: tuple[str, ...] = COLUMNS) -> None:
+    """Replace a results table by these rows, through a temporary file and a rename."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
     tmp = path.with_suffix(".tmp")
     tmp.write_text(buf.getvalue())
     os.replace(tmp, path)
 
 
-def _append(path: Path, row: dict) -> None:
+def append_row(path: Path, row: dict, columns: tuple[str, ...] = COLUMNS) -> None:
+    """Append one row to a results table at once (a header first if it is new), flushed
+    and synced, so an interrupted run loses at most the row being written."""
     new = not path.exists() or path.stat().st_size == 0
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     if new:
         writer.writeheader()
-    writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
+    writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
     with path.open("a", newline="") as f:
         f.write(buf.getvalue())
         f.flush()
@@ -512,7 +514,7 @@ def sweep(
     stale = [r for r in rows if is_stale(r)]
     if stale:
         rows = [r for r in rows if not is_stale(r)]
-        _rewrite(table, rows)
+        rewrite_table(table, rows)
     done = {(r["value"], int(r["seed"])) for r in rows if r["param"] == param} & set(wanted)
     todo = [key for key in wanted if key not in done]
     if stop_after is not None:
@@ -526,7 +528,7 @@ def sweep(
         futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
         for fut in wait_all(pool, futures, "sweep"):
             row = fut.result()
-            _append(table, row)
+            append_row(table, row)
             bar.update()
             if on_row:
                 on_row(row)
