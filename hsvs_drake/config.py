@@ -192,6 +192,10 @@ class VehicleConfig:
     # camera and battery: C_d ≈ 1 over ≈ 0.01 m² frontal area, assumption). 0: none.
     body_drag_area_m2: float = checked(0.0, between(0.0, 1.0))
 
+    def has_drag(self) -> bool:
+        """Whether the airframe has any drag coefficient (else wind cannot act on it)."""
+        return any(d > 0 for d in self.rotor_drag_per_s) or self.body_drag_area_m2 > 0
+
     def hover_thrust_n(self) -> float:
         """Collective thrust (N) that holds the vehicle's weight."""
         return self.mass_kg * GRAVITY
@@ -449,6 +453,10 @@ class WindConfig:
     rate_hz: int = checked(100, integer(1, 10_000, "rate in Hz"))  # Hz, turbulence filter update rate
     air_density_kgm3: float = checked(1.2, between(0.1, 2.0))  # kg/m³, indoor air at sea level
 
+    def blows(self) -> bool:
+        """Whether there is any wind: a non-zero mean or turbulence."""
+        return any(v != 0 for v in self.mean_mps) or any(v != 0 for v in self.turbulence_sigma_mps)
+
     def check_together(self, where: str) -> None:
         speed = math.sqrt(sum(v * v for v in self.mean_mps))
         if speed > 20.0:
@@ -587,10 +595,7 @@ class Scenario:
 
     def check_together(self, where: str = "") -> None:
         """The rules that relate fields of different sections."""
-        windy = any(v != 0 for v in self.wind.mean_mps) or any(v != 0 for v in self.wind.turbulence_sigma_mps)
-        if windy and not (
-            any(d > 0 for d in self.vehicle.rotor_drag_per_s) or self.vehicle.body_drag_area_m2 > 0
-        ):
+        if self.wind.blows() and not self.vehicle.has_drag():
             field = "mean_mps" if any(v != 0 for v in self.wind.mean_mps) else "turbulence_sigma_mps"
             raise ConfigError(
                 f"wind.{field}: wind acts on the vehicle only through drag; "

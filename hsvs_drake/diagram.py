@@ -133,7 +133,7 @@ def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: True
     """Airframe drag on the plant, in the scenario's wind (none: still air); nothing when
     the vehicle has no drag coefficients (the ideal airframe)."""
     v = scenario.vehicle
-    if not (any(d > 0 for d in v.rotor_drag_per_s) or v.body_drag_area_m2 > 0):
+    if not v.has_drag():
         return None
     drag = builder.AddNamedSystem(
         "drag", AirframeDrag(v, world.vehicle.mass_kg, scenario.wind.air_density_kgm3)

@@ -11,6 +11,7 @@ sigma is zero, so a source switched on alone gets the same draw as among all of 
 from __future__ import annotations
 
 import copy
+import dataclasses as dc
 import math
 from dataclasses import dataclass
 
@@ -164,8 +165,6 @@ def has_dispersion(u: UncertaintyConfig) -> bool:
     bool
         True if any `_sigma` field (a scalar, or a list by its largest magnitude) is non-zero.
     """
-    import dataclasses as dc
-
     return any(
         (v if isinstance(v, (int, float)) else max(abs(x) for x in v)) != 0
         for f in dc.fields(u)

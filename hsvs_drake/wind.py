@@ -160,22 +160,6 @@ def wind_model(wind: WindConfig) -> WindModel:
     return WindModel(Phi, L, C_W, 0.5 * (P + P.T), h)
 
 
-def wind_enabled(wind: WindConfig) -> bool:
-    """Whether the wind section has a non-zero mean wind or turbulence sigma.
-
-    Parameters
-    ----------
-    wind : WindConfig
-        The `wind:` section.
-
-    Returns
-    -------
-    bool
-        True if any entry of `mean_mps` or `turbulence_sigma_mps` is non-zero.
-    """
-    return any(v != 0 for v in wind.mean_mps) or any(v != 0 for v in wind.turbulence_sigma_mps)
-
-
 @dataclass
 class Wind:
     """Handles of the wind blocks; `output` is the wind at the vehicle (m/s, in W)."""
