@@ -37,6 +37,8 @@ benchmark: $(STAMP)
 	$(BIN)/python benchmarks/estimator.py
 	$(BIN)/python benchmarks/realtime_loop.py
 	$(BIN)/python benchmarks/fast_paths.py
+	$(BIN)/python benchmarks/footage.py
+	$(BIN)/python benchmarks/replay.py
 
 clean:
 	rm -rf $(VENV) $(RESULTS) .pytest_cache .ruff_cache

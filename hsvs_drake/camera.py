@@ -37,7 +37,12 @@ _NOISE_PAD = 32
 
 @dataclass
 class CameraModel:
-    """Pinhole camera with optional radial distortion (OpenCV's model), SI units."""
+    """Pinhole camera with OpenCV's distortion model, SI units.
+
+    The simulation's cameras use the radial k1, k2; a calibration (`hsvs track`) may give
+    OpenCV's whole vector (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, τx, τy]]]]), which
+    then replaces them.
+    """
 
     width: int  # px
     height: int  # px
@@ -47,6 +52,7 @@ class CameraModel:
     cy: float  # px
     k1: float = 0.0
     k2: float = 0.0
+    distortion: tuple[float, ...] = ()  # OpenCV's vector (4, 5, 8, 12 or 14), if given
 
     @staticmethod
     def from_config(c: CameraConfig) -> CameraModel:
@@ -68,6 +74,8 @@ class CameraModel:
 
     @property
     def dist_coeffs(self) -> np.ndarray:
+        if self.distortion:
+            return np.array(self.distortion, dtype=float)
         return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
 
     @property
@@ -85,10 +93,18 @@ class CameraModel:
         Returns
         -------
         (N, 2) ndarray
-            Pixel coordinates [u, v], px, distorted by k1, k2; NaN rows for z <= 1e-6 m.
+            Pixel coordinates [u, v], px, distorted (k1, k2 or the whole `distortion`
+            vector); NaN rows for z <= 1e-6 m.
         """
         p = np.atleast_2d(np.asarray(p_C, dtype=float))
         z = p[:, 2]
+        if self.distortion:
+            uv, _ = cv2.projectPoints(
+                np.ascontiguousarray(p), np.zeros(3), np.zeros(3), self.K, self.dist_coeffs
+            )
+            uv = uv.reshape(-1, 2)
+            uv[z <= 1e-6] = np.nan
+            return uv
         with np.errstate(divide="ignore", invalid="ignore"):
             x, y = p[:, 0] / z, p[:, 1] / z
         r2 = x * x + y * y
@@ -397,10 +413,13 @@ class Camera(LeafSystem):
         - image
         - features
         - frame_info
+        - snapshot
 
     ``image`` is an ImageGrey8U (mode "image"); ``features`` the noisy LED pixels with
     visibility flags (mode "features"; in "image" mode the noise-free projection, useful
-    as ground truth); ``frame_info`` [capture time (s), frame index, new (1) / dropped (0)].
+    as ground truth); ``frame_info`` [capture time (s), frame index, new (1) / dropped (0)];
+    ``snapshot`` (`SNAPSHOT`) what the shutter saw: the plant and target states and the
+    LEDs in C at the capture (the truth of the frame).
     Randomness comes from a generator seeded by (seed, frame index), the seed being a
     numeric parameter in the Context (`set_seed`): nothing random is kept on the system,
     and one built diagram gives, for a given seed, the frames a rebuilt one would.
@@ -440,6 +459,7 @@ class Camera(LeafSystem):
         )
         self.DeclareStateOutputPort("features", self._features)
         self.DeclareStateOutputPort("frame_info", self._info)
+        self.DeclareStateOutputPort("snapshot", self._snapshot)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._capture)
 
     def set_seed(self, context, seed: int) -> None:

@@ -1,6 +1,7 @@
 """The `hsvs` command: `simulate` a scenario, print its `metrics`, draw its `diagram`,
-read its `margins`, `sweep` a field over values and seeds, and draw up the error
-`budget` of its wind and uncertainty sources. (The paper reproduction
+read its `margins`, `sweep` a field over values and seeds, draw up the error `budget`
+of its wind and uncertainty sources, and `track` recorded footage with the simulation's
+estimator (poses.csv, MAVLink out). (The paper reproduction
 is `analysis/reproduce.py` in the repository, which `make reproduce` runs.)
 
 Bad input (a scenario file, an argument) gives one line on stderr naming what is wrong
@@ -91,13 +92,34 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
     return out
 
 
+def _video_path(text: str, scenario) -> Path:
+    """Check `--video` before the run: a .avi/.mp4 in a writable folder, rendered frames."""
+    from hsvs_drake.video import CODECS
+
+    path = Path(text)
+    if path.suffix.lower() not in CODECS:
+        raise ConfigError(f"--video {path}: must end in {' or '.join(CODECS)} (MJPG or MPEG-4 video)")
+    if scenario.feedback == "truth":
+        raise ConfigError(
+            f"--video {path}: feedback: truth has no camera in the loop; use feedback: vision or vision_ekf"
+        )
+    if scenario.camera.mode != "image":
+        raise ConfigError(
+            f"--video {path}: needs rendered frames; the scenario has camera.mode: {scenario.camera.mode}"
+            " (set camera.mode: image)"
+        )
+    writable_dir(path.parent, "--video (its folder)")
+    return path
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from hsvs_drake.simulate import run, write_outputs
 
     scenario = load_scenario(args.scenario)
     writable_dir(args.out)
-    result = run(scenario)
-    paths = write_outputs(result, args.out)
+    video = _video_path(args.video, scenario) if args.video else None
+    result = run(scenario, video=video)
+    paths = write_outputs(result, args.out, replay=not args.no_replay) + result.files
     m = result.metrics
     print(
         f"{scenario.name}: error mean [mm] x {m['pos_error_mean_mm'][0]:.2f}, y {m['pos_error_mean_mm'][1]:.2f},"
@@ -113,6 +135,77 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_RUN_FAILED
+    return 0
+
+
+def _mavlink_sender(args: argparse.Namespace, camera, leds_O, pose):
+    """(MavlinkOut, on_pose callback) for `hsvs track --mavlink URL`."""
+    import numpy as np
+
+    from hsvs_drake.config import EkfConfig
+    from hsvs_drake.footage import FootageError, position_covariance_T
+    from hsvs_drake.mavlink import MavlinkOut, pose_covariance
+    from hsvs_drake.vision.pnp import relative_pose
+
+    try:
+        out = MavlinkOut(args.mavlink, pace=not args.no_pace)
+    except Exception as e:  # pymavlink raises what its transport raises (OSError, serial, ValueError)
+        raise FootageError(f"--mavlink {args.mavlink}: cannot open it ({type(e).__name__}: {e})") from None
+    angle_sigma = EkfConfig().yaw_noise_rad  # the vision angle sigma the EKF assumes
+
+    def on_pose(row, result, estimate):
+        p_BT, _, R_TB = relative_pose(result.R_CO, result.tvec, pose.p_BC, pose.R_BC)
+        cov = position_covariance_T(result, camera, pose, leds_O, args.pixel_sigma)
+        out.send(
+            row["time_s"],
+            -p_BT,
+            R_TB,
+            pose_covariance(cov if np.all(np.isfinite(cov)) else None, angle_sigma),
+        )
+
+    return out, on_pose
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    from hsvs_drake.config import VisionConfig
+    from hsvs_drake.footage import (
+        CameraPose,
+        frame_times,
+        load_calibration,
+        load_target,
+        open_frames,
+        parse_camera_pose,
+        track,
+        write_poses,
+    )
+
+    writable_dir(args.out)
+    if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
+        raise ConfigError(f"--pixel-sigma {args.pixel_sigma}: must be a pixel noise in px, 0 < sigma < 100")
+    camera = load_calibration(args.calibration)
+    leds_O = load_target(args.target)
+    pose = parse_camera_pose(args.camera_pose) if args.camera_pose else CameraPose.default()
+    frames = open_frames(args.frames)
+    times = frame_times(frames.count, args.fps, args.timestamps)
+    vision = VisionConfig()
+    sender, on_pose = (None, None)
+    if args.mavlink:
+        sender, on_pose = _mavlink_sender(args, camera, leds_O, pose)
+    try:
+        result = track(frames, camera, times, vision, leds_O, pose, on_pose)
+    finally:
+        if sender is not None:
+            sender.close()
+    paths = write_poses(result, args.out, with_body=args.camera_pose is not None)
+    s = result.summary
+    rejected = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
+    print(
+        f"{frames.path.name}: {s['frames']} frames, {s['valid']} valid, rejected: {rejected};"
+        f" {s['fps']:.0f} frames/s ({s['fps_without_decode']:.0f} without decoding)"
+        + (f"; {sender.sent} MAVLink poses to {args.mavlink}" if sender is not None else "")
+    )
+    for p in paths:
+        print(f"  wrote {p}")
     return 0
 
 
@@ -240,12 +333,42 @@ def cmd_margins(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_track_parser(sub) -> None:
+    p = sub.add_parser(
+        "track", help="run the estimator on recorded footage; write poses.csv (and send MAVLink)"
+    )
+    p.add_argument("frames", help="a video OpenCV can read, or a folder of numbered PNG/JPEG frames")
+    p.add_argument("--calibration", required=True, help="OpenCV FileStorage YAML (camera_matrix, ...)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--target", help="target YAML with led_positions_m (default: the paper's plate)")
+    times = p.add_mutually_exclusive_group(required=True)
+    times.add_argument("--fps", type=float, help="frame rate, Hz (frame k at k / fps)")
+    times.add_argument("--timestamps", help="CSV with a time_s column (or one time per line), s")
+    p.add_argument(
+        "--camera-pose", help="X,Y,Z[,ROLL,PITCH,YAW]: the camera in the body (m, deg); adds p_BT columns"
+    )
+    p.add_argument(
+        "--mavlink", help="send VISION_POSITION_ESTIMATE to this pymavlink URL, e.g. udpout:127.0.0.1:14550"
+    )
+    p.add_argument(
+        "--no-pace", action="store_true", help="with --mavlink: send as fast as frames are processed"
+    )
+    p.add_argument("--pixel-sigma", type=float, default=0.05, help="pixel noise for eq 17's covariance, px")
+    p.set_defaults(func=cmd_track)
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="hsvs", description="High-speed visual servoing of quadrotors, in Drake.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    p = sub.add_parser("simulate", help="run a scenario; write metrics.json, log.csv and figures")
+    p = sub.add_parser(
+        "simulate", help="run a scenario; write metrics.json, log.csv, figures and a 3-D replay.html"
+    )
     p.add_argument("scenario", help="scenario YAML (see diagrams/)")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-replay", action="store_true", help="do not write replay.html (Meshcat)")
+    p.add_argument(
+        "--video", help="also write the camera's frames to this .avi/.mp4, with calibration, times, truth"
+    )
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("diagram", help="draw the scenario's systems diagram")
     p.add_argument("scenario")
@@ -274,6 +397,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--rates", help="also against recognition rate, e.g. 30,60,120,350,1000")
     p.add_argument("--delays", help="also against link delay (s), e.g. 0.004,0.05,0.1,0.2")
     p.set_defaults(func=cmd_margins)
+    _add_track_parser(sub)
     p = sub.add_parser("metrics", help="run a scenario and print its metrics as JSON")
     p.add_argument("scenario")
     p.set_defaults(func=cmd_metrics)

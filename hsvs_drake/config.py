@@ -365,6 +365,14 @@ class EkfConfig:
     reset_after_rejections: int = checked(10, integer(1, 1_000_000, "sample count"))
     position_noise_m: float = checked(0.001, POSITIVE)  # m, per axis, of one unsmoothed vision position
     yaw_noise_rad: float = checked(0.002, POSITIVE)  # rad, of one vision yaw
+    # rad, of one vision tilt (T's up axis seen in B, per axis); 0: do not fuse tilt. PnP's
+    # rotation carries the tilt the paper's EKF integrates with the IMU (§4.3); without it
+    # tilt is observable only through the position, which the target's own motion blurs.
+    tilt_noise_rad: float = checked(0.002, NONNEGATIVE)
+    # m/s², the vehicle's own acceleration above which the accelerometer bias is not
+    # learned (PX4 EKF2_ABL_ACCLIM): while tracking, the vehicle accelerates with a target
+    # whose acceleration the filter cannot see, and would learn it as a bias. 0: always.
+    bias_learning_max_accel_mps2: float = checked(0.3, NONNEGATIVE)
     innovation_gate_sigma: float = checked(5.0, POSITIVE)  # -, Mahalanobis gate (EKF2_EV_POS_GATE)
     initial_position_sigma_m: float = checked(0.05, POSITIVE)  # m
     initial_velocity_sigma_mps: float = checked(0.1, POSITIVE)  # m/s
@@ -716,7 +724,7 @@ def load_scenario(filename: str | Path) -> Scenario:
     path = Path(filename)
     if not path.is_file():
         raise ConfigError(f"{path}: no such scenario file")
-    raw = _read_yaml(path)
+    raw = read_yaml(path)
     try:
         _check_raw(raw, Scenario, "")
         scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
@@ -767,7 +775,7 @@ def _count_nodes(node, budget: list[int]) -> None:
             _count_nodes(v, budget)
 
 
-def _read_yaml(path: Path) -> dict:
+def read_yaml(path: Path) -> dict:
     """The raw YAML of a scenario file: UTF-8 text of bounded size, each key once, a
     bounded number of values; ConfigError naming the file otherwise."""
     size = path.stat().st_size

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -33,6 +34,7 @@ from hsvs_drake.imu import ImuSampler, add_imu
 from hsvs_drake.plant import Quadrotor, add_quadrotor
 from hsvs_drake.target import TARGET_STATE, TargetPose, add_target, target_kinematics
 from hsvs_drake.uncertainty import TrueWorld, has_dispersion, true_world
+from hsvs_drake.video import VideoRecorder
 from hsvs_drake.vision.estimator import VisionEstimator
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 from hsvs_drake.wind import AirframeDrag, Wind, add_wind, seed_wind
@@ -60,9 +62,12 @@ class BuiltDiagram:
     wind: Wind | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
     failure: str | None = None  # why the last simulation stopped early (None: it ran to the end)
+    video: VideoRecorder | None = None  # with `build_diagram(..., video=PATH)`
 
 
-def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
+def build_diagram(
+    scenario: Scenario, seed: int | None = None, video: str | Path | None = None
+) -> BuiltDiagram:
     """The closed loop of `scenario`: plant, target, feedback (truth, vision or vision +
     EKF), the cascade, and a logger per signal of the log, each system added by name.
 
@@ -70,6 +75,10 @@ def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
     ----------
     scenario : Scenario
         The experiment to build (assumed valid: see `hsvs_drake.config.validate`).
+    seed : int, optional
+        The seed of the true world's draws (default: the scenario's).
+    video : str or Path, optional
+        Record every camera frame to this .avi (MJPG) or .mp4 file (`camera.mode: image`).
 
     Returns
     -------
@@ -98,7 +107,35 @@ def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
     if scenario.feedback in ("vision", "vision_ekf"):
         vision = _add_vision(builder, scenario, quad, target, target_pose, truth, world)
     position, rate = _add_cascade(builder, scenario, quad, vision)
+    recorder = None
+    if video is not None:
+        recorder = builder.AddNamedSystem("video_recorder", VideoRecorder(scenario.camera, R_WT, video))
+        for port in ("image", "frame_info", "snapshot"):
+            builder.Connect(vision["camera"].GetOutputPort(port), recorder.GetInputPort(port))
 
+    loggers = _add_loggers(builder, scenario, quad, target, vision, position, rate, wind)
+
+    diagram = builder.Build()
+    diagram.set_name(scenario.name or "hsvs")
+    handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf")}
+    world_seed = seed if has_dispersion(scenario.uncertainty) else None
+    return BuiltDiagram(
+        diagram,
+        quad,
+        target,
+        target_pose,
+        truth,
+        R_WT,
+        loggers,
+        **handles,
+        wind=wind,
+        world_seed=world_seed,
+        video=recorder,
+    )
+
+
+def _add_loggers(builder, scenario: Scenario, quad, target, vision: dict, position, rate, wind) -> dict:
+    """A VectorLogSink per signal of the log, at the scenario's log rate, by signal name."""
     signals = [
         ("plant_state", quad.plant.get_state_output_port()),
         ("target_state", target.get_output_port()),
@@ -120,13 +157,7 @@ def build_diagram(scenario: Scenario, seed: int | None = None) -> BuiltDiagram:
         loggers[name] = LogVectorOutput(port, builder, period)
         loggers[name].set_name(f"log_{name}")
 
-    diagram = builder.Build()
-    diagram.set_name(scenario.name or "hsvs")
-    handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf")}
-    world_seed = seed if has_dispersion(scenario.uncertainty) else None
-    return BuiltDiagram(
-        diagram, quad, target, target_pose, truth, R_WT, loggers, **handles, wind=wind, world_seed=world_seed
-    )
+    return loggers
 
 
 def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> Wind | None:

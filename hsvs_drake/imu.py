@@ -43,19 +43,21 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndar
         t = k / rate_hz: [accelerometer x, y, z (m/s²), gyro x, y, z (rad/s)], in B.
     """
     n = int(math.ceil(duration_s * imu.rate_hz)) + 2
-    rng = np.random.default_rng([seed, 0x1A0])
+    # One stream per kind of error, each filled sample by sample: a longer run draws the
+    # same errors for the samples a shorter one has (its first seconds are the same run).
+    white_rng, walk_rng, turn_on_rng = (np.random.default_rng([seed, 0x1A0, k]) for k in range(3))
     dt = 1.0 / imu.rate_hz
     white = (
-        rng.standard_normal((n, 6))
+        white_rng.standard_normal((n, 6))
         * np.repeat([imu.accel_noise_density, imu.gyro_noise_density], 3)
         / math.sqrt(dt)
     )
     walk = (
-        rng.standard_normal((n, 6))
+        walk_rng.standard_normal((n, 6))
         * np.repeat([imu.accel_bias_random_walk, imu.gyro_bias_random_walk], 3)
         * math.sqrt(dt)
     )
-    turn_on = rng.standard_normal(6) * np.repeat([imu.accel_turn_on_bias, imu.gyro_turn_on_bias], 3)
+    turn_on = turn_on_rng.standard_normal(6) * np.repeat([imu.accel_turn_on_bias, imu.gyro_turn_on_bias], 3)
     bias = turn_on + np.cumsum(walk, axis=0) - walk[0]
     return bias + white
 

@@ -3,7 +3,7 @@ that carries both. Pure post-processing of the loggers; no simulation here."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,7 @@ class SimulationResult:
     scenario: Scenario
     metrics: dict
     log: dict[str, np.ndarray]  # column name -> (N,) array; "time" first
+    files: list = field(default_factory=list)  # files the run wrote itself (the --video footage)
 
 
 def logged_data(loggers: dict, context) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -86,7 +87,7 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     -------
     dict of str to (N,) ndarray
         Columns by name, "time" (s) first; positions in m (p_BT_* in T, p_WB_*, p_WO_* in
-        W), velocities in m/s, yaw and tilt in deg, body rates in deg/s, thrusts in N.
+        W), the attitude q_WB_[wxyz] (unit quaternion), velocities in m/s, yaw and tilt in deg, body rates in deg/s, thrusts in N.
     """
     plant, target = data["plant_state"], data["target_state"]
     n = len(t)
@@ -105,6 +106,7 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     _columns(log, "p_BT_est_{}", fb[:, REL_P_BT])
     log["yaw_est_deg"] = np.degrees(yaw_of_quat(fb[:, REL_Q_TB]))
     _columns(log, "p_WB_{}", p_WB)
+    _columns(log, "q_WB_{}", plant[:, STATE_Q_WB], "wxyz")
     # Where the UAV should be in W: the target's frame plus the setpoint offset.
     _columns(log, "p_WB_sp_{}", target[:, TARGET_STATE.p_WO] - R_WT @ sp)
     _columns(log, "p_WO_{}", target[:, TARGET_STATE.p_WO])

@@ -3,7 +3,8 @@
 `run(scenario)` builds the diagram, simulates it and returns a `SimulationResult`
 (metrics and a time-aligned log); `run_built(built, scenario, seed)` reuses a built
 diagram for another seed (the seed lives in the Context, so nothing is rebuilt);
-`write_outputs(result, out_dir)` writes metrics.json, log.csv and the figures.
+`write_outputs(result, out_dir)` writes metrics.json, log.csv, the figures and the 3-D
+replay.
 """
 
 from __future__ import annotations
@@ -12,9 +13,7 @@ import copy
 import csv
 import io
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,9 +21,11 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from tqdm import tqdm
 
+from hsvs_drake.camera import CameraModel
 from hsvs_drake.config import Scenario, validate
 from hsvs_drake.diagram import BuiltDiagram, build_diagram, set_initial_conditions, set_seed
 from hsvs_drake.estimation.ekf_system import EKF_STATS
+from hsvs_drake.files import replace_file
 from hsvs_drake.plots import plot_relative_errors, plot_trajectory
 from hsvs_drake.results import SimulationResult, build_log, compute_metrics, logged_data
 from hsvs_drake.vision.estimator import frames_summary
@@ -114,7 +115,12 @@ def _result(built: BuiltDiagram, simulator: Simulator, scenario: Scenario, wall:
     return SimulationResult(scenario, metrics, log)
 
 
-def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResult:
+def run(
+    scenario: Scenario,
+    out_dir: str | Path | None = None,
+    replay: bool = True,
+    video: str | Path | None = None,
+) -> SimulationResult:
     """Simulate the scenario; return its metrics and log (and write them to out_dir).
 
     The scenario is range-checked first (ConfigError), as a file would be.
@@ -125,6 +131,11 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
         What to run.
     out_dir : str or Path, optional
         Where to write metrics.json, log.csv and the figures (nothing is written if None).
+    replay : bool
+        With `out_dir`, also write replay.html.
+    video : str or Path, optional
+        Record the camera's frames to this .avi/.mp4, with the calibration, frame times
+        and truth beside it (`hsvs_drake.video`); listed in the result's ``files``.
 
     Returns
     -------
@@ -133,10 +144,12 @@ def run(scenario: Scenario, out_dir: str | Path | None = None) -> SimulationResu
         (N,) array).
     """
     validate(scenario)
-    built, simulator, wall = simulate(scenario)
+    built, simulator, wall = simulate(scenario, build_diagram(scenario, video=video) if video else None)
     result = _result(built, simulator, scenario, wall)
+    if built.video is not None:
+        result.files = built.video.close(CameraModel.from_config(scenario.camera))
     if out_dir is not None:
-        write_outputs(result, out_dir)
+        write_outputs(result, out_dir, replay)
     return result
 
 
@@ -175,22 +188,9 @@ def _with_seed(scenario: Scenario, seed: int) -> Scenario:
     return s
 
 
-def replace_file(path: Path, text: str) -> None:
-    """Write `text` to a temporary file beside `path`, then rename it over `path`: a
-    reader never sees half a file, and a symbolic link at `path` is replaced, never
-    followed out of the output directory."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
-    """metrics.json, log.csv and the paper-style figures; returns the paths written.
+def write_outputs(result: SimulationResult, out_dir: str | Path, replay: bool = True) -> list[Path]:
+    """metrics.json, log.csv, the paper-style figures and the 3-D replay; returns the
+    paths written.
 
     Parameters
     ----------
@@ -198,11 +198,14 @@ def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
         The finished run.
     out_dir : str or Path
         Output directory (created if missing).
+    replay : bool
+        Also write replay.html (`hsvs_drake.replay`).
 
     Returns
     -------
     list of Path
-        metrics.json, log.csv, trajectory.png and relative_error.png, in that order.
+        metrics.json, log.csv, trajectory.png, relative_error.png and (with `replay`)
+        replay.html, in that order.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -217,4 +220,8 @@ def write_outputs(result: SimulationResult, out_dir: str | Path) -> list[Path]:
     replace_file(paths[1], buf.getvalue())
     paths.append(plot_trajectory(result, out / "trajectory.png"))
     paths.append(plot_relative_errors(result, out / "relative_error.png"))
+    if replay:
+        from hsvs_drake.replay import write_replay
+
+        paths.append(write_replay(result, out / "replay.html"))
     return paths

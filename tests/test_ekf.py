@@ -16,6 +16,7 @@ from hsvs_drake.estimation.ekf import (
     VisionSample,
     ekf_predict,
     ekf_update_position,
+    ekf_update_tilt,
     ekf_update_yaw,
     initial_covariance,
     inject,
@@ -23,6 +24,8 @@ from hsvs_drake.estimation.ekf import (
     quat_exp,
     quat_mul,
     quat_R,
+    skew,
+    tilt_basis,
     yaw_jacobian,
     yaw_of_quat,
 )
@@ -124,6 +127,59 @@ def test_yaw_update_moves_yaw():
     assert ok and 0.0 < yaw_of_quat(x2[6:10]) <= 0.01
 
 
+@given(st.floats(-3.0, 3.0), st.floats(-0.6, 0.6), st.floats(-0.6, 0.6))
+def test_tilt_model_matches_finite_differences(yaw, roll, pitch):
+    """up = R(q)ᵀ e_z moves by [up]× δθ for a body-side error δθ, and the two tilt
+    directions are orthonormal and orthogonal to up."""
+    q = quat_mul(
+        np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]), quat_exp(np.array([roll, pitch, 0.0]))
+    )
+    up = quat_R(q)[2, :]
+    h = 1e-6
+    num = np.column_stack(
+        [
+            (quat_R(quat_mul(q, quat_exp(h * e)))[2, :] - quat_R(quat_mul(q, quat_exp(-h * e)))[2, :])
+            / (2 * h)
+            for e in np.eye(3)
+        ]
+    )
+    np.testing.assert_allclose(skew(up), num, atol=1e-8)
+    E = tilt_basis(up)
+    np.testing.assert_allclose(E @ E.T, np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(E @ up, [0.0, 0.0], atol=1e-12)
+
+
+def test_tilt_update_corrects_roll_but_not_yaw():
+    """A filter 1° off in roll, shown the true up vector, moves its roll most of the way
+    back (the tilt measurement is far more precise than the initial attitude sigma) and
+    leaves yaw alone (a rotation about up does not change up)."""
+    x = hover_state(0.4)
+    truth = x[6:10].copy()
+    x[6:10] = quat_mul(truth, quat_exp(np.array([math.radians(1.0), 0.0, 0.0])))
+    P = initial_covariance(EkfConfig())
+    x2, _, _, ok = ekf_update_tilt(x, P, quat_R(truth)[2, :], NOISE)
+    assert ok
+    R_err = quat_R(truth).T @ quat_R(x2[6:10])
+    assert math.acos(min(1.0, (np.trace(R_err) - 1) / 2)) < math.radians(0.1)
+    assert yaw_of_quat(x2[6:10]) == pytest.approx(0.4, abs=1e-6)
+
+
+def test_accel_bias_is_not_learned_while_the_vehicle_accelerates():
+    """PX4's EKF2_ABL_ACCLIM: above the limit, position updates leave b_a alone."""
+    cfg = EkfConfig(bias_learning_max_accel_mps2=0.3)
+    noise = EkfNoise.from_config(ImuConfig(), cfg)
+    for excess, learns in ((0.0, True), (1.0, False)):
+        filt = DelayedEkf(hover_state(), initial_covariance(cfg), noise, horizon=0)
+        f = -G_T + np.array([excess, 0.0, 0.0])
+        for k in range(1, 26):
+            filt.push_imu(k * DT, f, np.zeros(3), DT)
+        assert filt.accel == pytest.approx(excess, abs=1e-9)
+        b0 = filt.x[10:13].copy()
+        filt.push_vision(VisionSample(25 * DT, filt.x[0:3] + [0.01, 0.0, 0.0], 0.0))
+        assert filt.accepted == 1
+        assert (np.abs(filt.x[10:13] - b0).max() > 1e-6) == learns
+
+
 def test_inject_composes_attitude_on_the_body_side():
     x = hover_state(0.5)
     dx = np.zeros(15)
@@ -162,6 +218,14 @@ def test_reset_after_repeated_rejections():
         filt.push_vision(VisionSample(k * DT, far, 0.0))
     assert filt.resets == 1
     np.testing.assert_allclose(filt.x[0:3], far)
+
+
+def test_a_longer_run_draws_the_same_imu_errors_first():
+    """The first seconds of a longer run are the shorter run: each error stream is drawn
+    sample by sample, so the duration does not reshuffle them."""
+    imu = ImuConfig(accel_turn_on_bias=0.05, gyro_turn_on_bias=0.002)
+    short, long = imu_noise_sequences(imu, 2.0, 7), imu_noise_sequences(imu, 5.0, 7)
+    np.testing.assert_array_equal(long[: len(short)], short)
 
 
 def test_imu_noise_sequences_are_seeded_and_sized():

@@ -326,12 +326,6 @@ def test_lost_target_brakes_in_the_world_and_is_reacquired(lost_mid_leg):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 0.507 m: the EKF's roll is 0.6-1.2 deg off in tracking (its target-acceleration process "
-    "noise absorbs the lateral mismatch that would correct the tilt), so the IMU-integrated velocity the brake "
-    "uses drifts ~0.17 m/s² sideways during the loss (issue 10 §4 is open)",
-)
 def test_lost_target_strays_less_than_half_a_metre_in_the_world(lost_mid_leg):
     _, k0, k1, p_W = lost_mid_leg
     assert np.linalg.norm(p_W[k0:k1] - p_W[k0], axis=1).max() < 0.5

@@ -107,6 +107,20 @@ def test_noiseless_pnp_is_exact(p_BT, roll, yaw):
     assert yaw_est == pytest.approx(yaw_true, abs=1e-9)
 
 
+@pytest.mark.parametrize("roll, pitch, yaw", [(0.0, 0.0, 0.0), (0.3, -0.2, 0.1), (-0.25, 0.15, -0.3)])
+def test_estimator_reports_the_tilt_pnp_sees(roll, pitch, yaw):
+    """The sample's up_B is T's z axis in B (T = W here): the third row of R_WB."""
+    from hsvs_drake.vision.estimator import EstimatorMemory, estimate_frame
+
+    R, p = pose(roll=roll, pitch=pitch, yaw=yaw)
+    (p_est, yaw_est, up_B), _, reason = estimate_frame(
+        MODEL.project(leds_C(R, p)), MODEL, EstimatorMemory(), VISION, P_BC
+    )
+    assert reason == ""
+    np.testing.assert_allclose(up_B, R[2, :], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(up_B), 1.0, atol=1e-12)
+
+
 def test_noiseless_rendered_image_pose_error_below_0p1_mm():
     cfg = CameraConfig(read_noise_dn=0.0, conversion_gain_e_per_dn=1e12)
     R, p = pose()

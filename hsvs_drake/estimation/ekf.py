@@ -4,7 +4,8 @@ Nominal state x = [p_TB (3, m), v_TB (3, m/s), q_TB (4, w x y z), b_a (3, m/s²)
 b_g (3, rad/s)]; error state δx = [δp, δv, δθ (body-frame), δb_a, δb_g] (15). T is
 treated as inertial (its acceleration is a disturbance the loop rejects). The IMU gives
 specific force f_B and body rate ω_B; noise is white with the densities of `ImuConfig`
-plus bias random walks. Updates use the Joseph form and keep P symmetric.
+plus bias random walks. Vision fuses position, yaw and (from PnP's rotation) tilt.
+Updates use the Joseph form and keep P symmetric.
 
 `DelayedEkf` adds PX4 EKF2's fused-horizon scheme: the filter runs `horizon` IMU
 samples in the past, measurements (with their capture times) are fused when the delayed
@@ -85,6 +86,8 @@ class EkfNoise:
     yaw: float  # rad
     gate_sigma: float
     reset_after: int = 10  # consecutive gated position samples before a reset
+    tilt: float = 0.0  # rad, per axis of the measured up vector; 0: tilt is not fused
+    bias_learning_max_accel: float = 0.0  # m/s², own acceleration above which b_a is not learned; 0: always
 
     @staticmethod
     def from_config(imu: ImuConfig, ekf: EkfConfig) -> EkfNoise:
@@ -98,6 +101,8 @@ class EkfNoise:
             ekf.yaw_noise_rad,
             ekf.innovation_gate_sigma,
             ekf.reset_after_rejections,
+            ekf.tilt_noise_rad,
+            ekf.bias_learning_max_accel_mps2,
         )
 
 
@@ -282,19 +287,21 @@ def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return out
 
 
-def _update(x, P, y, H, Rm, gate_sigma) -> tuple[np.ndarray, np.ndarray, float, bool]:
+def _update(x, P, y, H, Rm, gate_sigma, learn_accel_bias=True) -> tuple[np.ndarray, np.ndarray, float, bool]:
     S = H @ P @ H.T + Rm
     d2 = float(y @ np.linalg.solve(S, y))
     if d2 > gate_sigma**2 * len(y):
         return x, P, d2, False
     K = np.linalg.solve(S, H @ P).T  # P Hᵀ S⁻¹ (S, P symmetric)
+    if not learn_accel_bias:
+        K[DBA, :] = 0.0  # a "consider" state: the Joseph form keeps P right for this gain
     I_KH = np.eye(ERROR_SIZE) - K @ H
     P = I_KH @ P @ I_KH.T + K @ Rm @ K.T
     return inject(x, K @ y), 0.5 * (P + P.T), d2, True
 
 
 def ekf_update_position(
-    x: np.ndarray, P: np.ndarray, p_TB: np.ndarray, noise: EkfNoise
+    x: np.ndarray, P: np.ndarray, p_TB: np.ndarray, noise: EkfNoise, learn_accel_bias: bool = True
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """Fuse a position measurement of p_TB; returns (x, P, Mahalanobis d², accepted).
 
@@ -325,7 +332,7 @@ def ekf_update_position(
     """
     H = np.zeros((3, ERROR_SIZE))
     H[:, DP] = np.eye(3)
-    return _update(x, P, p_TB - x[P_], H, np.eye(3) * noise.position**2, noise.gate_sigma)
+    return _update(x, P, p_TB - x[P_], H, np.eye(3) * noise.position**2, noise.gate_sigma, learn_accel_bias)
 
 
 def yaw_jacobian(q: np.ndarray) -> np.ndarray:
@@ -349,7 +356,7 @@ def yaw_jacobian(q: np.ndarray) -> np.ndarray:
 
 
 def ekf_update_yaw(
-    x: np.ndarray, P: np.ndarray, yaw: float, noise: EkfNoise
+    x: np.ndarray, P: np.ndarray, yaw: float, noise: EkfNoise, learn_accel_bias: bool = True
 ) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """Fuse a measurement of the relative yaw of B in T; returns (x, P, Mahalanobis d², accepted).
 
@@ -381,16 +388,67 @@ def ekf_update_yaw(
     H = np.zeros((1, ERROR_SIZE))
     H[0, DTH] = yaw_jacobian(x[Q_])
     y = np.array([wrap_angle(yaw - yaw_of_quat(x[Q_]))])
-    return _update(x, P, y, H, np.array([[noise.yaw**2]]), noise.gate_sigma)
+    return _update(x, P, y, H, np.array([[noise.yaw**2]]), noise.gate_sigma, learn_accel_bias)
+
+
+def tilt_basis(up: np.ndarray) -> np.ndarray:
+    """Two unit vectors orthogonal to `up` (and to each other), as the rows of a (2, 3)
+    array: the directions in which a unit up vector can change."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(up, a)
+    e1 /= np.linalg.norm(e1)
+    return np.array([e1, np.cross(up, e1)])
+
+
+def ekf_update_tilt(
+    x: np.ndarray, P: np.ndarray, up_B: np.ndarray, noise: EkfNoise, learn_accel_bias: bool = True
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Fuse a measurement of T's up axis in B (the tilt of B, from PnP's rotation);
+    returns (x, P, Mahalanobis d², accepted).
+
+    The predicted up vector is R(q)ᵀ e_z; with δθ on the right, R(q Exp δθ)ᵀ e_z ≈
+    up + [up]× δθ. The residual is taken in the plane orthogonal to the predicted up (a
+    unit vector has two degrees of freedom), so the gate is that of a 2-D measurement.
+
+    Parameters
+    ----------
+    x : (16,) ndarray
+        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    P : (15, 15) ndarray
+        Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
+    up_B : (3,) ndarray
+        Measured z axis of T expressed in B (unit vector).
+    noise : EkfNoise
+        Measurement sigma `tilt` (rad per axis) and the gate `gate_sigma`.
+
+    Returns
+    -------
+    x : (16,) ndarray
+        The updated nominal state (the input itself if the measurement is gated out).
+    P : (15, 15) ndarray
+        The updated covariance (the input itself if gated out).
+    d2 : float
+        Mahalanobis distance squared of the innovation, dimensionless.
+    accepted : bool
+        Whether the measurement passed the gate and was fused.
+    """
+    up = quat_R(x[Q_])[2, :]
+    E = tilt_basis(up)
+    H = np.zeros((2, ERROR_SIZE))
+    H[:, DTH] = E @ skew(up)
+    y = E @ (np.asarray(up_B, dtype=float) - up)
+    return _update(x, P, y, H, np.eye(2) * noise.tilt**2, noise.gate_sigma, learn_accel_bias)
 
 
 @dataclass
 class VisionSample:
-    """One vision measurement for the EKF: UAV position in T, yaw, when it was captured."""
+    """One vision measurement for the EKF: UAV position in T, yaw, when it was captured,
+    and T's up axis seen in B (None: no tilt measured)."""
 
     time: float  # s, capture time
     p_TB: np.ndarray  # m
     yaw: float  # rad
+    up_B: np.ndarray | None = None  # unit vector
 
 
 def structured_copy(obj):
@@ -439,6 +497,7 @@ class DelayedEkf:
     resets: int = 0
     rejected_in_a_row: int = 0
     last_d2: float = 0.0
+    accel: float = 0.0  # m/s², the vehicle's own acceleration at the delayed time
 
     def push_imu(self, t: float, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> None:
         """A new IMU sample at time t (it covers the interval ending at t): advance the
@@ -461,6 +520,7 @@ class DelayedEkf:
                     self._fuse(s)
             if t_k - start > 1e-9:
                 self.x, self.P = ekf_predict(self.x, self.P, f_k, w_k, t_k - start, self.noise)
+            self.accel = float(np.linalg.norm(quat_R(self.x[Q_]) @ (f_k - self.x[BA_]) + G_T))
             self.time = t_k
 
     def push_vision(self, sample: VisionSample) -> None:
@@ -471,14 +531,20 @@ class DelayedEkf:
         self.pending.sort(key=lambda s: s.time)
 
     def _fuse(self, s: VisionSample) -> None:
-        self.x, self.P, d2, ok = ekf_update_position(self.x, self.P, s.p_TB, self.noise)
+        # While the vehicle accelerates (in tracking, with a target whose acceleration the
+        # filter cannot see) the accelerometer bias is not learned (PX4 EKF2_ABL_ACCLIM).
+        limit = self.noise.bias_learning_max_accel
+        learn = limit <= 0.0 or self.accel <= limit
+        self.x, self.P, d2, ok = ekf_update_position(self.x, self.P, s.p_TB, self.noise, learn)
         self.last_d2 = d2
         self.accepted += ok
         self.rejected += not ok
         self.rejected_in_a_row = 0 if ok else self.rejected_in_a_row + 1
         if self.rejected_in_a_row >= self.noise.reset_after:
             self._reset_to(s)
-        self.x, self.P, _, _ = ekf_update_yaw(self.x, self.P, s.yaw, self.noise)
+        self.x, self.P, _, _ = ekf_update_yaw(self.x, self.P, s.yaw, self.noise, learn)
+        if self.noise.tilt > 0.0 and s.up_B is not None:
+            self.x, self.P, _, _ = ekf_update_tilt(self.x, self.P, s.up_B, self.noise, learn)
 
     def _reset_to(self, s: VisionSample) -> None:
         """Vision keeps disagreeing: trust it (PX4 EKF2 resets to external vision too).

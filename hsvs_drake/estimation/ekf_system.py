@@ -138,6 +138,7 @@ class EkfSystem(LeafSystem):
                     float(meas[MEASUREMENT.time]),
                     -meas[MEASUREMENT.p_BT_raw],
                     float(meas[MEASUREMENT.yaw_raw]),
+                    meas[MEASUREMENT.up_B_raw].copy(),
                 )
             )
         box.last_seq = float(meas[MEASUREMENT.seq])
@@ -147,7 +148,8 @@ class EkfSystem(LeafSystem):
         state.get_mutable_discrete_state(self._estimate).SetFromVector(current)
         # Inertial velocity: the bias-corrected specific force, rotated by the estimated
         # attitude, plus gravity. T is levelled and does not rotate, so this is the world
-        # velocity in T's axes; it drifts only with the bias's residual (cm/s over seconds).
+        # velocity in T's axes. It is kept outside the filter: in the filter it would be
+        # tied to the relative velocity, and the target's unseen acceleration would leak in.
         a_T = quat_R(current[Q_]) @ (imu[IMU.f_B] - current[BA_]) + G_T
         v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
         v_W += a_T * self._dt

@@ -14,16 +14,17 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
-from hsvs_drake.camera import FEATURES, FRAME_INFO, CameraModel
+from hsvs_drake.camera import FEATURES, FRAME_INFO, R_BC, CameraModel
 from hsvs_drake.config import CameraConfig, VisionConfig
 from hsvs_drake.vectors import VectorLayout
 from hsvs_drake.vision.detector import Detection, detect_leds
 from hsvs_drake.vision.pnp import PnpResult, relative_pose, solve_pnp
 
 # The per-frame sample: [valid (this frame accepted), p_BT (m, in T), yaw (rad), capture
-# time (s), sequence number]; p_BT, yaw and time are those of the latest accepted frame
-# and the sequence number counts accepted frames.
-SAMPLE = VectorLayout("vision_sample", valid=1, p_BT=3, yaw=1, time=1, seq=1)
+# time (s), sequence number, up_B (T's z axis expressed in B, unit vector: the tilt PnP
+# sees)]; all but valid are those of the latest accepted frame and the sequence number
+# counts accepted frames.
+SAMPLE = VectorLayout("vision_sample", valid=1, p_BT=3, yaw=1, time=1, seq=1, up_B=3)
 
 # Frame counters: processed, rejected (any reason), dropped by the camera, no detection,
 # too few points / PnP failure, reprojection too large, found by tracking.
@@ -59,8 +60,10 @@ def estimate_frame(
     memory: EstimatorMemory,
     vision: VisionConfig,
     p_BC: np.ndarray,
-) -> tuple[tuple[np.ndarray, float] | None, PnpResult, str]:
-    """PnP of one frame's points: ((p_BT (m, T), yaw (rad)) or None, PnP result,
+    object_points: np.ndarray | None = None,
+    R_BC_mount: np.ndarray = R_BC,
+) -> tuple[tuple[np.ndarray, float, np.ndarray] | None, PnpResult, str]:
+    """PnP of one frame's points: ((p_BT (m, T), yaw (rad), up_B) or None, PnP result,
     rejection reason).
 
     Parameters
@@ -75,23 +78,76 @@ def estimate_frame(
         The largest accepted reprojection RMS `reprojection_rms_max_px` (px).
     p_BC : (3,) ndarray
         The camera C from the body B, expressed in B, m (nominal mount).
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in the plate frame O, m (default: the paper's plate).
+    R_BC_mount : (3, 3) ndarray, optional
+        Orientation of C in B (default: the forward-looking mount).
 
     Returns
     -------
-    estimate : ((3,) ndarray, float) or None
-        p_BT (LED 1 from B, expressed in T, m) and the relative yaw of B in T (rad), or
-        None if PnP rejected the frame.
+    estimate : ((3,) ndarray, float, (3,) ndarray) or None
+        p_BT (LED 1 from B, expressed in T, m), the relative yaw of B in T (rad) and T's
+        z axis expressed in B (unit vector, the tilt), or None if PnP rejected the frame.
     result : PnpResult
         The PnP solution (``ok`` False when rejected).
     reason : str
         "" if accepted, else the PnP reason ("too_few_points", "solver", "behind" or
         "reprojection").
     """
-    result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px)
+    result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px, object_points)
     if not result.ok:
         return None, result, result.reason
-    p_BT, yaw, _ = relative_pose(result.R_CO, result.tvec, p_BC)
-    return (p_BT, yaw), result, ""
+    p_BT, yaw, R_TB = relative_pose(result.R_CO, result.tvec, p_BC, R_BC_mount)
+    return (p_BT, yaw, R_TB[2, :].copy()), result, ""
+
+
+def estimator_step(
+    points: np.ndarray | None,
+    detection: Detection | None,
+    memory: EstimatorMemory,
+    index: int,
+    camera: CameraModel,
+    vision: VisionConfig,
+    p_BC: np.ndarray,
+    object_points: np.ndarray | None = None,
+    R_BC_mount: np.ndarray = R_BC,
+) -> tuple[tuple[np.ndarray, float, np.ndarray] | None, PnpResult | None, str, EstimatorMemory]:
+    """One frame through the estimator after detection: PnP, and what is remembered.
+
+    The same step runs in the simulation (`VisionEstimator`) and on recorded footage
+    (`hsvs_drake.footage`). A rejected frame seeds neither the next PnP nor tracking.
+
+    Parameters
+    ----------
+    points : (4, 2) ndarray or None
+        The frame's LED points (px, order 1-4), or None if not all four were found.
+    detection : Detection or None
+        The detector's result for this frame (its memory for the next), if any.
+    memory : EstimatorMemory
+        What the estimator carried from the previous frame.
+    index : int
+        This frame's index.
+    camera, vision, p_BC, object_points, R_BC_mount
+        As for `estimate_frame`.
+
+    Returns
+    -------
+    estimate : tuple or None
+        As `estimate_frame`'s (None if rejected).
+    result : PnpResult or None
+        The PnP solution (None when no points were found).
+    reason : str
+        "" if accepted, "no_detection", or the PnP reason.
+    memory : EstimatorMemory
+        What to carry to the next frame.
+    """
+    if points is None:
+        return None, None, "no_detection", EstimatorMemory(detection, memory.pnp, index)
+    estimate, result, reason = estimate_frame(points, camera, memory, vision, p_BC, object_points, R_BC_mount)
+    if estimate is None:
+        lost = Detection(detection.points, False, detection.centre) if detection is not None else None
+        return None, result, reason, EstimatorMemory(lost, memory.pnp, index)
+    return estimate, result, "", EstimatorMemory(detection, result, index)
 
 
 class VisionEstimator(LeafSystem):
@@ -162,28 +218,23 @@ class VisionEstimator(LeafSystem):
         memory_out = state.get_mutable_abstract_state(int(self._memory))
 
         points, detection = self._points(context, memory, counters)
-        if points is None:
-            counters[COUNTERS.rejected] += 1
-            counters[COUNTERS.no_detection] += 1
-            sample[SAMPLE.valid] = 0.0
-            memory_out.set_value(EstimatorMemory(detection, memory.pnp, index))
-            return
-
-        estimate, result, reason = estimate_frame(points, self._camera, memory, self._vision, self._p_BC)
+        estimate, _, reason, memory_next = estimator_step(
+            points, detection, memory, index, self._camera, self._vision, self._p_BC
+        )
+        memory_out.set_value(memory_next)
         if estimate is None:
             counters[COUNTERS.rejected] += 1
-            counters[COUNTERS.reprojection if reason == "reprojection" else COUNTERS.pnp_failed] += 1
+            if reason == "no_detection":
+                counters[COUNTERS.no_detection] += 1
+            else:
+                counters[COUNTERS.reprojection if reason == "reprojection" else COUNTERS.pnp_failed] += 1
             sample[SAMPLE.valid] = 0.0
-            # A rejected frame does not seed the next PnP or tracking.
-            lost = Detection(detection.points, False, detection.centre) if detection is not None else None
-            memory_out.set_value(EstimatorMemory(lost, memory.pnp, index))
             return
 
         sample[SAMPLE.valid] = 1.0
-        sample[SAMPLE.p_BT], sample[SAMPLE.yaw] = estimate
+        sample[SAMPLE.p_BT], sample[SAMPLE.yaw], sample[SAMPLE.up_B] = estimate
         sample[SAMPLE.time] = info[FRAME_INFO.time]
         sample[SAMPLE.seq] += 1.0
-        memory_out.set_value(EstimatorMemory(detection, result, index))
 
 
 def frames_summary(counters: np.ndarray) -> dict[str, int]:

@@ -35,7 +35,13 @@ class PnpResult:
         return cv2.Rodrigues(self.rvec)[0]
 
 
-def reprojection_rms(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, camera: CameraModel) -> float:
+def reprojection_rms(
+    points: np.ndarray,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    camera: CameraModel,
+    object_points: np.ndarray | None = None,
+) -> float:
     """RMS distance (px) between the image points and the LEDs projected at the pose X_CO.
 
     Parameters
@@ -48,13 +54,16 @@ def reprojection_rms(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, cam
         p_CO (m): LED 1 (the origin of O) from the camera C, expressed in C.
     camera : CameraModel
         Intrinsics and distortion used for the projection.
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in the plate frame O, m (default: the paper's plate).
 
     Returns
     -------
     float
         Root mean square over the 4 points of the reprojection distance, px.
     """
-    proj, _ = cv2.projectPoints(_OBJECT, rvec, tvec, camera.K, camera.dist_coeffs)
+    obj = _OBJECT if object_points is None else object_points
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist_coeffs)
     return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - points) ** 2, axis=1))))
 
 
@@ -63,6 +72,7 @@ def solve_pnp(
     camera: CameraModel,
     guess: PnpResult | None = None,
     max_rms_px: float = math.inf,
+    object_points: np.ndarray | None = None,
 ) -> PnpResult:
     """Pose of the LED plate in the camera from the 4 points (LED order 1-4, px).
 
@@ -81,6 +91,8 @@ def solve_pnp(
         rvec/tvec instead of from IPPE.
     max_rms_px : float, optional
         Largest accepted reprojection RMS, px (default: no limit).
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in the plate frame O (planar, z = 0), m (default: the paper's plate).
 
     Returns
     -------
@@ -95,26 +107,27 @@ def solve_pnp(
     if pts.shape[0] != 4 or not np.all(np.isfinite(pts)):
         return PnpResult(False, zero, zero, math.inf, "too_few_points")
     K, dist = camera.K, camera.dist_coeffs
+    obj = _OBJECT if object_points is None else np.ascontiguousarray(object_points, dtype=np.float64)
     if guess is not None and guess.ok:
         rvec, tvec = guess.rvec.copy().reshape(3, 1), guess.tvec.copy().reshape(3, 1)
     else:
-        ok, rvec, tvec = cv2.solvePnP(_OBJECT, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, tvec = cv2.solvePnP(obj, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
             return PnpResult(False, zero, zero, math.inf, "solver")
-    ok, rvec, tvec = cv2.solvePnP(_OBJECT, pts, K, dist, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+    ok, rvec, tvec = cv2.solvePnP(obj, pts, K, dist, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         return PnpResult(False, zero, zero, math.inf, "solver")
     rvec, tvec = rvec.ravel(), tvec.ravel()
     if not np.all(np.isfinite(tvec)) or tvec[2] <= 0:
         return PnpResult(False, rvec, tvec, math.inf, "behind")
-    rms = reprojection_rms(pts, rvec, tvec, camera)
+    rms = reprojection_rms(pts, rvec, tvec, camera, obj)
     if rms > max_rms_px:
         return PnpResult(False, rvec, tvec, rms, "reprojection")
     return PnpResult(True, rvec, tvec, rms)
 
 
 def relative_pose(
-    R_CO: np.ndarray, p_CO: np.ndarray, p_BC: np.ndarray
+    R_CO: np.ndarray, p_CO: np.ndarray, p_BC: np.ndarray, R_BC_mount: np.ndarray = R_BC
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """(p_BT in T [m], relative yaw [rad], R_TB) from X_CO and the camera mount.
 
@@ -129,6 +142,8 @@ def relative_pose(
         LED 1 (the origin of O) from C, expressed in C, m (PnP's tvec).
     p_BC : (3,) ndarray
         The camera C from the body B, expressed in B, m (the camera mount).
+    R_BC_mount : (3, 3) ndarray, optional
+        Orientation of C in B (default: the forward-looking mount `R_BC`).
 
     Returns
     -------
@@ -139,19 +154,25 @@ def relative_pose(
     R_TB : (3, 3) ndarray
         Orientation of B in T.
     """
-    R_BO = R_BC @ R_CO
-    p_BO = np.asarray(p_BC) + R_BC @ np.asarray(p_CO)
+    R_BO = R_BC_mount @ R_CO
+    p_BO = np.asarray(p_BC) + R_BC_mount @ np.asarray(p_CO)
     R_TB = R_TO @ R_BO.T
     p_BT = R_TB @ p_BO
     return p_BT, yaw_of_rotation(R_TB), R_TB
 
 
-def _pose_to_position(theta: np.ndarray, p_BC: np.ndarray) -> np.ndarray:
+def _pose_to_position(theta: np.ndarray, p_BC: np.ndarray, R_BC_mount: np.ndarray) -> np.ndarray:
     R_CO = cv2.Rodrigues(theta[0:3])[0]
-    return relative_pose(R_CO, theta[3:6], p_BC)[0]
+    return relative_pose(R_CO, theta[3:6], p_BC, R_BC_mount)[0]
 
 
-def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) -> np.ndarray:
+def position_jacobian(
+    result: PnpResult,
+    camera: CameraModel,
+    p_BC: np.ndarray,
+    object_points: np.ndarray | None = None,
+    R_BC_mount: np.ndarray = R_BC,
+) -> np.ndarray:
     """Eq 17: ∂p_BT/∂(u1, v1, ..., u4, v4), a (3, 8) matrix at a PnP solution.
 
     The least-squares pose moves with the points as δθ = (JᵀJ)⁻¹Jᵀ δu, J = ∂u/∂θ from
@@ -165,6 +186,10 @@ def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) 
         Intrinsics and distortion of the projection.
     p_BC : (3,) ndarray
         The camera C from the body B, expressed in B, m.
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in O, m (default: the paper's plate).
+    R_BC_mount : (3, 3) ndarray, optional
+        Orientation of C in B (default: the forward-looking mount).
 
     Returns
     -------
@@ -172,7 +197,8 @@ def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) 
         ∂p_BT/∂(u1, v1, ..., u4, v4), m/px: rows are p_BT's x, y, z in T, columns the
         image coordinates of LEDs 1-4 in order.
     """
-    _, dproj = cv2.projectPoints(_OBJECT, result.rvec, result.tvec, camera.K, camera.dist_coeffs)
+    obj = _OBJECT if object_points is None else np.ascontiguousarray(object_points, dtype=np.float64)
+    _, dproj = cv2.projectPoints(obj, result.rvec, result.tvec, camera.K, camera.dist_coeffs)
     J = dproj[:, 0:6]  # (8, 6): d(u, v)/d(rvec, tvec)
     dtheta_du = np.linalg.solve(J.T @ J, J.T)  # (6, 8)
     theta = np.concatenate([result.rvec, result.tvec])
@@ -181,7 +207,9 @@ def position_jacobian(result: PnpResult, camera: CameraModel, p_BC: np.ndarray) 
     for k in range(6):
         e = np.zeros(6)
         e[k] = h
-        G[:, k] = (_pose_to_position(theta + e, p_BC) - _pose_to_position(theta - e, p_BC)) / (2 * h)
+        G[:, k] = (
+            _pose_to_position(theta + e, p_BC, R_BC_mount) - _pose_to_position(theta - e, p_BC, R_BC_mount)
+        ) / (2 * h)
     return G @ dtheta_du
 
 

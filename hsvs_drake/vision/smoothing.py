@@ -19,8 +19,11 @@ from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step, moving_aver
 
 # What the filter gives the link, the EKF and the feedback systems: [valid (latest frame
 # accepted), p_BT (m, in T; smoothed), yaw (rad; smoothed), capture time (s), sequence
-# number of the latest accepted frame, p_BT of that frame alone (m), its yaw (rad)].
-MEASUREMENT = VectorLayout("measurement", valid=1, p_BT=3, yaw=1, time=1, seq=1, p_BT_raw=3, yaw_raw=1)
+# number of the latest accepted frame, p_BT of that frame alone (m), its yaw (rad), its
+# up_B (T's z axis in B, the tilt PnP saw; unit vector)].
+MEASUREMENT = VectorLayout(
+    "measurement", valid=1, p_BT=3, yaw=1, time=1, seq=1, p_BT_raw=3, yaw_raw=1, up_B_raw=3
+)
 
 # Filter memory. Moving average: the last m + 1 accepted samples [p_BT, yaw], oldest
 # first, with how many are filled. Low-pass: its output [p_BT, yaw] in the first row.
@@ -79,10 +82,15 @@ class SmoothingFilter(LeafSystem):
         sample = self._sample.Eval(context)
         history = discrete_state.get_mutable_value(self._history)
         if sample[SAMPLE.seq] >= 1 and sample[SAMPLE.seq] != history[self._layout.seq]:
-            history[:] = self._with(history, sample)
+            history[:] = self.take_in(history, sample)
 
-    def _with(self, history: np.ndarray, sample: np.ndarray) -> np.ndarray:
-        """The memory after taking in a new sample."""
+    def initial_history(self) -> np.ndarray:
+        """The filter's memory before any sample (what the Context starts with)."""
+        return np.zeros(self._layout.size)
+
+    def take_in(self, history: np.ndarray, sample: np.ndarray) -> np.ndarray:
+        """The memory after taking in a new sample (a `SAMPLE` vector); pure, so recorded
+        footage (`hsvs_drake.footage`) runs the very filter the simulation does."""
         h = self._layout
         out = history.copy()
         x = np.array([*sample[SAMPLE.p_BT], sample[SAMPLE.yaw]])
@@ -105,14 +113,31 @@ class SmoothingFilter(LeafSystem):
     def _calc(self, context, output) -> None:
         sample = self._sample.Eval(context)
         history = context.get_discrete_state(self._history).value()
-        out = output.get_mutable_value()
-        out[:] = 0.0
+        output.get_mutable_value()[:] = self.measurement(history, sample)
+
+    def measurement(self, history: np.ndarray, sample: np.ndarray) -> np.ndarray:
+        """The ``measurement`` output (`MEASUREMENT`) for a memory and the newest sample.
+
+        Parameters
+        ----------
+        history : ndarray
+            The filter's memory (`initial_history`, then `take_in`'s results).
+        sample : ndarray
+            The newest `SAMPLE` vector (the newest accepted frame's estimate).
+
+        Returns
+        -------
+        ndarray
+            The `MEASUREMENT` vector: the smoothed p_BT (m, T) and yaw (rad), the newest
+            frame's own, its time and sequence number.
+        """
+        out = np.zeros(MEASUREMENT.size)
         out[MEASUREMENT.valid] = sample[SAMPLE.valid]
         if sample[SAMPLE.seq] < 1:
-            return  # nothing accepted yet
+            return out  # nothing accepted yet
         h = self._layout
         if sample[SAMPLE.seq] != history[h.seq]:
-            history = self._with(history, sample)
+            history = self.take_in(history, sample)
         rows = history[h.rows].reshape(self._rows, 4)
         count = int(history[h.count])
         if self._kind == "moving_average":
@@ -127,3 +152,5 @@ class SmoothingFilter(LeafSystem):
         out[MEASUREMENT.seq] = sample[SAMPLE.seq]
         out[MEASUREMENT.p_BT_raw] = sample[SAMPLE.p_BT]
         out[MEASUREMENT.yaw_raw] = sample[SAMPLE.yaw]
+        out[MEASUREMENT.up_B_raw] = sample[SAMPLE.up_B]
+        return out

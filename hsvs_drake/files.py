@@ -1,0 +1,42 @@
+"""Output files written whole: a reader never sees half a file, and a link is never followed."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def replace_file(path: Path, data: str | bytes) -> None:
+    """Write `data` to a temporary file beside `path`, then rename it over `path`: a
+    reader never sees half a file, and a symbolic link at `path` is replaced, never
+    followed out of the output directory. The file gets the usual permissions (0666 less
+    the umask), not the temporary file's private 0600.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (its folder must exist).
+    data : str or bytes
+        The whole contents (text is written as UTF-8 with the newlines given).
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        if isinstance(data, bytes):
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+        else:
+            with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
+                f.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

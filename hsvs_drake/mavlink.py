@@ -1,0 +1,155 @@
+"""Vision poses out to a flight controller as MAVLink VISION_POSITION_ESTIMATE (pymavlink).
+
+PX4 fuses external vision (EKF2_EV_CTRL) in a north-east-down world with a
+front-right-down body: T (x towards the plate, z up) maps to x forward, y right, z down,
+and B (FLU) to FRD. The pose is the vehicle in the target's frame, p_TB = -p_BT; its
+covariance is eq 17's (pixel noise through PnP) for the position and the configured
+vision sigmas for the angles. A HEARTBEAT goes out once a second of frame time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")  # the message's covariance is a MAVLink 2 extension
+
+# Axis flip between the z-up frames (T, B in FLU) and PX4's z-down ones (NED-like, FRD).
+FLIP = np.diag([1.0, -1.0, -1.0])
+HEARTBEAT_PERIOD_S = 1.0
+
+
+def frd_position(p_TB: np.ndarray) -> np.ndarray:
+    """The vehicle's position in T (m, z up) in PX4's z-down local frame.
+
+    Parameters
+    ----------
+    p_TB : (3,) array_like
+        Position of B in T, m.
+
+    Returns
+    -------
+    (3,) ndarray
+        [x, -y, -z], m.
+    """
+    return FLIP @ np.asarray(p_TB, dtype=float)
+
+
+def frd_attitude(R_TB: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad, ZYX) of the FRD body in the z-down frame, from R_TB (FLU in T).
+
+    Parameters
+    ----------
+    R_TB : (3, 3) ndarray
+        Orientation of B (FLU) in T (z up).
+
+    Returns
+    -------
+    (float, float, float)
+        roll, pitch, yaw, rad (yaw is the negative of T's relative yaw).
+    """
+    R = FLIP @ np.asarray(R_TB, dtype=float) @ FLIP
+    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+
+
+def pose_covariance(position_cov_T: np.ndarray | None, angle_sigma_rad: float) -> list[float]:
+    """The 21 upper-triangle entries (row-major) of the 6×6 [x, y, z, roll, pitch, yaw]
+    covariance PX4 reads, the position block turned into the z-down frame.
+
+    Parameters
+    ----------
+    position_cov_T : (3, 3) ndarray or None
+        Covariance of p_TB in T, m² (None: unknown, NaN as MAVLink asks).
+    angle_sigma_rad : float
+        Standard deviation of each angle, rad.
+
+    Returns
+    -------
+    list of 21 floats
+        Upper triangle of the covariance, m², m·rad, rad².
+    """
+    C = np.zeros((6, 6))
+    if position_cov_T is None:
+        C[0:3, 0:3] = np.nan
+    else:
+        C[0:3, 0:3] = FLIP @ position_cov_T @ FLIP
+    C[3:6, 3:6] = np.eye(3) * angle_sigma_rad**2
+    return [float(C[i, j]) for i in range(6) for j in range(i, 6)]
+
+
+NETWORK_SCHEMES = ("udpout", "udpin", "udp", "udpbcast", "tcp", "tcpin")
+
+
+def check_url(url: str) -> None:
+    """Refuse a pymavlink URL that cannot be opened, before anything runs (pymavlink
+    itself drops UDP send errors silently). Raises ValueError with one line.
+
+    Parameters
+    ----------
+    url : str
+        SCHEME:HOST:PORT (udpout, udpin, udp, udpbcast, tcp, tcpin) or a serial device
+        path (e.g. /dev/ttyUSB0, optionally with ,BAUD).
+    """
+    import socket
+
+    scheme, _, rest = url.partition(":")
+    if scheme in NETWORK_SCHEMES:
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ValueError(f"expected {scheme}:HOST:PORT with a port 1..65535")
+        try:
+            socket.getaddrinfo(host, int(port), proto=socket.IPPROTO_UDP if scheme.startswith("udp") else 0)
+        except (OSError, UnicodeError) as e:
+            raise ValueError(f"host {host!r} does not resolve ({e})") from None
+        return
+    device = url.split(",")[0]
+    if not os.path.exists(device):
+        raise ValueError(f"no such serial device {device!r} (or give {'/'.join(NETWORK_SCHEMES)}:HOST:PORT)")
+
+
+class MavlinkOut:
+    """A MAVLink 2 connection that sends poses (and heartbeats) as the frames come."""
+
+    def __init__(self, url: str, pace: bool = True):
+        """Open `url` (pymavlink's: udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0,...).
+        With `pace`, each pose waits for its frame time (a recording plays as live)."""
+        from pymavlink import mavutil
+
+        check_url(url)
+        mavutil.set_dialect("common")
+        self._mavlink = mavutil.mavlink
+        self.connection = mavutil.mavlink_connection(
+            url, source_system=1, source_component=self._mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+        )
+        self._pace = pace
+        self._start_wall: float | None = None
+        self._start_frame = 0.0
+        self._next_heartbeat = -math.inf
+        self.sent = 0
+
+    def send(self, time_s: float, p_TB: np.ndarray, R_TB: np.ndarray, covariance: list[float]) -> None:
+        """One VISION_POSITION_ESTIMATE for the frame captured at `time_s` (s)."""
+        if self._start_wall is None:
+            self._start_wall, self._start_frame = time.perf_counter(), time_s
+        if self._pace:
+            wait = self._start_wall + (time_s - self._start_frame) - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        if time_s >= self._next_heartbeat:
+            self.connection.mav.heartbeat_send(
+                self._mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self._mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            self._next_heartbeat = time_s + HEARTBEAT_PERIOD_S
+        x, y, z = frd_position(p_TB)
+        roll, pitch, yaw = frd_attitude(R_TB)
+        self.connection.mav.vision_position_estimate_send(
+            int(round(time_s * 1e6)), x, y, z, roll, pitch, yaw, covariance, 0
+        )
+        self.sent += 1
+
+    def close(self) -> None:
+        self.connection.close()
