@@ -35,6 +35,7 @@ format: $(STAMP)
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/realtime_truth.py
 	$(BIN)/python benchmarks/estimator.py
+	$(BIN)/python benchmarks/floor.py
 	$(BIN)/python benchmarks/realtime_loop.py
 	$(BIN)/python benchmarks/fast_paths.py
 	$(BIN)/python benchmarks/footage.py

@@ -208,7 +208,7 @@ def _add_cascade(builder, scenario: Scenario, quad: Quadrotor, vision: dict):
     return position, rate
 
 
-def _delay(builder, name: str, port, delay_s: float):
+def add_transport_delay(builder, name: str, port, delay_s: float):
     """A C++ DiscreteTimeDelay of `delay_s` (1 ms resolution), or the port itself."""
     steps = int(round(delay_s / TRANSPORT_TICK_S))
     if steps == 0:
@@ -285,7 +285,7 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth, w
         hold = builder.AddNamedSystem("link_hold", ZeroOrderHold(1.0 / link.rate_hz, MEASUREMENT.size))
         builder.Connect(measurement, hold.get_input_port())
         measurement = hold.get_output_port()
-    measurement = _delay(builder, "link_delay", measurement, link.delay_s)
+    measurement = add_transport_delay(builder, "link_delay", measurement, link.delay_s)
     imu = _add_imu_and_rate_gyro(builder, scenario, quad, world, out)
     ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf, ekf_horizon_s(scenario)))
     builder.Connect(imu.GetOutputPort("imu"), ekf.GetInputPort("imu"))
