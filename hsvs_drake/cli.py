@@ -263,6 +263,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         )
         + f" ({time.perf_counter() - start:.0f} s); plot {plot}"
     )
+    if counts["ran"]:
+        print(
+            f"  {counts['built']} diagrams built ({counts['build_s']:.1f} s) for {counts['ran']} runs"
+            f" ({counts['run_s']:.1f} s simulating): each worker reuses a diagram across seeds"
+        )
     for value, (mean, std, lo, hi) in summarize(rows, "pos_error_mean_z_mm").items():
         print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f})")
     return 0

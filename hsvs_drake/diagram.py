@@ -242,7 +242,7 @@ def _add_vision_chain(builder, scenario: Scenario, quad, target, target_pose, wo
     builder.Connect(camera.GetOutputPort("frame_info"), estimator.GetInputPort("frame_info"))
     smoothing = builder.AddNamedSystem("smoothing_filter", SmoothingFilter(vis, cam_cfg.rate_hz))
     builder.Connect(estimator.GetOutputPort("sample"), smoothing.GetInputPort("sample"))
-    measurement = _delay(
+    measurement = add_transport_delay(
         builder, "transport_delay", smoothing.GetOutputPort("measurement"), vis.transport_delay_s
     )
     return {"camera": camera, "estimator": estimator, "smoothing": smoothing, "measurement": measurement}

@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses as dc
+import hashlib
 import io
 import json
 import sys
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -180,6 +183,48 @@ def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationR
         built = build_diagram(seeded)
     built, simulator, wall = simulate(scenario, built, seed)
     return _result(built, simulator, seeded, wall)
+
+
+# Diagrams built in this process, by scenario without its seed (`run_reusing`): a sweep or
+# budget worker builds each distinct diagram once and runs it for every seed it is given.
+_BUILT: OrderedDict[str, BuiltDiagram] = OrderedDict()
+_BUILT_KEPT = 4
+
+
+def _build_key(scenario: Scenario) -> str:
+    d = dc.asdict(scenario)
+    d["simulation"]["seed"] = 0
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def run_reusing(scenario: Scenario) -> tuple[SimulationResult, float]:
+    """`run(scenario)` on a diagram this process has already built for the same scenario
+    with another seed, if it has one (the seeds live in the Context).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run, with its seed in ``simulation.seed``.
+
+    Returns
+    -------
+    (SimulationResult, float)
+        The result (identical to `run`'s) and the time spent building a diagram for it, s
+        (0 when one was reused).
+    """
+    validate(scenario)
+    key = _build_key(scenario)
+    built, build_s = _BUILT.get(key), 0.0
+    if built is None:
+        start = time.perf_counter()
+        built = build_diagram(scenario)
+        build_s = time.perf_counter() - start
+        _BUILT[key] = built
+        while len(_BUILT) > _BUILT_KEPT:
+            _BUILT.popitem(last=False)
+    else:
+        _BUILT.move_to_end(key)
+    return run_built(built, scenario, scenario.simulation.seed), build_s
 
 
 def _with_seed(scenario: Scenario, seed: int) -> Scenario:

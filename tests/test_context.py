@@ -176,6 +176,24 @@ def test_one_built_diagram_serves_many_seeds():
 
 
 @pytest.mark.slow
+def test_a_worker_builds_each_diagram_once_and_reuses_it_across_seeds():
+    """`run_reusing` (what sweep and budget workers call): the first seed builds, the
+    others reuse that diagram, and every result is the one a fresh `run` gives."""
+    from hsvs_drake.simulate import run_reusing
+
+    s = _short()
+    s.vehicle.mass_kg = 0.8765  # a scenario no other test has built in this process
+    builds = []
+    for seed in (4, 5, 6):
+        seeded = copy.deepcopy(s)
+        seeded.simulation.seed = seed
+        result, build_s = run_reusing(seeded)
+        builds.append(build_s)
+        _same_metrics(result.metrics, run(seeded).metrics)
+    assert builds[0] > 0 and builds[1:] == [0.0, 0.0]
+
+
+@pytest.mark.slow
 def test_images_too_are_seeded_from_the_context():
     s = _short(mode="image", duration=1.5)
     built = build_diagram(s)

@@ -246,12 +246,16 @@ def test_resume_after_a_scenario_edit_reruns_what_changed(tmp_path):
     scenario = short_truth(tmp_path)
     out = tmp_path / "sweep"
     counts: dict = {}
+
+    def resume() -> dict:
+        return {k: counts[k] for k in ("reused", "ran", "stale")}
+
     sweep(scenario, "vehicle.mass_kg", ["0.8", "0.9"], range(1), out, workers=2, counts=counts)
-    assert counts == {"reused": 0, "ran": 2, "stale": 0}
+    assert resume() == {"reused": 0, "ran": 2, "stale": 0}
     sweep(scenario, "vehicle.mass_kg", ["0.8", "0.90", "0.9"], range(1), out, workers=2, counts=counts)
-    assert counts == {"reused": 2, "ran": 0, "stale": 0}  # 0.90 is 0.9: nothing new
+    assert resume() == {"reused": 2, "ran": 0, "stale": 0}  # 0.90 is 0.9: nothing new
     text = scenario.read_text()
     scenario.write_text(text.replace("duration_s: 2.0", "duration_s: 2.5"))
     rows = sweep(scenario, "vehicle.mass_kg", ["0.8", "0.9"], range(1), out, workers=2, counts=counts)
-    assert counts == {"reused": 0, "ran": 2, "stale": 2}
+    assert resume() == {"reused": 0, "ran": 2, "stale": 2}
     assert len(rows) == 2 and all(float(r["sim_time_s"]) == 2.5 for r in rows)

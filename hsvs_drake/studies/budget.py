@@ -148,13 +148,13 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
         estimate's mean error per axis (mm), the yaw errors' means (deg) and the wall time
         (s), under the names of RUN_COLUMNS.
     """
-    from hsvs_drake.simulate import run
+    from hsvs_drake.simulate import run_reusing
 
     s = copy.deepcopy(scenario)
     s.simulation.seed = seed
     row = {"case": case, "seed": seed, "identity": scenario_identity(scenario, seed)}
     try:
-        m = run(s).metrics
+        m = run_reusing(s)[0].metrics
     except Exception as e:  # a diverged run can throw; record it and go on
         row["status"] = f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}"
         return row

@@ -240,9 +240,10 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
     dict
         The row: "param", "value", "seed" and the METRIC_COLUMNS (errors in mm and deg,
         times in s, "status" "ok" or "failed: ...", "diverged"); a failed run has only
-        "status" and "diverged" besides the keys.
+        "status" and "diverged" besides the keys. "build_time_s" (not a table column) is
+        the time spent building its diagram, 0 when the worker had built it already.
     """
-    from hsvs_drake.simulate import run
+    from hsvs_drake.simulate import run_reusing
 
     s = apply_value(scenario, param, value)
     s.simulation.seed = seed
@@ -253,7 +254,8 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
         "identity": run_identity(scenario, param, value, seed),
     }
     try:
-        m = run(s).metrics
+        result, row["build_time_s"] = run_reusing(s)
+        m = result.metrics
         err_max = max(m["pos_error_max_mm"])
         row.update(
             {
@@ -485,9 +487,10 @@ def sweep(
     on_row : callable, optional
         Called with each finished row, in the order the runs finish.
     counts : dict, optional
-        Filled with {"reused", "ran", "stale"}: rows reused because their identity (see
-        `run_identity`) matches, runs made now, and rows dropped because the scenario,
-        the value or the package changed since they were made.
+        Filled with {"reused", "ran", "stale", "built", "build_s", "run_s"}: rows reused
+        because their identity (see `run_identity`) matches, runs made now, rows dropped
+        because the scenario, the value or the package changed since they were made, and
+        how many diagrams the workers built, in how long, against the runs' own time (s).
 
     Returns
     -------
@@ -520,7 +523,7 @@ def sweep(
     if stop_after is not None:
         todo = todo[:stop_after]
     if counts is not None:
-        counts.update(reused=len(done), ran=len(todo), stale=len(stale))
+        counts.update(reused=len(done), ran=len(todo), stale=len(stale), built=0, build_s=0.0, run_s=0.0)
     if not todo:
         return read_table(table)
     n = workers or min(len(todo), os.cpu_count() or 1)
@@ -530,6 +533,10 @@ def sweep(
             row = fut.result()
             append_row(table, row)
             bar.update()
+            if counts is not None:
+                counts["built"] += row.get("build_time_s", 0.0) > 0
+                counts["build_s"] += row.get("build_time_s", 0.0)
+                counts["run_s"] += row.get("wall_time_s") or 0.0
             if on_row:
                 on_row(row)
     return read_table(table)
