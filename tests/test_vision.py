@@ -139,7 +139,9 @@ def test_pnp_rejects_too_few_points_and_bad_geometry():
     assert solve_pnp(bad, MODEL).reason == "too_few_points"
     swapped = uv[[1, 0, 2, 3]]  # LED 1 and 2 exchanged: no pose explains it
     r = solve_pnp(swapped, MODEL, None, VISION.reprojection_rms_max_px)
-    assert not r.ok and r.reason in ("reprojection", "behind")
+    # IPPE finds no homography for a crossed quadrilateral ("solver"); a refined pose that
+    # does not reproject, or lies behind the camera, is rejected too.
+    assert not r.ok and r.reason in ("solver", "reprojection", "behind")
 
 
 # --- detector --------------------------------------------------------------------------

@@ -18,6 +18,9 @@ from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.frames import R_TO, yaw_of_rotation
 
 _OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
+# Refinement stops when a step moves the pose less than 1e-6 (rad, m: far below
+# the noise), or after 10 steps.
+_REFINE = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 1e-6)
 
 
 @dataclass
@@ -114,10 +117,14 @@ def solve_pnp(
         ok, rvec, tvec = cv2.solvePnP(obj, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
             return PnpResult(False, zero, zero, math.inf, "solver")
-    ok, rvec, tvec = cv2.solvePnP(obj, pts, K, dist, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        return PnpResult(False, zero, zero, math.inf, "solver")
+    # Gauss-Newton on the reprojection error (OpenCV's virtual visual servoing) from IPPE
+    # or from the last frame's pose: already near the optimum, it converges in a few
+    # steps, at a third of the cost of solvePnP's Levenberg-Marquardt with the same
+    # minimum (benchmarks/estimator.py; accuracy in tests/test_pnp.py).
+    rvec, tvec = cv2.solvePnPRefineVVS(obj, pts, K, dist, rvec, tvec, criteria=_REFINE)
     rvec, tvec = rvec.ravel(), tvec.ravel()
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return PnpResult(False, zero, zero, math.inf, "solver")
     if not np.all(np.isfinite(tvec)) or tvec[2] <= 0:
         return PnpResult(False, rvec, tvec, math.inf, "behind")
     rms = reprojection_rms(pts, rvec, tvec, camera, obj)
