@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -109,6 +110,8 @@ def _video_path(text: str, scenario) -> Path:
             " (set camera.mode: image)"
         )
     writable_dir(path.parent, "--video (its folder)")
+    if path.is_dir() or (path.exists() and not path.is_file()):
+        raise ConfigError(f"--video {path}: exists and is not a file; give a new or a video file name")
     return path
 
 
@@ -170,6 +173,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     from hsvs_drake.config import VisionConfig
     from hsvs_drake.footage import (
         CameraPose,
+        FootageError,
         frame_times,
         load_calibration,
         load_target,
@@ -189,10 +193,12 @@ def cmd_track(args: argparse.Namespace) -> int:
     times = frame_times(frames.count, args.fps, args.timestamps)
     vision = VisionConfig()
     sender, on_pose = (None, None)
-    if args.mavlink:
+    if args.mavlink is not None:
+        if not args.mavlink.strip():
+            raise FootageError("--mavlink: empty; give a URL such as udpout:127.0.0.1:14550")
         sender, on_pose = _mavlink_sender(args, camera, leds_O, pose)
     try:
-        result = track(frames, camera, times, vision, leds_O, pose, on_pose)
+        result = track(frames, camera, times, vision, leds_O, pose, on_pose, sender.frame if sender else None)
     finally:
         if sender is not None:
             sender.close()
@@ -232,8 +238,9 @@ def cmd_diagram(args: argparse.Namespace) -> int:
 def cmd_metrics(args: argparse.Namespace) -> int:
     from hsvs_drake.simulate import run
 
-    print(json.dumps(run(load_scenario(args.scenario)).metrics, indent=2))
-    return 0
+    metrics = run(load_scenario(args.scenario)).metrics
+    print(json.dumps(metrics, indent=2))
+    return EXIT_RUN_FAILED if metrics.get("status") in ("diverged", "failed") else 0
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -350,7 +357,8 @@ def _add_track_parser(sub) -> None:
     times.add_argument("--fps", type=float, help="frame rate, Hz (frame k at k / fps)")
     times.add_argument("--timestamps", help="CSV with a time_s column (or one time per line), s")
     p.add_argument(
-        "--camera-pose", help="X,Y,Z[,ROLL,PITCH,YAW]: the camera in the body (m, deg); adds p_BT columns"
+        "--camera-pose",
+        help="X,Y,Z[,ROLL,PITCH,YAW]: the camera in the body (m, deg); adds p_BT columns (write --camera-pose=-0.08,0,0.02 when X is negative)",
     )
     p.add_argument(
         "--mavlink", help="send VISION_POSITION_ESTIMATE to this pymavlink URL, e.g. udpout:127.0.0.1:14550"
@@ -432,6 +440,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hsvs: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # `hsvs ... | head`: the reader left; say nothing more (Python's documented recipe).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -115,7 +115,7 @@ def _file_storage(path: Path) -> cv2.FileStorage:
         raise FootageError(f"--calibration {path}: not a text file (expected OpenCV FileStorage YAML)")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error:
+    except (cv2.error, SystemError):  # OpenCV raises SystemError on some truncated files
         fs = None
     if fs is None or not fs.isOpened():
         raise FootageError(
@@ -131,7 +131,8 @@ def load_calibration(path: str | Path) -> CameraModel:
     ----------
     path : str or Path
         OpenCV FileStorage YAML with ``camera_matrix`` (3×3), ``distortion_coefficients``
-        (4, 5, 8, 12 or 14 numbers) and ``image_width``, ``image_height`` (px).
+        (4, 5, 8, 12 or 14 numbers) and ``image_width``, ``image_height`` (px); the
+        matrices as ``!!opencv-matrix`` or as ROS camera_info's ``{rows, cols, data}``.
 
     Returns
     -------
@@ -141,32 +142,58 @@ def load_calibration(path: str | Path) -> CameraModel:
     path = Path(path)
     fs = _file_storage(path)
     try:
-        K = fs.getNode("camera_matrix").mat()
-        if K is None:
-            raise FootageError(f"--calibration {path}: no camera_matrix (a 3x3 !!opencv-matrix)")
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-            raise FootageError(
-                f"--calibration {path}: camera_matrix is {K.shape}, must be a finite 3x3 matrix"
-            )
-        dist_node = fs.getNode("distortion_coefficients")
-        dist = dist_node.mat() if not dist_node.empty() else None
-        if dist is None:
-            raise FootageError(f"--calibration {path}: no distortion_coefficients (an !!opencv-matrix)")
-        dist = dist.ravel()
-        if len(dist) not in DISTORTION_LENGTHS or not np.all(np.isfinite(dist)):
-            raise FootageError(
-                f"--calibration {path}: distortion_coefficients has {len(dist)} numbers;"
-                f" OpenCV takes {', '.join(map(str, DISTORTION_LENGTHS))} finite numbers"
-            )
-        size = []
-        for name in ("image_width", "image_height"):
-            node = fs.getNode(name)
-            value = node.real() if node.isReal() or node.isInt() else None
-            if value is None or value != int(value) or not 8 <= value <= 8192:
-                raise FootageError(f"--calibration {path}: {name} must be an integer pixel count, 8..8192")
-            size.append(int(value))
+        return _read_calibration(fs, path)
+    except (cv2.error, SystemError) as e:
+        text = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        reason = text.split("error: ", 1)[-1][:100]
+        raise FootageError(f"--calibration {path}: OpenCV cannot read it ({reason})") from None
     finally:
         fs.release()
+
+
+def _matrix(fs: cv2.FileStorage, name: str) -> np.ndarray | None:
+    """An !!opencv-matrix node, or a ROS camera_info style {rows, cols, data} mapping."""
+    node = fs.getNode(name)
+    if node.empty() or node.isNone():
+        return None
+    if node.isMap() and not node.getNode("data").empty() and node.getNode("dt").empty():
+        rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+        if not (rows.isInt() and cols.isInt() and data.isSeq()):
+            return np.zeros((0, 0))
+        values = [
+            data.at(i).real() if data.at(i).isReal() or data.at(i).isInt() else math.nan
+            for i in range(data.size())
+        ]
+        if len(values) != int(rows.real()) * int(cols.real()):
+            return np.zeros((0, 0))
+        return np.array(values, dtype=float).reshape(int(rows.real()), int(cols.real()))
+    if not node.isMap():
+        return np.zeros((0, 0))  # a number, a string or a plain list: not a matrix
+    return node.mat()
+
+
+def _read_calibration(fs: cv2.FileStorage, path: Path) -> CameraModel:
+    K = _matrix(fs, "camera_matrix")
+    if K is None:
+        raise FootageError(f"--calibration {path}: no camera_matrix (a 3x3 !!opencv-matrix)")
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise FootageError(f"--calibration {path}: camera_matrix is {K.shape}, must be a finite 3x3 matrix")
+    dist = _matrix(fs, "distortion_coefficients")
+    if dist is None:
+        raise FootageError(f"--calibration {path}: no distortion_coefficients (an !!opencv-matrix)")
+    dist = dist.ravel()
+    if len(dist) not in DISTORTION_LENGTHS or not np.all(np.isfinite(dist)):
+        raise FootageError(
+            f"--calibration {path}: distortion_coefficients has {len(dist)} numbers;"
+            f" OpenCV takes {', '.join(map(str, DISTORTION_LENGTHS))} finite numbers"
+        )
+    size = []
+    for name in ("image_width", "image_height"):
+        node = fs.getNode(name)
+        value = node.real() if node.isReal() or node.isInt() else None
+        if value is None or not math.isfinite(value) or value != int(value) or not 8 <= value <= 8192:
+            raise FootageError(f"--calibration {path}: {name} must be an integer pixel count, 8..8192")
+        size.append(int(value))
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     if not (fx > 0 and fy > 0):
         raise FootageError(f"--calibration {path}: camera_matrix focal lengths must be > 0 (got {fx}, {fy})")
@@ -335,6 +362,9 @@ def open_frames(path: str | Path) -> FrameSource:
     return FrameSource(path, count, capture=capture)
 
 
+MAX_TIME_S = 1e10  # s: Unix time until the year 2286
+
+
 def frame_times(count: int, fps: float | None, timestamps: str | Path | None) -> np.ndarray:
     """Capture time of each frame (s): index / fps, or from a timestamps file.
 
@@ -355,8 +385,8 @@ def frame_times(count: int, fps: float | None, timestamps: str | Path | None) ->
     if (fps is None) == (timestamps is None):
         raise FootageError("give the frame times with exactly one of --fps HZ or --timestamps FILE")
     if fps is not None:
-        if not (math.isfinite(fps) and 0 < fps <= 100_000):
-            raise FootageError(f"--fps {fps}: must be a frame rate in Hz, 0 < fps <= 100000")
+        if not (math.isfinite(fps) and 0.01 <= fps <= 100_000):
+            raise FootageError(f"--fps {fps}: must be a frame rate in Hz, 0.01 <= fps <= 100000")
         return np.arange(count) / fps
     path = Path(timestamps)
     try:
@@ -374,8 +404,11 @@ def frame_times(count: int, fps: float | None, timestamps: str | Path | None) ->
         raise FootageError(f"--timestamps {path}: every row needs a number (s) in its time column") from None
     if len(t) != count:
         raise FootageError(f"--timestamps {path}: {len(t)} times for {count} frames; need one per frame")
-    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-        raise FootageError(f"--timestamps {path}: times must be finite and increasing")
+    # MAVLink stamps are unsigned microseconds: times before 0 or past 1e10 s cannot be sent.
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0) or np.any(t < 0) or np.any(t > MAX_TIME_S):
+        raise FootageError(
+            f"--timestamps {path}: times must be increasing, in 0..{MAX_TIME_S:g} s (e.g. since the first frame, or Unix time)"
+        )
     return t
 
 
@@ -409,6 +442,7 @@ def track(
     leds_O: np.ndarray | None = None,
     pose: CameraPose | None = None,
     on_pose=None,
+    on_frame=None,
 ) -> TrackResult:
     """Run the estimator over every frame.
 
@@ -428,6 +462,9 @@ def track(
         The camera in the body, for p_BT and the relative yaw (default: the simulation's).
     on_pose : callable, optional
         Called as on_pose(row, result, estimate) for every accepted frame (MAVLink out).
+    on_frame : callable, optional
+        Called as on_frame(time_s) for every frame, before it is processed (pacing and
+        heartbeats).
 
     Returns
     -------
@@ -446,6 +483,8 @@ def track(
     start = time.perf_counter()
     for k, image in frames:
         row = {"frame": k, "time_s": float(times[k]), "valid": 0, "reason": ""}
+        if on_frame is not None:
+            on_frame(row["time_s"])
         if image is None:
             row["reason"] = "unreadable"
         elif image.shape != (camera.height, camera.width):

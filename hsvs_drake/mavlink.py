@@ -109,6 +109,12 @@ def check_url(url: str) -> None:
     device = url.split(",")[0]
     if not os.path.exists(device):
         raise ValueError(f"no such serial device {device!r} (or give {'/'.join(NETWORK_SCHEMES)}:HOST:PORT)")
+    try:
+        import serial  # noqa: F401  (pymavlink's serial transport)
+    except ImportError:
+        raise ValueError(
+            "a serial link needs pyserial, which is not installed (.venv/bin/pip install pyserial)"
+        ) from None
 
 
 class MavlinkOut:
@@ -131,8 +137,10 @@ class MavlinkOut:
         self._next_heartbeat = -math.inf
         self.sent = 0
 
-    def send(self, time_s: float, p_TB: np.ndarray, R_TB: np.ndarray, covariance: list[float]) -> None:
-        """One VISION_POSITION_ESTIMATE for the frame captured at `time_s` (s)."""
+    def frame(self, time_s: float) -> None:
+        """A frame captured at `time_s` (s) comes in, accepted or not: wait for its time
+        (with pacing) and send the 1 Hz HEARTBEAT when it is due, so a long target loss
+        does not silence the link."""
         if self._start_wall is None:
             self._start_wall, self._start_frame = time.perf_counter(), time_s
         if self._pace:
@@ -144,6 +152,10 @@ class MavlinkOut:
                 self._mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self._mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
             )
             self._next_heartbeat = time_s + HEARTBEAT_PERIOD_S
+
+    def send(self, time_s: float, p_TB: np.ndarray, R_TB: np.ndarray, covariance: list[float]) -> None:
+        """One VISION_POSITION_ESTIMATE for the frame captured at `time_s` (s); `frame`
+        has been called for it."""
         x, y, z = frd_position(p_TB)
         roll, pitch, yaw = frd_attitude(R_TB)
         self.connection.mav.vision_position_estimate_send(

@@ -185,6 +185,45 @@ def test_calibration_round_trips_opencv_filestorage(tmp_path):
     np.testing.assert_allclose(back.project(p), expected.reshape(-1, 2), atol=1e-9)
 
 
+def test_calibration_in_ros_camera_info_layout(tmp_path):
+    """ROS's camera_calibration writes the same keys as plain {rows, cols, data} maps."""
+    path = tmp_path / "ost.yaml"
+    path.write_text(
+        "image_width: 800\nimage_height: 600\ncamera_name: cam\n"
+        "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [410.5, 0, 401.2, 0, 409.8, 298.7, 0, 0, 1]\n"
+        "distortion_model: plumb_bob\n"
+        "distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.12, 0.03, 0.001, -0.002, 0]\n"
+    )
+    m = load_calibration(path)
+    assert (m.width, m.height) == (800, 600)
+    np.testing.assert_allclose([m.fx, m.fy, m.cx, m.cy], [410.5, 409.8, 401.2, 298.7])
+    np.testing.assert_allclose(m.distortion, [-0.12, 0.03, 0.001, -0.002, 0.0])
+
+
+def test_heartbeats_go_on_while_no_frame_is_accepted():
+    """The 1 Hz HEARTBEAT follows the frames, not the accepted poses: a long target loss
+    does not silence the link."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    from hsvs_drake.mavlink import MavlinkOut
+
+    port = _free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    out = MavlinkOut(f"udpout:127.0.0.1:{port}", pace=False)
+    for k in range(31):  # 3 s of frames at 10 Hz, none accepted
+        out.frame(k / 10)
+    out.close()
+    beats = 0
+    while (msg := listener.recv_match(blocking=True, timeout=1.0)) is not None:
+        beats += msg.get_type() == "HEARTBEAT"
+    listener.close()
+    assert beats == 4  # t = 0, 1, 2, 3 s
+    assert out.sent == 0
+
+
 def test_camera_pose_and_target_parse():
     pose = parse_camera_pose("0.1,0,0.02,0,10,0")
     np.testing.assert_allclose(pose.p_BC, [0.1, 0.0, 0.02])
@@ -314,6 +353,15 @@ def _calibration_text(**replace):
         ("binary_calibration", "not a text file"),
         ("missing_frames", "no such video file or folder"),
         ("no_times", "--fps"),
+        ("nan_width", "image_width must be an integer"),
+        ("inf_width", "image_width must be an integer"),
+        ("empty_calibration", "not an OpenCV FileStorage file"),
+        ("truncated_calibration", "OpenCV cannot read it"),
+        ("string_matrix", "camera_matrix is (0, 0)"),
+        ("list_matrix", "camera_matrix is (0, 0)"),
+        ("negative_timestamps", "times must be increasing, in 0.."),
+        ("tiny_fps", "0.01 <= fps"),
+        ("empty_mavlink", "--mavlink: empty"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(case, expect, footage, tmp_path):
@@ -342,6 +390,24 @@ def test_bad_input_is_one_line_and_exit_2(case, expect, footage, tmp_path):
         video = tmp_path / "nothing_here.avi"
     elif case == "no_times":
         times = []
+    elif case in ("nan_width", "inf_width"):
+        calib.write_text(_calibration_text(image_width=".nan" if case == "nan_width" else ".inf"))
+    elif case == "empty_calibration":
+        calib.write_text("")
+    elif case == "truncated_calibration":
+        calib.write_text(_calibration_text().split("   dt: d")[0])  # cut inside camera_matrix
+    elif case in ("string_matrix", "list_matrix"):
+        calib.write_text(
+            _calibration_text(camera_matrix='"hello"' if case == "string_matrix" else "[1, 2, 3]")
+        )
+    elif case == "negative_timestamps":
+        stamps = tmp_path / "t.csv"
+        stamps.write_text("time_s\n" + "".join(f"{-1.0 + k / 350:.6f}\n" for k in range(350)))
+        times = ["--timestamps", str(stamps)]
+    elif case == "tiny_fps":
+        times = ["--fps", "1e-300"]
+    elif case == "empty_mavlink":
+        extra = ["--mavlink", ""]
     proc = hsvs("track", video, "--calibration", calib, *times, "--out", tmp_path / "o", *extra)
     assert proc.returncode == 2, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr

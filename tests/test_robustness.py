@@ -105,6 +105,9 @@ def test_a_diverging_run_has_status_diverged_and_exit_3_with_outputs(tmp_path, c
         m["status"] == "diverged" and m["status_time_s"] > 0 and "m from the setpoint" in m["status_reason"]
     )
     assert (out / "log.csv").exists()
+    capsys.readouterr()
+    assert main(["metrics", str(f)]) == 3  # `hsvs metrics` says it too
+    assert json.loads(capsys.readouterr().out)["status"] == "diverged"
 
 
 def test_a_normal_run_has_status_ok(tmp_path):

@@ -394,7 +394,7 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
         yield pool
 
 
-WORKER_WAIT_S = 60.0  # s, how long a Dask cluster may have no worker
+WORKER_WAIT_S = 45.0  # s, how long a Dask cluster may have no worker (with start-up: a reply within 60 s)
 
 
 def _end_with_parent(parent_pid: int) -> None:
