@@ -20,25 +20,30 @@ from hsvs_drake.config import ConfigError, OcclusionConfig, load_scenario
 from hsvs_drake.simulate import run
 from hsvs_drake.studies.sweep import executor
 
-LOSS_START_S = 3.0 + 0.85  # half-way through the first 1.7 s leg
+# s: half-way through the first 1.7 s leg, and through the second (coming back)
+LOSS_STARTS_S = (3.0 + 0.85, 6.55)
 LOSS_S = 2.0
 
 
-def lost_mid_leg(scenario_file: str, mode: str, seed: int) -> dict:
-    """One run: stray (m, in W) and altitude change (m) while lost, reacquisition, status."""
+def lost_mid_leg(scenario_file: str, mode: str, seed: int, start_s: float = LOSS_STARTS_S[0]) -> dict:
+    """One run: stray (m, in W) and altitude change (m) from the moment the LEDs go dark
+    until the target is seen again, reacquisition, status."""
     s = load_scenario(scenario_file)
     s.camera.mode = mode
     s.simulation.seed = seed
+    s.simulation.duration_s = start_s + LOSS_S + 4.0
     s.camera.occlusions = [
-        OcclusionConfig(led=i, start_s=LOSS_START_S, end_s=LOSS_START_S + LOSS_S) for i in (1, 2, 3, 4)
+        OcclusionConfig(led=i, start_s=start_s, end_s=start_s + LOSS_S) for i in (1, 2, 3, 4)
     ]
     r = run(s)
     log = r.log
     lost = log["target_lost"] > 0.5
     k0 = int(np.argmax(lost))
     k1 = k0 + int(np.argmax(~lost[k0:])) if (~lost[k0:]).any() else len(lost)
+    k0 = min(k0, int(np.searchsorted(log["time"], start_s)))  # from the moment it goes dark
     p_W = np.column_stack([log[f"p_WB_{a}"] for a in "xyz"])
     return {
+        "start_s": start_s,
         "seed": seed,
         "stray_m": float(np.linalg.norm(p_W[k0:k1] - p_W[k0], axis=1).max()),
         "altitude_change_m": float(np.abs(p_W[k0:k1, 2] - p_W[k0, 2]).max()),
@@ -65,11 +70,12 @@ def main(argv: list[str] | None = None) -> int:
         raise ConfigError(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
     scenario = str(args.diagrams / "tracking_fast.yaml")
     with executor(args.workers) as pool:
-        rows = list(pool.map(_point, [(scenario, args.mode, seed) for seed in seeds]))
-    print(f"tracking_fast ({args.mode}), all LEDs hidden {LOSS_S:.0f} s from t = {LOSS_START_S} s:")
+        cases = [(scenario, args.mode, seed, t0) for t0 in LOSS_STARTS_S for seed in seeds]
+        rows = list(pool.map(_point, cases))
+    print(f"tracking_fast ({args.mode}), all LEDs hidden {LOSS_S:.0f} s from mid-leg (measured from then):")
     for r in rows:
         print(
-            f"  seed {r['seed']}: stray {r['stray_m']:.3f} m, altitude {r['altitude_change_m']:.3f} m,"
+            f"  t = {r['start_s']:.2f} s, seed {r['seed']}: stray {r['stray_m']:.3f} m, altitude {r['altitude_change_m']:.3f} m,"
             f" reacquired {r['reacquired']} ({r['episodes']} loss episodes), {r['status']}"
         )
     ok = sum(r["stray_m"] < 0.5 and r["altitude_change_m"] < 0.3 and r["reacquired"] for r in rows)

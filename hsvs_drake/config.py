@@ -349,6 +349,17 @@ class ImuConfig:
 
 
 @dc.dataclass
+class BaroConfig:
+    """Barometric altimeter on the flight controller (MS5611-class): the world height
+    the target-lost failsafe holds, as PX4's EKF2 always has one (EKF2_BARO_CTRL)."""
+
+    rate_hz: int = checked(50, integer(0, 1000, "rate in Hz (0: no barometer)"))  # Hz
+    noise_m: float = checked(0.05, NONNEGATIVE)  # m, sigma of each sample (PX4: EKF2_BARO_NOISE)
+    # rad/s, natural frequency of the height / vertical-velocity complementary filter
+    bandwidth_rad_s: float = checked(1.0, between(0.01, 100.0))
+
+
+@dc.dataclass
 class EkfConfig:
     """Error-state EKF in T: position, velocity, attitude, accelerometer and gyro biases."""
 
@@ -587,6 +598,7 @@ class Scenario:
     camera: CameraConfig = dc.field(default_factory=CameraConfig)
     vision: VisionConfig = dc.field(default_factory=VisionConfig)
     imu: ImuConfig = dc.field(default_factory=ImuConfig)
+    baro: BaroConfig = dc.field(default_factory=BaroConfig)
     ekf: EkfConfig = dc.field(default_factory=EkfConfig)
     link: LinkConfig = dc.field(default_factory=LinkConfig)
     target_lost: TargetLostConfig = dc.field(default_factory=TargetLostConfig)

@@ -19,6 +19,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from hsvs_drake.baro import Barometer
 from hsvs_drake.camera import Camera, TrueCamera
 from hsvs_drake.config import Scenario, ekf_horizon_s
 from hsvs_drake.control import AttitudeController, PositionController, RateController
@@ -59,6 +60,7 @@ class BuiltDiagram:
     smoothing: SmoothingFilter | None = None
     imu: ImuSampler | None = None
     ekf: EkfSystem | None = None
+    baro: Barometer | None = None
     wind: Wind | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
     failure: str | None = None  # why the last simulation stopped early (None: it ran to the end)
@@ -117,7 +119,7 @@ def build_diagram(
 
     diagram = builder.Build()
     diagram.set_name(scenario.name or "hsvs")
-    handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf")}
+    handles = {k: vision.get(k) for k in ("camera", "estimator", "smoothing", "imu", "ekf", "baro")}
     world_seed = seed if has_dispersion(scenario.uncertainty) else None
     return BuiltDiagram(
         diagram,
@@ -287,8 +289,15 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth, w
         measurement = hold.get_output_port()
     measurement = add_transport_delay(builder, "link_delay", measurement, link.delay_s)
     imu = _add_imu_and_rate_gyro(builder, scenario, quad, world, out)
-    ekf = builder.AddNamedSystem("ekf", EkfSystem(scenario.imu, scenario.ekf, ekf_horizon_s(scenario)))
+    ekf = builder.AddNamedSystem(
+        "ekf", EkfSystem(scenario.imu, scenario.ekf, ekf_horizon_s(scenario), scenario.baro)
+    )
     builder.Connect(imu.GetOutputPort("imu"), ekf.GetInputPort("imu"))
+    if scenario.baro.rate_hz > 0:
+        baro = builder.AddNamedSystem("barometer", Barometer(scenario.baro, scenario.simulation.seed))
+        builder.Connect(quad.plant.get_state_output_port(), baro.GetInputPort("plant_state"))
+        builder.Connect(baro.GetOutputPort("height"), ekf.GetInputPort("baro"))
+        out["baro"] = baro
     builder.Connect(measurement, ekf.GetInputPort("vision"))
     feedback = builder.AddNamedSystem(
         "vision_ekf_feedback",
@@ -326,7 +335,7 @@ def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
     -------
     None
     """
-    for system in (built.camera, built.imu):
+    for system in (built.camera, built.imu, built.baro):
         if system is not None:
             system.set_seed(context, seed)
     if built.wind is not None:

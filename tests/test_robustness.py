@@ -299,15 +299,17 @@ def test_values_sweep_run_once_for_120_and_0120(tmp_path):
 # --- §4: the target-lost failsafe stops the vehicle in the world ------------------------
 
 
-@pytest.fixture(scope="module")
-def lost_mid_leg():
-    """tracking_fast (feature-level camera) with every LED hidden for 2 s from mid-leg."""
+@pytest.fixture(scope="module", params=[3.0 + 0.85, 6.55], ids=["first_leg", "second_leg"])
+def lost_mid_leg(request):
+    """tracking_fast (feature-level camera) with every LED hidden for 2 s from mid-leg:
+    half-way through the first 1.7 s leg, or through the second (coming back)."""
     from hsvs_drake.config import OcclusionConfig
     from hsvs_drake.simulate import run
 
     s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
     s.camera.mode = "features"
-    t0 = 3.0 + 0.85  # half-way through the first 1.7 s leg
+    t0 = request.param
+    s.simulation.duration_s = t0 + 6.0  # the loss, reacquisition and 3 s of servoing after
     s.camera.occlusions = [OcclusionConfig(led=i, start_s=t0, end_s=t0 + 2.0) for i in (1, 2, 3, 4)]
     r = run(s)
     log = r.log
@@ -315,7 +317,11 @@ def lost_mid_leg():
     k0 = int(np.argmax(lost))
     k1 = k0 + int(np.argmax(~lost[k0:]))
     p_W = np.column_stack([log[f"p_WB_{a}"] for a in "xyz"])
-    return r, k0, k1, p_W
+    # Measured from the moment the LEDs go dark, not from the flag (target_lost.timeout_s
+    # later): the vehicle's way in between counts.
+    k_dark = int(np.searchsorted(log["time"], t0))
+    assert k_dark < k0
+    return r, k_dark, k1, p_W
 
 
 @pytest.mark.slow

@@ -23,7 +23,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from hsvs_drake.config import EkfConfig, ImuConfig
+from hsvs_drake.baro import complementary_height_step
+from hsvs_drake.config import BaroConfig, EkfConfig, ImuConfig
 from hsvs_drake.estimation.ekf import (
     BA_,
     BG_,
@@ -86,9 +87,12 @@ class EkfSystem(LeafSystem):
     (`set_initial_state` sets it; the default is at rest at T's origin).
     """
 
-    def __init__(self, imu: ImuConfig, ekf: EkfConfig, horizon_s: float | None = None):
+    def __init__(
+        self, imu: ImuConfig, ekf: EkfConfig, horizon_s: float | None = None, baro: BaroConfig | None = None
+    ):
         """`horizon_s` overrides `ekf.delay_horizon_s` (the diagram passes the resolved
-        automatic value)."""
+        automatic value). With `baro` (rate > 0) a ``baro`` input port (height, m) corrects
+        the vertical component of ``velocity_W`` (`complementary_height_step`)."""
         super().__init__()
         self._dt = 1.0 / imu.rate_hz
         self._noise = EkfNoise.from_config(imu, ekf)
@@ -105,6 +109,12 @@ class EkfSystem(LeafSystem):
         self._stats = self.DeclareDiscreteState(EKF_STATS.size)
         # The vehicle's own (inertial) velocity, T's axes: the IMU integrated from rest.
         self._velocity_W = self.DeclareDiscreteState(3)
+        self._baro = None
+        if baro is not None and baro.rate_hz > 0:
+            self._bandwidth = baro.bandwidth_rad_s
+            self._baro = self.DeclareVectorInputPort("baro", 1)
+            # [height (m), vertical accel bias (m/s²), primed]
+            self._height = self.DeclareDiscreteState(3)
         self.DeclareStateOutputPort("estimate", self._estimate)
         self.DeclareStateOutputPort("covariance_diagonal", self._cov)
         self.DeclareStateOutputPort("stats", self._stats)
@@ -152,7 +162,19 @@ class EkfSystem(LeafSystem):
         # tied to the relative velocity, and the target's unseen acceleration would leak in.
         a_T = quat_R(current[Q_]) @ (imu[IMU.f_B] - current[BA_]) + G_T
         v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
-        v_W += a_T * self._dt
+        if self._baro is None:
+            v_W += a_T * self._dt
+        else:
+            # Vertically, the barometer bounds the IMU integral's drift (the turn-on bias
+            # the filter cannot learn while the target accelerates): T's z is W's.
+            v_W[0:2] += a_T[0:2] * self._dt
+            h = state.get_mutable_discrete_state(self._height).get_mutable_value()
+            baro = float(self._baro.Eval(context)[0])
+            if h[2] == 0.0:
+                h[:] = (baro, 0.0, 1.0)
+            h[0], v_W[2], h[1] = complementary_height_step(
+                float(h[0]), float(v_W[2]), float(h[1]), float(a_T[2]), baro, self._bandwidth, self._dt
+            )
         state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
         state.get_mutable_discrete_state(self._stats).SetFromVector(
             [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]

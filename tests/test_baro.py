@@ -1,0 +1,74 @@
+"""The barometer and the height / vertical-velocity complementary filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hsvs_drake.baro import Barometer, complementary_height_step
+from hsvs_drake.config import BaroConfig
+from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB
+
+
+@pytest.mark.parametrize("bias", [-0.1, 0.0, 0.05])
+@pytest.mark.parametrize("bandwidth", [0.5, 1.0, 3.0])
+def test_a_constant_accelerometer_bias_leaves_no_velocity_error(bias, bandwidth):
+    """Climbing at 0.3 m/s with the accelerometer reading `bias` too much: velocity and
+    height converge to the truth and the bias is learned (the IMU integral alone would be
+    off by bias · t, a second-order filter by 2 bias / ω)."""
+    dt, v_true = 0.004, 0.3
+    n = int(60.0 / bandwidth / dt)
+    h, v, b = 0.0, 0.0, 0.0
+    for k in range(n):
+        h, v, b = complementary_height_step(h, v, b, bias, v_true * (k + 1) * dt, bandwidth, dt)
+    np.testing.assert_allclose(v, v_true, atol=1e-3)
+    np.testing.assert_allclose(b, bias, atol=1e-3)
+    np.testing.assert_allclose(h, v_true * n * dt, atol=2e-3)
+
+
+def test_barometer_noise_reaches_the_velocity_attenuated():
+    """White height noise of 5 cm at 250 Hz: the velocity estimate's noise stays a few
+    mm/s at ω = 1 rad/s (the noise passes only through the loop's low-pass paths;
+    about 4.4 mm/s with this draw)."""
+    rng = np.random.default_rng(0)
+    dt, h, v, b, vs = 0.004, 0.0, 0.0, 0.0, []
+    for k in range(int(200.0 / dt)):
+        h, v, b = complementary_height_step(h, v, b, 0.0, 0.05 * rng.standard_normal(), 1.0, dt)
+        vs.append(v)
+    sigma = np.std(vs[len(vs) // 4 :])
+    assert 0.001 < sigma < 0.01
+
+
+def _barometer_heights(seed: int, z: float = 1.84, n: int = 400) -> np.ndarray:
+    from pydrake.systems.analysis import Simulator
+
+    baro = Barometer(BaroConfig(rate_hz=50, noise_m=0.05), seed)
+    context = baro.CreateDefaultContext()
+    x = np.zeros(PLANT_STATE_SIZE)
+    x[0], x[STATE_P_WB] = 1.0, [0.3, -0.2, z]
+    baro.GetInputPort("plant_state").FixValue(context, x)
+    sim = Simulator(baro, context)
+    out = []
+    for k in range(n):
+        sim.AdvanceTo(k / 50 + 1e-4)
+        out.append(baro.GetOutputPort("height").Eval(context)[0])
+    return np.array(out)
+
+
+def test_the_barometer_reads_the_height_with_its_noise_and_is_seeded():
+    a = _barometer_heights(1)
+    # 400 samples: the mean is within 4 standard errors, the sigma within about 15 %.
+    assert abs(a.mean() - 1.84) < 4 * 0.05 / np.sqrt(400)
+    np.testing.assert_allclose(a.std(), 0.05, rtol=0.15)
+    assert len(np.unique(a)) == len(a)  # a new draw per sample
+    np.testing.assert_array_equal(a, _barometer_heights(1))
+    assert not np.array_equal(a, _barometer_heights(2))
+
+
+def test_baro_config_refuses_a_bad_rate(tmp_path):
+    from hsvs_drake.config import ConfigError, load_scenario
+
+    f = tmp_path / "s.yaml"
+    f.write_text("baro: {rate_hz: -5}\n")
+    with pytest.raises(ConfigError, match="baro.rate_hz"):
+        load_scenario(f)
