@@ -322,9 +322,8 @@ class VisionConfig:
         "average", one_of(*YAW_FILTERS)
     )  # "average": yaw smoothed like position; "none"
     processing_delay_s: float = checked(0.0005, NONNEGATIVE)  # s, capture to estimate; must be < 1/rate_hz
-    transport_delay_s: float = checked(
-        0.0, NONNEGATIVE
-    )  # s, estimator to flight controller (1 ms resolution)
+    # s, estimator to flight controller (1 ms resolution; a delay line of 10 s at most)
+    transport_delay_s: float = checked(0.0, between(0.0, 10.0))
     # Hz, bandwidth of the critically damped alpha-beta filter that gives `feedback: vision`
     # its velocity; set in Hz so it means the same at any rate.
     velocity_filter_hz: float = checked(4.0, POSITIVE)
@@ -398,7 +397,7 @@ class LinkConfig:
 
     # Hz, zero-order hold at the link rate (0: no hold, every sample passes)
     rate_hz: int = checked(120, integer(0, 100_000, "rate in Hz (0: no hold)"))
-    delay_s: float = checked(0.004, NONNEGATIVE)  # s, serial transport (1 ms resolution)
+    delay_s: float = checked(0.004, between(0.0, 10.0))  # s, serial transport (1 ms resolution)
 
 
 @dc.dataclass
@@ -739,7 +738,11 @@ def load_scenario(filename: str | Path) -> Scenario:
     raw = read_yaml(path)
     try:
         _check_raw(raw, Scenario, "")
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
+        # An empty file (or only comments) is the default scenario; Drake's loader would
+        # refuse its null root.
+        scenario = (
+            yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario()) if raw else Scenario()
+        )
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
     except (RuntimeError, ValueError, TypeError, AssertionError) as e:

@@ -7,10 +7,11 @@ import tempfile
 from pathlib import Path
 
 
-def _umask() -> int:
+def default_file_mode() -> int:
+    """0666 less the process's umask: what `open` would give a new file."""
     mask = os.umask(0)
     os.umask(mask)
-    return mask
+    return 0o666 & ~mask
 
 
 def replace_file(path: Path, data: str | bytes) -> None:
@@ -35,7 +36,7 @@ def replace_file(path: Path, data: str | bytes) -> None:
         else:
             with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
                 f.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from hsvs_drake.files import default_file_mode
 from hsvs_drake.results import SimulationResult
 
 
@@ -42,6 +43,7 @@ def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=dpi)
+        os.chmod(tmp, default_file_mode())  # not mkstemp's private 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

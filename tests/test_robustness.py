@@ -371,3 +371,32 @@ def test_a_dask_sweep_survives_a_worker_killed_mid_sweep(tmp_path):
     assert killed
     assert sorted(r["value"] for r in rows) == sorted(repr(float(v)) for v in values)
     assert all(r["status"] == "ok" for r in rows)
+
+
+def test_figures_get_the_usual_file_permissions(tmp_path):
+    """Written through a private temporary file, a figure still ends with 0666 less the
+    umask, as every other output does (not mkstemp's 0600)."""
+    from hsvs_drake.files import default_file_mode
+    from hsvs_drake.plots import new_figure, save_figure
+
+    fig = new_figure()
+    fig.add_subplot().plot([0, 1], [0, 1])
+    old = os.umask(0o022)
+    try:
+        path = save_figure(fig, tmp_path / "f.png")
+        assert default_file_mode() == 0o644
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_an_empty_scenario_file_is_the_default_scenario(tmp_path):
+    f = write(tmp_path, "# nothing set: every field at its default\n")
+    s = load_scenario(f)
+    assert s.feedback == "truth" and s.name == "s"
+
+
+@pytest.mark.parametrize("field", ["link: {delay_s: 1.0e9}", "vision: {transport_delay_s: 11.0}"])
+def test_a_delay_longer_than_the_delay_line_is_refused(tmp_path, field):
+    with pytest.raises(ConfigError, match=r"must be in \[0.0, 10.0\]"):
+        load_scenario(write(tmp_path, field + "\n"))
