@@ -536,8 +536,8 @@ def _track_frame(row: dict, image, state: _TrackState, camera, vision, leds_O, p
         return
     state.seq += 1.0
     sample = _sample(estimate, row["time_s"], state.seq)
-    measurement = state.smoother.measurement(state.history, sample)
     state.history = state.smoother.take_in(state.history, sample)
+    measurement = state.smoother.measurement(state.history, sample)  # taken in: not again
     row.update(
         valid=1,
         p_CO=result.tvec,
