@@ -120,6 +120,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     writable_dir(args.out)
+    if args.video is not None and not args.video.strip():
+        raise ConfigError("--video: empty; give a file name such as out/camera.avi")
     video = _video_path(args.video, scenario) if args.video else None
     result = run(scenario, video=video)
     paths = write_outputs(result, args.out, replay=not args.no_replay) + result.files

@@ -805,7 +805,8 @@ def read_yaml(path: Path) -> dict:
     except OSError as e:
         raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
     try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader) or {}
+        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+        raw = {} if raw is None else raw  # an empty file (or only comments); `false` is not
         _count_nodes(raw, [MAX_YAML_NODES])
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None

@@ -158,7 +158,7 @@ def _matrix(fs: cv2.FileStorage, name: str) -> np.ndarray | None:
         return None
     if node.isMap() and not node.getNode("data").empty() and node.getNode("dt").empty():
         rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
-        if not (rows.isInt() and cols.isInt() and data.isSeq()):
+        if not (rows.isInt() and cols.isInt() and data.isSeq() and rows.real() >= 1 and cols.real() >= 1):
             return np.zeros((0, 0))
         values = [
             data.at(i).real() if data.at(i).isReal() or data.at(i).isInt() else math.nan
@@ -178,6 +178,12 @@ def _read_calibration(fs: cv2.FileStorage, path: Path) -> CameraModel:
         raise FootageError(f"--calibration {path}: no camera_matrix (a 3x3 !!opencv-matrix)")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise FootageError(f"--calibration {path}: camera_matrix is {K.shape}, must be a finite 3x3 matrix")
+    model = fs.getNode("distortion_model")
+    if model.isString() and model.string() not in ("plumb_bob", "rational_polynomial"):
+        raise FootageError(
+            f"--calibration {path}: distortion_model {model.string()!r}; OpenCV's model takes plumb_bob"
+            " or rational_polynomial (for fisheye lenses, calibrate with OpenCV's standard model)"
+        )
     dist = _matrix(fs, "distortion_coefficients")
     if dist is None:
         raise FootageError(f"--calibration {path}: no distortion_coefficients (an !!opencv-matrix)")
@@ -578,7 +584,8 @@ def write_poses(result: TrackResult, out_dir: str | Path, with_body: bool) -> li
     writer = csv.writer(buf)
     writer.writerow(columns)
     for r in result.rows:
-        line = [r["frame"], _fmt(r["time_s"]), r["valid"], r["reason"]]
+        # Microseconds at any epoch (Unix times too): 9 significant digits would not do.
+        line = [r["frame"], f"{r['time_s']:.6f}", r["valid"], r["reason"]]
         if r["valid"]:
             line += [*map(_fmt, r["p_CO"]), _fmt(r["yaw_deg"]), _fmt(r["reprojection_rms_px"])]
             if with_body:

@@ -200,6 +200,15 @@ def test_calibration_in_ros_camera_info_layout(tmp_path):
     np.testing.assert_allclose(m.distortion, [-0.12, 0.03, 0.001, -0.002, 0.0])
 
 
+def test_poses_keep_microseconds_at_unix_times(tmp_path):
+    from hsvs_drake.footage import TrackResult, write_poses
+
+    t = 1_765_000_000.123456
+    rows = [{"frame": 0, "time_s": t, "valid": 0, "reason": "no_detection"}]
+    path = write_poses(TrackResult(rows, {"frames": 1}), tmp_path, with_body=False)[0]
+    assert float(read_csv(path)[0]["time_s"]) == pytest.approx(t, abs=1e-6)
+
+
 def test_heartbeats_go_on_while_no_frame_is_accepted():
     """The 1 Hz HEARTBEAT follows the frames, not the accepted poses: a long target loss
     does not silence the link."""
@@ -362,6 +371,8 @@ def _calibration_text(**replace):
         ("negative_timestamps", "times must be increasing, in 0.."),
         ("tiny_fps", "0.01 <= fps"),
         ("empty_mavlink", "--mavlink: empty"),
+        ("ros_negative_rows", "camera_matrix is (0, 0)"),
+        ("fisheye_model", "distortion_model 'equidistant'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(case, expect, footage, tmp_path):
@@ -408,6 +419,14 @@ def test_bad_input_is_one_line_and_exit_2(case, expect, footage, tmp_path):
         times = ["--fps", "1e-300"]
     elif case == "empty_mavlink":
         extra = ["--mavlink", ""]
+    elif case in ("ros_negative_rows", "fisheye_model"):
+        rows = "-3" if case == "ros_negative_rows" else "3"
+        model = "equidistant" if case == "fisheye_model" else "plumb_bob"
+        calib.write_text(
+            f"image_width: 648\nimage_height: 488\ndistortion_model: {model}\n"
+            f"camera_matrix: {{rows: {rows}, cols: {rows}, data: [230, 0, 323.5, 0, 230, 243.5, 0, 0, 1]}}\n"
+            "distortion_coefficients: {rows: 1, cols: 4, data: [0, 0, 0, 0]}\n"
+        )
     proc = hsvs("track", video, "--calibration", calib, *times, "--out", tmp_path / "o", *extra)
     assert proc.returncode == 2, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr

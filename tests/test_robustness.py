@@ -400,3 +400,9 @@ def test_an_empty_scenario_file_is_the_default_scenario(tmp_path):
 def test_a_delay_longer_than_the_delay_line_is_refused(tmp_path, field):
     with pytest.raises(ConfigError, match=r"must be in \[0.0, 10.0\]"):
         load_scenario(write(tmp_path, field + "\n"))
+
+
+@pytest.mark.parametrize("root", ["false", "0", "[]", '""'])
+def test_a_scenario_that_is_not_a_mapping_is_refused(tmp_path, root):
+    with pytest.raises(ConfigError, match="expected a mapping of fields"):
+        load_scenario(write(tmp_path, root + "\n"))
