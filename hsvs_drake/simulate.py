@@ -31,6 +31,7 @@ from hsvs_drake.estimation.ekf_system import EKF_STATS
 from hsvs_drake.files import replace_file
 from hsvs_drake.plots import plot_relative_errors, plot_trajectory
 from hsvs_drake.results import SimulationResult, build_log, compute_metrics, logged_data
+from hsvs_drake.uncertainty import has_dispersion
 from hsvs_drake.vision.estimator import frames_summary
 
 
@@ -192,8 +193,11 @@ _BUILT_KEPT = 4
 
 
 def _build_key(scenario: Scenario) -> str:
+    """The scenario without its seed, unless the seed draws the true world (dispersion):
+    then the diagram itself differs from seed to seed."""
     d = dc.asdict(scenario)
-    d["simulation"]["seed"] = 0
+    if not has_dispersion(scenario.uncertainty):
+        d["simulation"]["seed"] = 0
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 

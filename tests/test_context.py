@@ -193,6 +193,22 @@ def test_a_worker_builds_each_diagram_once_and_reuses_it_across_seeds():
     assert builds[0] > 0 and builds[1:] == [0.0, 0.0]
 
 
+def test_with_dispersion_each_seed_is_its_own_diagram():
+    """A seed that draws the true world (here the camera's mounting) builds its own
+    diagram, and the build time says so."""
+    from hsvs_drake.simulate import _build_key
+
+    s = _short()
+    s.uncertainty.camera_rotation_sigma_deg = 0.5
+    a, b = copy.deepcopy(s), copy.deepcopy(s)
+    a.simulation.seed, b.simulation.seed = 1, 2
+    assert _build_key(a) != _build_key(b)
+    s.uncertainty.camera_rotation_sigma_deg = 0.0
+    a, b = copy.deepcopy(s), copy.deepcopy(s)
+    a.simulation.seed, b.simulation.seed = 1, 2
+    assert _build_key(a) == _build_key(b)
+
+
 @pytest.mark.slow
 def test_images_too_are_seeded_from_the_context():
     s = _short(mode="image", duration=1.5)
