@@ -20,7 +20,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterI
 from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig
-from hsvs_drake.frames import quat_to_matrix
+from hsvs_drake.frames import quat_to_matrix, rotation_floats
 from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
 from hsvs_drake.vectors import VectorLayout
@@ -35,7 +35,12 @@ _NOISE_BANK_FRAMES = 8
 _NOISE_PAD = 32
 
 
-@dataclass
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
 class CameraModel:
     """Pinhole camera with OpenCV's distortion model, SI units.
 
@@ -68,15 +73,16 @@ class CameraModel:
             c.distortion_k2,
         )
 
-    @property
+    # Built once (the model is frozen) and read-only: PnP asks for them at the frame rate.
+    @functools.cached_property
     def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        return _read_only(np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]))
 
-    @property
+    @functools.cached_property
     def dist_coeffs(self) -> np.ndarray:
         if self.distortion:
-            return np.array(self.distortion, dtype=float)
-        return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
+            return _read_only(np.array(self.distortion, dtype=float))
+        return _read_only(np.array([self.k1, self.k2, 0.0, 0.0, 0.0]))
 
     @property
     def horizontal_fov_deg(self) -> float:
@@ -390,6 +396,113 @@ class TrueCamera:
         return TrueCamera(CameraModel.from_config(c), np.asarray(c.p_BC_m, float), R_BC, LED_POSITIONS_O)
 
 
+@dataclass(frozen=True)
+class FastProjection:
+    """What `project_leds_fast` needs, as plain floats: the plate's LEDs from LED 1 in W,
+    the camera mount, and the radial camera model."""
+
+    leds_W: tuple  # 4 × (x, y, z), m: R_WO p_OL
+    R_BC: tuple  # 9 floats, row by row
+    p_BC: tuple  # (3,) m
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k1: float
+    k2: float
+    u_max: float  # px, width - 1
+    v_max: float  # px, height - 1
+
+    @staticmethod
+    def of(model: CameraModel, R_WO, p_BC, R_BC_mount, leds_O) -> FastProjection:
+        leds_W = np.asarray(leds_O, float) @ np.asarray(R_WO, float).T
+        return FastProjection(
+            tuple(tuple(row) for row in leds_W.tolist()),
+            tuple(np.asarray(R_BC_mount, float).ravel().tolist()),
+            tuple(np.asarray(p_BC, float).tolist()),
+            model.fx,
+            model.fy,
+            model.cx,
+            model.cy,
+            model.k1,
+            model.k2,
+            model.width - 1.0,
+            model.height - 1.0,
+        )
+
+
+def project_leds_fast(
+    f: FastProjection, q_WB: np.ndarray, p_WB: np.ndarray, p_WO: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 4 LEDs' pixels, visibility and camera-frame positions, in floats: what
+    `led_positions_C`, `CameraModel.project` (radial k1, k2) and `in_view` with the 5 cm
+    depth limit give (tests/test_fast_paths.py), at a tenth of their numpy calls.
+
+    Parameters
+    ----------
+    f : FastProjection
+        The plate, the mount and the camera model.
+    q_WB : (4,) array_like
+        Orientation of B in W [w, x, y, z] (normalised here).
+    p_WB : (3,) array_like
+        Position of B in W, m.
+    p_WO : (3,) array_like
+        LED 1 (the origin of O) in W, m.
+
+    Returns
+    -------
+    uv : (4, 2) ndarray
+        Pixels [u, v], px (NaN for a depth <= 1e-6 m).
+    visible : (4,) ndarray of bool
+        In the image and more than 0.05 m in front.
+    p_CL : (4, 3) ndarray
+        The LEDs in C, m.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_floats(q_WB)
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = f.R_BC
+    # R_WC = R_WB R_BC, p_WC = p_WB + R_WB p_BC.
+    c00, c01, c02 = (
+        r00 * b00 + r01 * b10 + r02 * b20,
+        r00 * b01 + r01 * b11 + r02 * b21,
+        r00 * b02 + r01 * b12 + r02 * b22,
+    )
+    c10, c11, c12 = (
+        r10 * b00 + r11 * b10 + r12 * b20,
+        r10 * b01 + r11 * b11 + r12 * b21,
+        r10 * b02 + r11 * b12 + r12 * b22,
+    )
+    c20, c21, c22 = (
+        r20 * b00 + r21 * b10 + r22 * b20,
+        r20 * b01 + r21 * b11 + r22 * b21,
+        r20 * b02 + r21 * b12 + r22 * b22,
+    )
+    px, py, pz = f.p_BC
+    wx, wy, wz = (float(v) for v in p_WB)
+    ox, oy, oz = (float(v) for v in p_WO)
+    # LED 1 from the camera, in W.
+    ox -= wx + r00 * px + r01 * py + r02 * pz
+    oy -= wy + r10 * px + r11 * py + r12 * pz
+    oz -= wz + r20 * px + r21 * py + r22 * pz
+    uv, visible, p_CL = [], [], []
+    for lx, ly, lz in f.leds_W:
+        dx, dy, dz = ox + lx, oy + ly, oz + lz
+        X = c00 * dx + c10 * dy + c20 * dz  # R_WCᵀ d
+        Y = c01 * dx + c11 * dy + c21 * dz
+        Z = c02 * dx + c12 * dy + c22 * dz
+        p_CL.append((X, Y, Z))
+        if Z <= 1e-6:
+            uv.append((math.nan, math.nan))
+            visible.append(False)
+            continue
+        x, y = X / Z, Y / Z
+        r2 = x * x + y * y
+        d = 1.0 + f.k1 * r2 + f.k2 * r2 * r2
+        u, v = f.fx * x * d + f.cx, f.fy * y * d + f.cy
+        uv.append((u, v))
+        visible.append(Z > 0.05 and 0.0 <= u <= f.u_max and 0.0 <= v <= f.v_max)
+    return np.array(uv), np.array(visible), np.array(p_CL)
+
+
 # Frame info: [capture time (s), frame index, new frame (1) or dropped (0)].
 FRAME_INFO = VectorLayout("frame_info", time=1, index=1, new=1)
 # Feature-mode output: [u1, v1, ..., u4, v4 (px), visible1..4 (0/1)].
@@ -439,6 +552,12 @@ class Camera(LeafSystem):
         self._clock_offset = float(world.clock_offset_s)
         self._period = 1.0 / config.rate_hz
         self._image_mode = config.mode == "image"
+        # The radial model in floats at the frame rate; OpenCV's whole vector in numpy.
+        self._fast = (
+            None
+            if self.model.distortion
+            else FastProjection.of(self.model, self._R_WO, self._p_BC, self._R_BC, self._leds_O)
+        )
         self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
@@ -498,15 +617,26 @@ class Camera(LeafSystem):
         info[:] = (t + self._clock_offset, index, 1.0)  # stamped by the camera's own clock
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
+        if self._fast is not None:
+            uv, visible, p_CL = project_leds_fast(
+                self._fast, x[STATE_Q_WB], x[STATE_P_WB], tgt[TARGET_STATE.p_WO]
+            )
+        else:
+            uv, visible, p_CL = self._project_reference(x, tgt)
+        for o in self._config.occlusions:
+            if o.start_s <= t < o.end_s:
+                visible[o.led - 1] = False
+        return uv, visible, p_CL
+
+    def _project_reference(self, x: np.ndarray, tgt: np.ndarray):
+        """(uv, visible, p_CL) in numpy: `led_positions_C`, `CameraModel.project` and
+        `in_view`, the path `project_leds_fast` is tested against."""
         R_WB = quat_to_matrix(x[STATE_Q_WB])
         p_CL = led_positions_C(
             (R_WB, x[STATE_P_WB]), tgt[TARGET_STATE.p_WO], self._R_WO, self._p_BC, self._R_BC, self._leds_O
         )
         uv = self.model.project(p_CL)
         visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
-        for o in self._config.occlusions:
-            if o.start_s <= t < o.end_s:
-                visible[o.led - 1] = False
         return uv, visible, p_CL
 
     def _calc_image(self, context, output) -> None:

@@ -208,6 +208,19 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def rotation_floats(q) -> tuple[float, ...]:
+    """R(q) of a quaternion [w, x, y, z] (normalised first) as 9 floats, row by row:
+    `quat_to_matrix` without the array, for the per-tick paths."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_from_columns(xx, xy, xz, yx, yy, yz, zx, zy, zz) -> tuple[float, float, float, float]:
     """Unit quaternion (w >= 0) of the rotation whose columns are x, y and z (Shepperd's
     method, stable for any rotation), as a tuple of floats.

@@ -131,8 +131,7 @@ def true_world(scenario: Scenario, seed: int | None = None) -> TrueWorld:
     camera.distortion_k1 += u.distortion_k1 + u.distortion_k1_sigma * float(z["distortion_k1"][0])
     model = CameraModel.from_config(camera)
     pp = np.asarray(u.principal_point_px) + u.principal_point_sigma_px * z["principal_point"]
-    model.cx += float(pp[0])
-    model.cy += float(pp[1])
+    model = dc.replace(model, cx=model.cx + float(pp[0]), cy=model.cy + float(pp[1]))
 
     rotation = np.asarray(u.camera_rotation_deg) + u.camera_rotation_sigma_deg * z["camera_rotation"]
     imu_rotation = np.asarray(u.imu_rotation_deg) + u.imu_rotation_sigma_deg * z["imu_rotation"]

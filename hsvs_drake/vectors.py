@@ -17,6 +17,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
+_RESERVED = frozenset({"name", "size", "names", "length", "_blocks"})
+
 
 class VectorLayout:
     """Blocks of a flat vector, in order: ``name=length`` (a length 1 gives an int index)."""
@@ -28,9 +30,14 @@ class VectorLayout:
         for block, length in blocks.items():
             if length < 1:
                 raise ValueError(f"{name}.{block}: a block needs a length >= 1")
+            if block in _RESERVED:
+                raise ValueError(f"{name}.{block}: the name is taken by VectorLayout itself")
             self._blocks[block] = start if length == 1 else slice(start, start + length)
             start += length
         self.size = start
+        # Plain attributes: the systems read these every tick, and an instance attribute
+        # costs a dict look-up where __getattr__ costs a Python call.
+        self.__dict__.update(self._blocks)
 
     def __getattr__(self, block: str) -> int | slice:
         try:

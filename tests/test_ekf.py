@@ -17,6 +17,7 @@ from hsvs_drake.estimation.ekf import (
     ekf_predict,
     ekf_update_position,
     ekf_update_tilt,
+    ekf_update_vision,
     ekf_update_yaw,
     initial_covariance,
     inject,
@@ -263,3 +264,77 @@ def test_delayed_horizon_beats_fusing_delayed_vision_as_current():
         )
 
     assert rms(compensated) < 0.3 * rms(naive)
+
+
+TILT_NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig(tilt_noise_rad=0.01))
+
+
+def tilted_case(learn=True):
+    """A generic prior (tilted, yawed, correlated) and a vision sample a little off it."""
+    rng = np.random.default_rng(4)
+    q = np.array([1.0, 0.05, -0.03, 0.2])
+    x = np.concatenate(
+        [[0.6, 0.1, 0.1], [0.05, -0.02, 0.0], q / np.linalg.norm(q), [0.02, -0.01, 0.03], [0.001] * 3]
+    )
+    A = rng.normal(size=(15, 15)) * 0.003
+    P = initial_covariance(EkfConfig()) * 0.01 + A @ A.T
+    p = x[0:3] + [0.002, -0.001, 0.0015]
+    up = quat_R(x[6:10])[2] + [0.004, -0.003, 0.0]
+    return x, P, p, yaw_of_quat(x[6:10]) + 0.005, up / np.linalg.norm(up)
+
+
+@pytest.mark.parametrize("learn", [True, False])
+def test_stacked_vision_update_is_the_sequential_one_to_second_order(learn):
+    """Independent measurement noise: the stacked update is the sequential one, except
+    that yaw and tilt are linearised at the prior attitude — a difference second order in
+    the ~5 mrad, ~2 mm innovations (2.8e-6 here, against corrections of 3.4e-3)."""
+    x, P, p, yaw, up = tilted_case()
+    xb, Pb, d2, ok = ekf_update_vision(x, P, p, yaw, up, TILT_NOISE, learn)
+    xs, Ps, d2s, oks = ekf_update_position(x, P, p, TILT_NOISE, learn)
+    xs, Ps, _, _ = ekf_update_yaw(xs, Ps, yaw, TILT_NOISE, learn)
+    xs, Ps, _, _ = ekf_update_tilt(xs, Ps, up, TILT_NOISE, learn)
+    assert ok and oks
+    assert d2 == pytest.approx(d2s, rel=1e-12)  # the position comes first in both
+    assert np.abs(xs - x).max() > 1e-3  # the update moves the state
+    np.testing.assert_allclose(xb, xs, atol=5e-6)
+    # The covariance: the same to 1e-3 of what the update took off it (measured 1.2e-4).
+    assert np.abs(Pb - Ps).max() < 1e-3 * np.abs(Ps - P).max()
+    np.testing.assert_array_equal(Pb, Pb.T)
+    if not learn:
+        np.testing.assert_array_equal(xb[10:13], x[10:13])
+
+
+def test_stacked_vision_update_gates_each_part_on_its_own():
+    x, P, p, yaw, up = tilted_case()
+    # A position 1 m off is gated out; yaw and tilt still fuse.
+    xb, Pb, d2, ok = ekf_update_vision(x, P, p + 1.0, yaw, up, TILT_NOISE)
+    assert not ok and d2 > 25 * 3
+    assert abs(yaw_of_quat(xb[6:10]) - yaw) < abs(yaw_of_quat(x[6:10]) - yaw)
+    # A yaw 90° off is gated out: the attitude moves only through the tilt, little in yaw.
+    xy, _, _, ok = ekf_update_vision(x, P, p, yaw + 1.5, up, TILT_NOISE)
+    assert ok
+    assert abs(yaw_of_quat(xy[6:10]) - yaw_of_quat(x[6:10])) < 0.01
+    # Everything off: the prior comes back unchanged.
+    sideways = tilt_basis(up)[0]  # 90° from up
+    x0, P0, _, ok = ekf_update_vision(x, P, p + 1.0, yaw + 1.5, sideways, TILT_NOISE)
+    assert not ok and x0 is x and P0 is P
+
+
+def test_output_predictor_kept_by_steps_is_the_full_repropagation():
+    """`current` is kept one sample at a time between fusions: after every push it equals
+    the delayed state predicted afresh through the whole buffer (to rounding)."""
+    filt = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=5)
+    home = hover_state()[0:3]
+    rng = np.random.default_rng(7)
+    for k in range(1, 200):
+        if k % 3 == 0:
+            filt.push_vision(
+                VisionSample((k - 4.3) * DT, home + rng.normal(0, 0.003, 3), 0.2, np.array([0.0, 0.0, 1.0]))
+            )
+        filt.push_imu(k * DT, -G_T + rng.normal(0, 0.05, 3), rng.normal(0, 0.02, 3), DT)
+        kept = filt.current(DT).copy()
+        afresh = filt.x
+        for _, f_k, w_k in filt.imu:
+            afresh = propagate_state(afresh, f_k, w_k, DT)
+        np.testing.assert_allclose(kept, afresh, rtol=0, atol=1e-12)
+    assert filt.accepted > 60  # of 66: fusions did happen between the checks

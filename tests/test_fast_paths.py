@@ -5,10 +5,23 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hsvs_drake.config import ControllerConfig, VehicleConfig
+from hsvs_drake.camera import Camera
+from hsvs_drake.config import CameraConfig, ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
 from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
 from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
-from hsvs_drake.estimation.ekf import propagate_state, propagate_state_reference
+from hsvs_drake.estimation.ekf import (
+    EkfNoise,
+    ekf_predict,
+    ekf_predict_reference,
+    initial_covariance,
+    inject,
+    inject_fast,
+    propagate_state,
+    propagate_state_reference,
+)
+from hsvs_drake.frames import R_WO_from_yaw
+from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB
+from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
 
 C, V = ControllerConfig(), VehicleConfig()
 PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)
@@ -62,6 +75,40 @@ def test_ekf_propagation_float_path_is_the_numpy_reference(q, p, v, f, w, b_a, b
     )
 
 
+@settings(max_examples=200)
+@given(
+    vec(-1, 1, 4),
+    vec(-20, 20),
+    vec(-6, 6),
+    vec(-0.5, 0.5),
+    vec(-0.05, 0.05),
+    st.floats(1e-4, 0.01),
+    st.integers(0, 2**32 - 1),
+)
+def test_ekf_prediction_fast_path_is_the_numpy_reference(q, f, w, b_a, b_g, dt, seed):
+    if np.linalg.norm(q) < 0.1:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    x = np.concatenate([np.zeros(6), q / np.linalg.norm(q), b_a, b_g])
+    A = np.random.default_rng(seed).normal(size=(15, 15)) * 0.1
+    P = A @ A.T + initial_covariance(EkfConfig())
+    noise = EkfNoise.from_config(ImuConfig(), EkfConfig())
+    xf, Pf = ekf_predict(x, P, f, w, dt, noise)
+    xr, Pr = ekf_predict_reference(x, P, f, w, dt, noise)
+    np.testing.assert_allclose(xf, xr, rtol=1e-12, atol=1e-12)
+    # Entries of P are up to ~1; rounding of the two orders of summation is ~1e-16.
+    np.testing.assert_allclose(Pf, Pr, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(Pf, Pf.T)
+
+
+@settings(max_examples=200)
+@given(vec(-1, 1, 4), vec(-1, 1, 15))
+def test_ekf_injection_fast_path_is_the_numpy_reference(q, dx):
+    if np.linalg.norm(q) < 0.1:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    x = np.concatenate([np.arange(6.0), q / np.linalg.norm(q), np.arange(6.0)])
+    np.testing.assert_allclose(inject_fast(x, dx), inject(x, dx), rtol=1e-12, atol=1e-15)
+
+
 def test_the_references_are_not_trivially_equal_to_the_input():
     """Guard: each reference moves its state for a generic input (so the equalities above mean something)."""
     x = np.array([0.1, 0, 0, 0.2, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0.0])
@@ -72,3 +119,42 @@ def test_the_references_are_not_trivially_equal_to_the_input():
         np.zeros(3), np.zeros(3), np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), PG, 0.004
     )
     assert thrust[0] > 0
+
+
+@settings(max_examples=300)
+@given(
+    vec(-1, 1, 4),
+    vec(-0.3, 0.3),
+    vec(-1, 1),
+    st.floats(-3.2, 3.2),
+    st.floats(-0.3, 0.3),
+    st.floats(-0.3, 0.3),
+)
+def test_camera_float_projection_is_the_numpy_reference(q, p_WB, p_WO, plate_yaw, k1, k2):
+    """Generic attitudes, so LEDs leave the image or go behind the camera too."""
+    if np.linalg.norm(q) < 0.1:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    cam = Camera(
+        CameraConfig(mode="features", distortion_k1=k1, distortion_k2=k2), R_WO_from_yaw(plate_yaw), seed=1
+    )
+    x = np.zeros(PLANT_STATE_SIZE)
+    x[STATE_Q_WB], x[STATE_P_WB] = q, p_WB
+    tgt = np.zeros(TARGET_STATE_SIZE)
+    tgt[TARGET_STATE.p_WO] = p_WO + [1.0, 0.0, 0.0]
+    uv, visible, p_CL = cam._project(0.0, x, tgt)
+    ref_uv, ref_visible, ref_p_CL = cam._project_reference(x, tgt)
+    np.testing.assert_allclose(p_CL, ref_p_CL, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(visible, ref_visible)
+    # Pixels: far off-axis points reach 1e6 px; 1e-9 relative is far below any noise.
+    np.testing.assert_allclose(uv, ref_uv, rtol=1e-9, atol=1e-9)
+
+
+def test_camera_fast_projection_sees_the_plate():
+    """Guard: in the hover the plate is in view, so the equality above covers visible LEDs."""
+    cam = Camera(CameraConfig(mode="features"), R_WO_from_yaw(0.0), seed=1)
+    x = np.zeros(PLANT_STATE_SIZE)
+    x[STATE_Q_WB] = [1.0, 0.0, 0.0, 0.0]
+    tgt = np.zeros(TARGET_STATE_SIZE)
+    tgt[TARGET_STATE.p_WO] = [0.6, 0.1, 0.1]
+    uv, visible, _ = cam._project(0.0, x, tgt)
+    assert visible.all() and cam._fast is not None

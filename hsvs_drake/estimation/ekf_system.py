@@ -28,7 +28,6 @@ from hsvs_drake.config import BaroConfig, EkfConfig, ImuConfig
 from hsvs_drake.estimation.ekf import (
     BA_,
     BG_,
-    G_T,
     NOMINAL_SIZE,
     P_,
     Q_,
@@ -37,11 +36,18 @@ from hsvs_drake.estimation.ekf import (
     EkfNoise,
     VisionSample,
     initial_covariance,
-    quat_R,
     structured_copy,
 )
 from hsvs_drake.estimation.target_lost import TARGET_LOST, update_target_lost
-from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, REL_W_B, RELATIVE_STATE_SIZE
+from hsvs_drake.frames import (
+    GRAVITY,
+    REL_P_BT,
+    REL_Q_TB,
+    REL_V_TB,
+    REL_W_B,
+    RELATIVE_STATE_SIZE,
+    rotation_floats,
+)
 from hsvs_drake.imu import IMU
 from hsvs_drake.vectors import VectorLayout
 from hsvs_drake.vision.smoothing import MEASUREMENT
@@ -153,29 +159,37 @@ class EkfSystem(LeafSystem):
             )
         box.last_seq = float(meas[MEASUREMENT.seq])
         imu = self._imu.Eval(context)
-        filt.push_imu(t, imu[IMU.f_B].copy(), imu[IMU.w_B].copy(), self._dt)
+        f_B = imu[IMU.f_B].copy()
+        filt.push_imu(t, f_B, imu[IMU.w_B].copy(), self._dt)
         current = filt.current(self._dt)
         state.get_mutable_discrete_state(self._estimate).SetFromVector(current)
         # Inertial velocity: the bias-corrected specific force, rotated by the estimated
         # attitude, plus gravity. T is levelled and does not rotate, so this is the world
         # velocity in T's axes. It is kept outside the filter: in the filter it would be
         # tied to the relative velocity, and the target's unseen acceleration would leak in.
-        a_T = quat_R(current[Q_]) @ (imu[IMU.f_B] - current[BA_]) + G_T
+        r = rotation_floats(current[Q_])
+        fx, fy, fz = (f - b for f, b in zip(f_B.tolist(), current[BA_].tolist()))
+        a_T = (
+            r[0] * fx + r[1] * fy + r[2] * fz,
+            r[3] * fx + r[4] * fy + r[5] * fz,
+            r[6] * fx + r[7] * fy + r[8] * fz - GRAVITY,
+        )
         v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
+        dt = self._dt
         if self._baro is None:
-            v_W += a_T * self._dt
+            v_W += (a_T[0] * dt, a_T[1] * dt, a_T[2] * dt)
         else:
             # Vertically, the barometer bounds the IMU integral's drift (the turn-on bias
             # the filter cannot learn while the target accelerates): T's z is W's.
-            v_W[0:2] += a_T[0:2] * self._dt
+            v_W[0:2] += (a_T[0] * dt, a_T[1] * dt)
             h = state.get_mutable_discrete_state(self._height).get_mutable_value()
             baro = float(self._baro.Eval(context)[0])
             if h[2] == 0.0:
                 h[:] = (baro, 0.0, 1.0)
             h[0], v_W[2], h[1] = complementary_height_step(
-                float(h[0]), float(v_W[2]), float(h[1]), float(a_T[2]), baro, self._bandwidth, self._dt
+                float(h[0]), float(v_W[2]), float(h[1]), a_T[2], baro, self._bandwidth, dt
             )
-        state.get_mutable_discrete_state(self._cov).SetFromVector(np.diag(filt.P))
+        state.get_mutable_discrete_state(self._cov).SetFromVector(filt.P.diagonal())
         state.get_mutable_discrete_state(self._stats).SetFromVector(
             [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]
         )

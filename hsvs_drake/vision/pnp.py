@@ -18,6 +18,8 @@ from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.frames import R_TO, yaw_of_rotation
 
 _OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
+_ZERO = np.zeros(3)
+_ZERO.flags.writeable = False
 # Refinement stops when a step moves the pose less than 1e-6 (rad, m: far below
 # the noise), or after 10 steps.
 _REFINE = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 1e-6)
@@ -67,7 +69,12 @@ def reprojection_rms(
     """
     obj = _OBJECT if object_points is None else object_points
     proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist_coeffs)
-    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - points) ** 2, axis=1))))
+    return _rms(proj.ravel().tolist(), np.asarray(points, dtype=float).ravel().tolist())
+
+
+def _rms(a: list[float], b: list[float]) -> float:
+    """RMS over the points of the distance between two flat [u1, v1, ...] lists, px."""
+    return math.sqrt(sum((x - y) * (x - y) for x, y in zip(a, b)) / (len(a) // 2))
 
 
 def solve_pnp(
@@ -106,28 +113,30 @@ def solve_pnp(
         for "too_few_points" and "solver".
     """
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 2))
-    zero = np.zeros(3)
-    if pts.shape[0] != 4 or not np.all(np.isfinite(pts)):
-        return PnpResult(False, zero, zero, math.inf, "too_few_points")
+    flat = pts.ravel().tolist()
+    if len(flat) != 8 or not all(math.isfinite(v) for v in flat):
+        return PnpResult(False, _ZERO, _ZERO, math.inf, "too_few_points")
     K, dist = camera.K, camera.dist_coeffs
     obj = _OBJECT if object_points is None else np.ascontiguousarray(object_points, dtype=np.float64)
     if guess is not None and guess.ok:
-        rvec, tvec = guess.rvec.copy().reshape(3, 1), guess.tvec.copy().reshape(3, 1)
+        rvec, tvec = guess.rvec.reshape(3, 1).copy(), guess.tvec.reshape(3, 1).copy()
     else:
         ok, rvec, tvec = cv2.solvePnP(obj, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
-            return PnpResult(False, zero, zero, math.inf, "solver")
+            return PnpResult(False, _ZERO, _ZERO, math.inf, "solver")
     # Gauss-Newton on the reprojection error (OpenCV's virtual visual servoing) from IPPE
     # or from the last frame's pose: already near the optimum, it converges in a few
     # steps, at a third of the cost of solvePnP's Levenberg-Marquardt with the same
     # minimum (benchmarks/estimator.py; accuracy in tests/test_pnp.py).
     rvec, tvec = cv2.solvePnPRefineVVS(obj, pts, K, dist, rvec, tvec, criteria=_REFINE)
     rvec, tvec = rvec.ravel(), tvec.ravel()
-    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-        return PnpResult(False, zero, zero, math.inf, "solver")
-    if not np.all(np.isfinite(tvec)) or tvec[2] <= 0:
+    r, t = rvec.tolist(), tvec.tolist()
+    if not all(math.isfinite(v) for v in r + t):
+        return PnpResult(False, _ZERO, _ZERO, math.inf, "solver")
+    if t[2] <= 0:
         return PnpResult(False, rvec, tvec, math.inf, "behind")
-    rms = reprojection_rms(pts, rvec, tvec, camera, obj)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    rms = _rms(proj.ravel().tolist(), flat)
     if rms > max_rms_px:
         return PnpResult(False, rvec, tvec, rms, "reprojection")
     return PnpResult(True, rvec, tvec, rms)
