@@ -8,7 +8,9 @@ Python system (camera, estimator, smoothing filter, IMU sampler, EKF, vision fee
 position, attitude and rate controllers) a C++ ZeroOrderHold with that system's period
 and offset and output size, fed by a constant, the rotor thrusts at hover. Same plant,
 same integrator, same event times; no Python work. It prints the floor's real-time
-factor; `benchmarks/realtime_loop.py` prints the real loop's beside it as a ratio.
+factor; `benchmarks/realtime_loop.py` prints the real loop's beside it as a ratio. It
+also prints the dispatch floor: the same places taken by Python systems that do nothing
+on their ticks, which shows what Drake's calls into Python cost by themselves.
 
     .venv/bin/python benchmarks/floor.py [--duration 10] [--repeats 3]
 """
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
 
 from hsvs_drake.camera import FEATURES, FRAME_INFO, SNAPSHOT
@@ -55,17 +57,35 @@ def python_system_schedule(s: Scenario) -> list[tuple[str, float, float, int]]:
     ]
 
 
-def build_floor(s: Scenario):
-    """The floor diagram for scenario `s` (see the module docstring)."""
+class PythonNoOp(LeafSystem):
+    """A Python system that does nothing on a periodic tick but read its input: what
+    Drake's dispatch of a Python callback costs, without the callback's work."""
+
+    def __init__(self, period: float, offset: float, initial: np.ndarray):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("u", len(initial))
+        self._x = self.DeclareDiscreteState(np.asarray(initial, dtype=float))
+        self.DeclareStateOutputPort("y", self._x)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._tick)
+
+    def _tick(self, context, discrete_state) -> None:
+        self._u.Eval(context)
+
+
+def build_floor(s: Scenario, python: bool = False):
+    """The floor diagram for scenario `s` (see the module docstring); with `python`, each
+    Python system's place is taken by a `PythonNoOp` instead of a C++ hold (the dispatch
+    floor: the same Python callbacks, doing no work)."""
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, s.vehicle)
     hover = np.full(4, s.vehicle.hover_thrust_per_rotor_n())
     holds = {}
     for name, period, offset, size in python_system_schedule(s):
-        source = builder.AddSystem(
-            ConstantVectorSource(hover if name == "rate_controller" else np.zeros(size))
+        value = hover if name == "rate_controller" else np.zeros(size)
+        source = builder.AddSystem(ConstantVectorSource(value))
+        hold = builder.AddNamedSystem(
+            name, PythonNoOp(period, offset, value) if python else ZeroOrderHold(period, size, offset)
         )
-        hold = builder.AddNamedSystem(name, ZeroOrderHold(period, source.get_output_port().size(), offset))
         builder.Connect(source.get_output_port(), hold.get_input_port())
         holds[name] = hold
     builder.Connect(holds["rate_controller"].get_output_port(), quad.motor_lag.get_input_port())
@@ -106,10 +126,11 @@ def real_time_factor(diagram, s: Scenario, duration: float) -> float:
     return duration / (time.perf_counter() - start)
 
 
-def floor_factor(duration: float, repeats: int) -> float:
-    """Median real-time factor of the floor of `diagrams/position_hold.yaml`."""
+def floor_factor(duration: float, repeats: int, python: bool = False) -> float:
+    """Median real-time factor of the floor of `diagrams/position_hold.yaml` (with
+    `python`, of the dispatch floor)."""
     s = load_scenario(ROOT / "diagrams" / "position_hold.yaml")
-    return statistics.median(real_time_factor(build_floor(s), s, duration) for _ in range(repeats))
+    return statistics.median(real_time_factor(build_floor(s, python), s, duration) for _ in range(repeats))
 
 
 def main() -> int:
@@ -119,6 +140,11 @@ def main() -> int:
     args = ap.parse_args()
     rtf = floor_factor(args.duration, args.repeats)
     print(f"event-schedule floor of the full loop (C++ plant, no Python work): {rtf:.1f}x real time")
+    rtf_py = floor_factor(args.duration, args.repeats, python=True)
+    print(
+        f"dispatch floor (the same Python callbacks, doing nothing): {rtf_py:.1f}x real time; "
+        f"{rtf / rtf_py:.2f}x the floor's time"
+    )
     return 0
 
 

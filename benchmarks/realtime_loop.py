@@ -33,6 +33,11 @@ def main() -> int:
     args = ap.parse_args()
     floor = floor_factor(args.duration, args.repeats)
     print(f"event-schedule floor (C++ plant, same events, no Python work): {floor:.1f}x real time")
+    dispatch = floor_factor(args.duration, args.repeats, python=True)
+    print(
+        f"dispatch floor (the same Python callbacks, doing nothing): {dispatch:.1f}x real time; "
+        f"{floor / dispatch:.2f}x the floor's time"
+    )
     for mode in ("image", "features"):
         s = load_scenario(ROOT / "diagrams" / "position_hold.yaml")
         s.camera.mode = mode

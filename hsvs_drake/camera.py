@@ -20,7 +20,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterI
 from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig
-from hsvs_drake.frames import quat_to_matrix, rotation_floats
+from hsvs_drake.frames import quat_multiply_floats, quat_to_matrix, rotation_floats
 from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
 from hsvs_drake.vectors import VectorLayout
@@ -278,9 +278,14 @@ class NoiseBank:
         self._frames = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
         self._w, self._h = width, height
 
-    def background(self, rng: np.random.Generator) -> np.ndarray:
+    def background(self, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+        """A background frame: a new array, or written into `out` (H, W) and returned."""
         k, dy, dx = rng.integers(0, (_NOISE_BANK_FRAMES, _NOISE_PAD, _NOISE_PAD))
-        return self._frames[k, dy : dy + self._h, dx : dx + self._w].copy()
+        crop = self._frames[k, dy : dy + self._h, dx : dx + self._w]
+        if out is None:
+            return crop.copy()
+        np.copyto(out, crop)
+        return out
 
 
 @functools.lru_cache(maxsize=4)
@@ -330,12 +335,12 @@ def render_blobs(
             continue
         xs = np.arange(x0, x1, dtype=np.float64)
         ys = np.arange(y0, y1, dtype=np.float64)
-        signal = np.zeros((y1 - y0, x1 - x0))
         inv = -0.5 / (b.sigma * b.sigma)
-        for s in range(steps):
-            a = (s + 0.5) / steps if steps > 1 else 1.0
-            u, v = u0 + a * (u1 - u0), v0 + a * (v1 - v0)
-            signal += np.outer(np.exp(inv * (ys - v) ** 2), np.exp(inv * (xs - u) ** 2))
+        # The blob at each sub-step along the path, summed: separable, so one product of
+        # the (steps, rows) and (steps, columns) Gaussian profiles.
+        a = (np.arange(steps) + 0.5) / steps if steps > 1 else np.ones(1)
+        us, vs = u0 + a * (u1 - u0), v0 + a * (v1 - v0)
+        signal = np.exp(inv * (ys - vs[:, None]) ** 2).T @ np.exp(inv * (xs - us[:, None]) ** 2)
         signal *= b.peak / steps
         noisy = signal + np.sqrt(signal / conversion_gain) * rng.standard_normal(signal.shape)
         patch = background[y0:y1, x0:x1].astype(np.float64) + noisy
@@ -639,6 +644,30 @@ class Camera(LeafSystem):
         visible = self.model.in_view(uv) & (p_CL[:, 2] > 0.05)
         return uv, visible, p_CL
 
+    def _exposure_start_reference(self, x: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+        """The LEDs' pixels at the start of the exposure (a constant-velocity rewind of
+        the vehicle and the plate by `exposure_s`), in numpy."""
+        dt = self._config.exposure_s
+        w = x[STATE_W_WB]
+        R_back = cv2.Rodrigues(-w * dt)[0] if np.any(w) else np.eye(3)
+        X_WB0 = (R_back @ quat_to_matrix(x[STATE_Q_WB]), x[STATE_P_WB] - x[STATE_V_WB] * dt)
+        p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
+        return self.model.project(
+            led_positions_C(X_WB0, p_WO0, self._R_WO, self._p_BC, self._R_BC, self._leds_O)
+        )
+
+    def _exposure_start_uv(self, x: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+        """`_exposure_start_reference` through `project_leds_fast`: the world-frame
+        rotation by -ω dt as a quaternion on the left of q_WB."""
+        dt = self._config.exposure_s
+        tx, ty, tz = (-dt * float(v) for v in x[STATE_W_WB])
+        a = math.sqrt(tx * tx + ty * ty + tz * tz)
+        k = math.sin(0.5 * a) / a if a > 1e-12 else 0.5
+        q0 = quat_multiply_floats((math.cos(0.5 * a), k * tx, k * ty, k * tz), x[STATE_Q_WB].tolist())
+        p_WB0 = x[STATE_P_WB] - x[STATE_V_WB] * dt
+        p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
+        return project_leds_fast(self._fast, q0, p_WB0, p_WO0)[0]
+
     def _calc_image(self, context, output) -> None:
         info = context.get_discrete_state(self._info).value()
         image = output.get_mutable_value().mutable_data
@@ -652,19 +681,20 @@ class Camera(LeafSystem):
         uv, visible = features[FEATURES.uv].reshape(4, 2), features[FEATURES.visible] > 0.5
         seed = self._seed_of(context)
         rng = np.random.default_rng([seed, int(info[FRAME_INFO.index]), 2])
-        image[:, :, 0] = self._render(x, tgt, p_CL, uv, visible, rng, seed)
+        self._render(x, tgt, p_CL, uv, visible, rng, seed, out=image[:, :, 0])
 
-    def _render(self, x, tgt, p_CL, uv, visible, rng: np.random.Generator, seed: int) -> np.ndarray:
-        """The frame from what the shutter saw (the capture's projection is reused)."""
+    def _render(
+        self, x, tgt, p_CL, uv, visible, rng: np.random.Generator, seed: int, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The frame from what the shutter saw (the capture's projection is reused),
+        drawn into `out` (H, W) if given (the output image: no copy), else a new array."""
         c, m = self._config, self.model
         if c.motion_blur and c.exposure_s > 0:
-            # Where the LEDs were at the start of the exposure (constant-velocity rewind).
-            dt = c.exposure_s
-            w = x[STATE_W_WB]
-            R_back = cv2.Rodrigues(-w * dt)[0] if np.any(w) else np.eye(3)
-            X_WB0 = (R_back @ quat_to_matrix(x[STATE_Q_WB]), x[STATE_P_WB] - x[STATE_V_WB] * dt)
-            p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
-            uv0 = m.project(led_positions_C(X_WB0, p_WO0, self._R_WO, self._p_BC, self._R_BC, self._leds_O))
+            uv0 = (
+                self._exposure_start_uv(x, tgt)
+                if self._fast is not None
+                else self._exposure_start_reference(x, tgt)
+            )
         else:
             uv0 = uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)
@@ -673,4 +703,4 @@ class Camera(LeafSystem):
                 u, v = rng.uniform(0, m.width - 1), rng.uniform(0, m.height - 1)
                 blobs.append(Blob((u, v), (u, v), rng.uniform(1.0, 2.5), c.spurious_peak_dn))
         bank = _noise_bank(c.width_px, c.height_px, c.black_level_dn, c.read_noise_dn, seed)
-        return render_blobs(bank.background(rng), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)
+        return render_blobs(bank.background(rng, out), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)

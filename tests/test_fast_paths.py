@@ -20,7 +20,7 @@ from hsvs_drake.estimation.ekf import (
     propagate_state_reference,
 )
 from hsvs_drake.frames import R_WO_from_yaw
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB
+from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
 
 C, V = ControllerConfig(), VehicleConfig()
@@ -158,3 +158,19 @@ def test_camera_fast_projection_sees_the_plate():
     tgt[TARGET_STATE.p_WO] = [0.6, 0.1, 0.1]
     uv, visible, _ = cam._project(0.0, x, tgt)
     assert visible.all() and cam._fast is not None
+
+
+@settings(max_examples=200)
+@given(vec(-1, 1, 4), vec(-0.3, 0.3), vec(-20, 20), vec(-5, 5), vec(-5, 5), st.floats(0.0, 0.02))
+def test_exposure_start_float_path_is_the_numpy_reference(q, p_WB, w_WB, v_WB, v_WO, exposure):
+    """The motion-blur rewind: Rodrigues(-ω dt) R_WB in numpy, a quaternion on floats."""
+    if np.linalg.norm(q) < 0.1:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    cam = Camera(CameraConfig(exposure_s=exposure), R_WO_from_yaw(0.3), seed=1)
+    x = np.zeros(PLANT_STATE_SIZE)
+    x[STATE_Q_WB], x[STATE_P_WB], x[STATE_W_WB], x[STATE_V_WB] = q / np.linalg.norm(q), p_WB, w_WB, v_WB
+    tgt = np.zeros(TARGET_STATE_SIZE)
+    tgt[TARGET_STATE.p_WO], tgt[TARGET_STATE.v_WO] = [0.6, 0.1, 0.1], v_WO
+    np.testing.assert_allclose(
+        cam._exposure_start_uv(x, tgt), cam._exposure_start_reference(x, tgt), rtol=1e-9, atol=1e-9
+    )
