@@ -25,8 +25,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# One worker per core (2 in CI); a module's tests stay on one worker, so its
+# module-scoped simulations run once.
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadscope
 
 format: $(STAMP)
 	$(BIN)/ruff format .

@@ -601,7 +601,6 @@ def ekf_update_vision(
         Whether the position passed the gate and was fused.
     """
     xs = x.tolist()
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_floats(xs[6:10])
     gate = noise.gate_sigma**2
     # The gates, in floats on the covariance's blocks (numpy's per-call cost would be
     # most of the update otherwise).
@@ -615,7 +614,22 @@ def ekf_update_vision(
         except (ValueError, ZeroDivisionError):  # not positive definite: let numpy say so
             d2 = float(np.array(yp) @ np.linalg.solve(P[0:3, 0:3] + r * np.eye(3), yp))
         use_position = d2 <= gate * 3
-    # Attitude rows of H over δθ: yaw, then the two tilt directions.
+    rows, ys, var = _attitude_rows(rotation_floats(xs[6:10]), P, yaw, up_B, noise)
+    if not (use_position or rows):
+        return x, P, d2, False
+    if use_position:
+        ys = yp + ys
+        var = [noise.position**2] * 3 + var
+    x, P = _fuse_stacked(x, P, use_position, rows, ys, var, learn_accel_bias)
+    return x, P, d2, use_position
+
+
+def _attitude_rows(R: tuple, P: np.ndarray, yaw: float, up_B, noise: EkfNoise) -> tuple[list, list, list]:
+    """The accepted attitude parts of a vision sample, gated on their own blocks: rows of
+    H over δθ (3 floats each), innovations and variances — yaw, then the two tilt
+    directions (`ekf_update_yaw`, `ekf_update_tilt`), all in floats."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    gate = noise.gate_sigma**2
     (t00, t01, t02), (_, t11, t12), (_, _, t22) = P[6:9, 6:9].tolist()
 
     def quad(h, g):  # h P_θθ gᵀ
@@ -651,12 +665,14 @@ def ekf_update_vision(
             rows += [h1, h2]
             ys += [y1, y2]
             var += [v, v]
-    if not (use_position or rows):
-        return x, P, d2, False
-    # The accepted parts, stacked: position first (H = [I 0 ...]), then the attitude rows.
-    if use_position:
-        ys = yp + ys
-        var = [noise.position**2] * 3 + var
+    return rows, ys, var
+
+
+def _fuse_stacked(
+    x: np.ndarray, P: np.ndarray, use_position: bool, rows: list, ys: list, var: list, learn_accel_bias: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """One Joseph update with the stacked parts: position first (H = [I 0 ...]) if used,
+    then the attitude rows over δθ; `ys` and `var` follow the same order."""
     m, off = len(ys), 3 if use_position else 0
     H = np.zeros((m, ERROR_SIZE))
     Hf = H.reshape(-1)
@@ -676,7 +692,7 @@ def ekf_update_vision(
     P = I_KH @ P @ I_KH.T + (K * var) @ K.T
     P += P.T
     P *= 0.5
-    return inject_fast(x, K @ np.array(ys)), P, d2, use_position
+    return inject_fast(x, K @ np.array(ys)), P
 
 
 def _mahalanobis3(a00, a01, a02, a11, a12, a22, y0, y1, y2) -> float:
