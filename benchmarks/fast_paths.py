@@ -14,11 +14,23 @@ import timeit
 
 import numpy as np
 
-from hsvs_drake.config import ControllerConfig, VehicleConfig
+from hsvs_drake.config import ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
 from hsvs_drake.control.attitude import AttitudeGains, attitude_control
 from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
 from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
-from hsvs_drake.estimation.ekf import propagate_state, propagate_state_reference
+from hsvs_drake.estimation.ekf import (
+    EkfNoise,
+    ekf_predict,
+    ekf_predict_reference,
+    ekf_update_position,
+    ekf_update_tilt,
+    ekf_update_vision,
+    ekf_update_yaw,
+    initial_covariance,
+    propagate_state,
+    propagate_state_reference,
+)
+from hsvs_drake.frames import quat_to_matrix, yaw_of_quat
 
 C, V = ControllerConfig(), VehicleConfig()
 PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)
@@ -27,6 +39,19 @@ P = [rng.standard_normal(3) for _ in range(6)]
 R = [rng.standard_normal(3) for _ in range(4)] + [np.array([0.0, 1.0, 0.0])]
 X = np.concatenate([rng.standard_normal(6), [0.99, 0.1, 0.05, 0.0], 0.01 * rng.standard_normal(6)])
 F, W = np.array([0.1, -0.2, 9.9]), np.array([0.3, -0.2, 0.1])
+NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig(tilt_noise_rad=0.002))
+COV = initial_covariance(EkfConfig()) * 0.01
+X[6:10] /= np.linalg.norm(X[6:10])
+# A vision sample a little off the state: position, yaw and tilt all pass their gates.
+P_TB, YAW = X[0:3] + 0.002, yaw_of_quat(X[6:10]) + 0.003
+UP = quat_to_matrix(X[6:10])[2] + [0.002, -0.001, 0.0]
+UP /= np.linalg.norm(UP)
+
+
+def sequential_vision_update():
+    x, P, _, _ = ekf_update_position(X, COV, P_TB, NOISE)
+    x, P, _, _ = ekf_update_yaw(x, P, YAW, NOISE)
+    return ekf_update_tilt(x, P, UP, NOISE)
 
 
 def per_call_us(fn, number: int = 2000, repeat: int = 7) -> float:
@@ -46,6 +71,14 @@ def main() -> None:
         "EKF propagate_state (×(horizon + 1) at 250 Hz)": (
             lambda: propagate_state(X, F, W, 0.004),
             lambda: propagate_state_reference(X, F, W, 0.004),
+        ),
+        "EKF predict, state and covariance (250 Hz)": (
+            lambda: ekf_predict(X, COV, F, W, 0.004, NOISE),
+            lambda: ekf_predict_reference(X, COV, F, W, 0.004, NOISE),
+        ),
+        "EKF vision update, stacked vs 3 sequential": (
+            lambda: ekf_update_vision(X, COV, P_TB, YAW, UP, NOISE),
+            sequential_vision_update,
         ),
     }
     print(f"{'path':<48} {'float [µs]':>11} {'numpy [µs]':>11} {'gain':>7}")

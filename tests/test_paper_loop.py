@@ -1,5 +1,6 @@
 """The paper's full loop (vision 350 Hz → 120 Hz link → EKF with a 250 Hz IMU): the four
-experiments fly, the Table 2 direction holds, and a hidden target is survived."""
+experiments fly and a hidden target is survived (the Table 2 direction over five seeds
+is in test_paper_table2.py, its own module so a second test worker can take it)."""
 
 import numpy as np
 import pytest
@@ -47,21 +48,6 @@ def test_slow_tracking_is_more_accurate_than_fast(paper_runs):
     slow = np.array(paper_runs["tracking_slow"].metrics["pos_error_mean_mm"])
     fast = np.array(paper_runs["tracking_fast"].metrics["pos_error_mean_mm"])
     assert np.all(slow < fast)
-
-
-def test_table2_direction_on_five_seeds():
-    """Fast tracking: the z error at a 30 Hz recognition rate exceeds the 350 Hz one on
-    every seed. Feature-level camera (same pixel noise as the image pipeline) to keep
-    the suite fast; the image-mode figures are in the closing notes."""
-    z = {}
-    for name in ("tracking_fast", "tracking_fast_30hz"):
-        z[name] = []
-        for seed in range(1, 6):
-            s = load_scenario(DIAGRAMS / f"{name}.yaml")
-            s.camera.mode = "features"
-            s.simulation.seed = seed
-            z[name].append(run(s).metrics["pos_error_mean_mm"][2])
-    assert all(a < b for a, b in zip(z["tracking_fast"], z["tracking_fast_30hz"]))
 
 
 def test_hidden_target_is_survived_and_logged():

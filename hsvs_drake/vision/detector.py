@@ -311,10 +311,17 @@ def _bright_pixels(image: np.ndarray, threshold: float) -> np.ndarray:
 def _ordered(points: np.ndarray) -> bool:
     """The points keep the plate's layout: after the common rotation, each lies within
     30° of its LED's direction from their mean."""
-    if not np.isfinite(points).all():
-        return False
-    d, rot = _turns(points)
-    return all(abs(wrap_angle(x - rot)) < _ORDER_TOLERANCE for x in d)
+    return _layout_rotation(points) is not None
+
+
+def _layout_rotation(points: np.ndarray) -> float | None:
+    """`pattern_rotation` of points that keep the plate's layout (`_ordered`), else None:
+    both from one pass over the points."""
+    p = points.tolist()
+    if not all(math.isfinite(c) for row in p for c in row):
+        return None
+    d, rot = _turns(p)
+    return rot if all(abs(wrap_angle(x - rot)) < _ORDER_TOLERANCE for x in d) else None
 
 
 def _assign_four(peaks: np.ndarray, prior_rotation: float = 0.0) -> np.ndarray | None:
@@ -476,16 +483,13 @@ def _detect_tracking(image: np.ndarray, previous: Detection, config: VisionConfi
             return None
         seeds[i] = (px + x0, py + y0)
     points = locate_batch(image, seeds, config)
-    if not _ordered(points):
+    rotation = _layout_rotation(points)
+    if rotation is None:
         return None
+    (u1, v1), (u2, v2), (u3, v3), (u4, v4) = points.tolist()
+    centre = np.array([(u1 + u2 + u3 + u4) * 0.25, (v1 + v2 + v3 + v4) * 0.25])
     return Detection(
-        points,
-        True,
-        points.mean(axis=0),
-        "tracking",
-        4 * (2 * half + 1) ** 2,
-        np.ones(N_LEDS, bool),
-        pattern_rotation(points),
+        points, True, centre, "tracking", 4 * (2 * half + 1) ** 2, np.ones(N_LEDS, bool), rotation
     )
 
 
