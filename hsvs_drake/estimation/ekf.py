@@ -169,8 +169,32 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
         - GRAVITY
     )
     h = 0.5 * dt * dt
-    # q ⊗ exp((w - b_g) dt)
-    tx, ty, tz = (w_B[0] - bgx) * dt, (w_B[1] - bgy) * dt, (w_B[2] - bgz) * dt
+    nw, nx, ny, nz = _times_exp(qw, qx, qy, qz, (w_B[0] - bgx) * dt, (w_B[1] - bgy) * dt, (w_B[2] - bgz) * dt)
+    return np.array(
+        [
+            px + vx * dt + h * ax,
+            py + vy * dt + h * ay,
+            pz + vz * dt + h * az,
+            vx + ax * dt,
+            vy + ay * dt,
+            vz + az * dt,
+            nw,
+            nx,
+            ny,
+            nz,
+            bax,
+            bay,
+            baz,
+            bgx,
+            bgy,
+            bgz,
+        ]
+    )
+
+
+def _times_exp(qw, qx, qy, qz, tx, ty, tz) -> tuple[float, float, float, float]:
+    """q ⊗ exp(θ), renormalised, in floats: the attitude step of the propagation and of
+    the error injection (θ a rotation vector, rad; `quat_exp`'s small-angle branch)."""
     angle = math.sqrt(tx * tx + ty * ty + tz * tz)
     if angle < 1e-12:
         ew, k = 1.0, 0.5
@@ -182,26 +206,7 @@ def propagate_state(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) 
     ny = qw * ey - qx * ez + qy * ew + qz * ex
     nz = qw * ez + qx * ey - qy * ex + qz * ew
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    return np.array(
-        [
-            px + vx * dt + h * ax,
-            py + vy * dt + h * ay,
-            pz + vz * dt + h * az,
-            vx + ax * dt,
-            vy + ay * dt,
-            vz + az * dt,
-            nw / n,
-            nx / n,
-            ny / n,
-            nz / n,
-            bax,
-            bay,
-            baz,
-            bgx,
-            bgy,
-            bgz,
-        ]
-    )
+    return nw / n, nx / n, ny / n, nz / n
 
 
 def propagate_state_reference(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
@@ -244,8 +249,8 @@ def ekf_predict(
     """Propagate nominal state and error covariance through one IMU sample.
 
     F is filled element by element into a copy of the identity (a few numpy calls,
-    where the block-by-block `ekf_predict_reference` takes some thirty): numpy's per-call cost, not
-    its arithmetic, is what a 15-state filter at the IMU rate pays for.
+    where the block-by-block `ekf_predict_reference` takes some thirty): numpy's per-call
+    cost, not its arithmetic, is what a 15-state filter at the IMU rate pays for.
 
     Parameters
     ----------
@@ -305,30 +310,10 @@ def ekf_predict_reference(
     x: np.ndarray, P: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float, noise: EkfNoise
 ) -> tuple[np.ndarray, np.ndarray]:
     """`ekf_predict` written plainly in numpy (F built block by block): the reference the
-    fast path is tested against (tests/test_fast_paths.py). Propagate nominal state and
-    error covariance through one IMU sample.
+    fast path is tested against (tests/test_fast_paths.py) and benchmarked against
+    (benchmarks/fast_paths.py).
 
-    Parameters
-    ----------
-    x : (16,) ndarray
-        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
-    P : (15, 15) ndarray
-        Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
-    f_B : (3,) ndarray
-        Specific force measured by the accelerometer, in B, m/s².
-    w_B : (3,) ndarray
-        Body rate measured by the gyro, in B, rad/s.
-    dt : float
-        Time step, s.
-    noise : EkfNoise
-        Continuous-time noise densities (process noise added over dt).
-
-    Returns
-    -------
-    x : (16,) ndarray
-        The propagated nominal state.
-    P : (15, 15) ndarray
-        The propagated covariance (a new, symmetric array).
+    Parameters and returns are those of `ekf_predict`.
     """
     R = quat_R(x[Q_])
     f = f_B - x[BA_]
@@ -534,20 +519,7 @@ def inject_fast(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     out = x.copy()
     out[0:6] += dx[0:6]
     out[10:16] += dx[9:15]
-    qw, qx, qy, qz = x[6:10].tolist()
-    tx, ty, tz = dx[6:9].tolist()
-    a = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if a < 1e-12:
-        ew, k = 1.0, 0.5
-    else:
-        ew, k = math.cos(0.5 * a), math.sin(0.5 * a) / a
-    ex, ey, ez = k * tx, k * ty, k * tz
-    nw = qw * ew - qx * ex - qy * ey - qz * ez
-    nx = qw * ex + qx * ew + qy * ez - qz * ey
-    ny = qw * ey - qx * ez + qy * ew + qz * ex
-    nz = qw * ez + qx * ey - qy * ex + qz * ew
-    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    out[6:10] = (nw / n, nx / n, ny / n, nz / n)
+    out[6:10] = _times_exp(*x[6:10].tolist(), *dx[6:9].tolist())
     return out
 
 

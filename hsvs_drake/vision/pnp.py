@@ -1,7 +1,8 @@
 """Relative pose from the 4 LED points (paper §4.3, eq 4, §5.2) and its error propagation.
 
-`solve_pnp` is OpenCV's iterative (Levenberg-Marquardt) PnP, started from the previous
-pose; the first frame is initialised with IPPE (planar targets). `relative_pose` turns
+`solve_pnp` refines the previous frame's pose (the first frame: IPPE's, for planar
+targets) by Gauss-Newton on the reprojection error (OpenCV's `solvePnPRefineVVS`), then
+checks it in floats. `relative_pose` turns
 the camera-frame result into what the controller uses: p_BT in T and the relative yaw.
 `position_jacobian` is eq 16-17: how the estimated position moves with the image points.
 """
