@@ -9,8 +9,10 @@ position, attitude and rate controllers) a C++ ZeroOrderHold with that system's 
 and offset and output size, fed by a constant, the rotor thrusts at hover. Same plant,
 same integrator, same event times; no Python work. It prints the floor's real-time
 factor; `benchmarks/realtime_loop.py` prints the real loop's beside it as a ratio. It
-also prints the dispatch floor: the same places taken by Python systems that do nothing
-on their ticks, which shows what Drake's calls into Python cost by themselves.
+also prints the dispatch floor: the same places taken by Python systems whose periodic
+discrete update reads one input and does nothing else, which shows what Drake's dispatch
+of plain Python ticks costs (not the abstract-state copies of unrestricted updates, nor
+Python output calculations).
 
     .venv/bin/python benchmarks/floor.py [--duration 10] [--repeats 3]
 """
@@ -75,7 +77,7 @@ class PythonNoOp(LeafSystem):
 def build_floor(s: Scenario, python: bool = False):
     """The floor diagram for scenario `s` (see the module docstring); with `python`, each
     Python system's place is taken by a `PythonNoOp` instead of a C++ hold (the dispatch
-    floor: the same Python callbacks, doing no work)."""
+    floor: Python no-op ticks in the same places)."""
     builder = DiagramBuilder()
     quad = add_quadrotor(builder, s.vehicle)
     hover = np.full(4, s.vehicle.hover_thrust_per_rotor_n())
@@ -142,7 +144,7 @@ def main() -> int:
     print(f"event-schedule floor of the full loop (C++ plant, no Python work): {rtf:.1f}x real time")
     rtf_py = floor_factor(args.duration, args.repeats, python=True)
     print(
-        f"dispatch floor (the same Python callbacks, doing nothing): {rtf_py:.1f}x real time; "
+        f"dispatch floor (Python no-op ticks in the same places): {rtf_py:.1f}x real time; "
         f"{rtf / rtf_py:.2f}x the floor's time"
     )
     return 0

@@ -35,7 +35,7 @@ def main() -> int:
     print(f"event-schedule floor (C++ plant, same events, no Python work): {floor:.1f}x real time")
     dispatch = floor_factor(args.duration, args.repeats, python=True)
     print(
-        f"dispatch floor (the same Python callbacks, doing nothing): {dispatch:.1f}x real time; "
+        f"dispatch floor (Python no-op ticks in the same places): {dispatch:.1f}x real time; "
         f"{floor / dispatch:.2f}x the floor's time"
     )
     for mode in ("image", "features"):

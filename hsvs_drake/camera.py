@@ -557,12 +557,7 @@ class Camera(LeafSystem):
         self._clock_offset = float(world.clock_offset_s)
         self._period = 1.0 / config.rate_hz
         self._image_mode = config.mode == "image"
-        # The radial model in floats at the frame rate; OpenCV's whole vector in numpy.
-        self._fast = (
-            None
-            if self.model.distortion
-            else FastProjection.of(self.model, self._R_WO, self._p_BC, self._R_BC, self._leds_O)
-        )
+        self._fast, self._fast_model = None, None  # see _fast_projection
         self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
@@ -622,16 +617,27 @@ class Camera(LeafSystem):
         info[:] = (t + self._clock_offset, index, 1.0)  # stamped by the camera's own clock
 
     def _project(self, t: float, x: np.ndarray, tgt: np.ndarray):
-        if self._fast is not None:
-            uv, visible, p_CL = project_leds_fast(
-                self._fast, x[STATE_Q_WB], x[STATE_P_WB], tgt[TARGET_STATE.p_WO]
-            )
+        fast = self._fast_projection()
+        if fast is not None:
+            uv, visible, p_CL = project_leds_fast(fast, x[STATE_Q_WB], x[STATE_P_WB], tgt[TARGET_STATE.p_WO])
         else:
             uv, visible, p_CL = self._project_reference(x, tgt)
         for o in self._config.occlusions:
             if o.start_s <= t < o.end_s:
                 visible[o.led - 1] = False
         return uv, visible, p_CL
+
+    def _fast_projection(self) -> FastProjection | None:
+        """The radial model in floats for `project_leds_fast` (None with OpenCV's whole
+        distortion vector, which keeps the numpy path); rebuilt if `model` was replaced."""
+        if self._fast_model is not self.model:
+            self._fast_model = self.model
+            self._fast = (
+                None
+                if self.model.distortion
+                else FastProjection.of(self.model, self._R_WO, self._p_BC, self._R_BC, self._leds_O)
+            )
+        return self._fast
 
     def _project_reference(self, x: np.ndarray, tgt: np.ndarray):
         """(uv, visible, p_CL) in numpy: `led_positions_C`, `CameraModel.project` and
@@ -666,7 +672,7 @@ class Camera(LeafSystem):
         q0 = quat_multiply_floats((math.cos(0.5 * a), k * tx, k * ty, k * tz), x[STATE_Q_WB].tolist())
         p_WB0 = x[STATE_P_WB] - x[STATE_V_WB] * dt
         p_WO0 = tgt[TARGET_STATE.p_WO] - tgt[TARGET_STATE.v_WO] * dt
-        return project_leds_fast(self._fast, q0, p_WB0, p_WO0)[0]
+        return project_leds_fast(self._fast_projection(), q0, p_WB0, p_WO0)[0]
 
     def _calc_image(self, context, output) -> None:
         info = context.get_discrete_state(self._info).value()
@@ -690,11 +696,8 @@ class Camera(LeafSystem):
         drawn into `out` (H, W) if given (the output image: no copy), else a new array."""
         c, m = self._config, self.model
         if c.motion_blur and c.exposure_s > 0:
-            uv0 = (
-                self._exposure_start_uv(x, tgt)
-                if self._fast is not None
-                else self._exposure_start_reference(x, tgt)
-            )
+            fast = self._fast_projection() is not None
+            uv0 = self._exposure_start_uv(x, tgt) if fast else self._exposure_start_reference(x, tgt)
         else:
             uv0 = uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)

@@ -338,3 +338,14 @@ def test_output_predictor_kept_by_steps_is_the_full_repropagation():
             afresh = propagate_state(afresh, f_k, w_k, DT)
         np.testing.assert_allclose(kept, afresh, rtol=0, atol=1e-12)
     assert filt.accepted > 60  # of 66: fusions did happen between the checks
+
+
+def test_samples_without_a_position_fuse_attitude_and_never_reset():
+    """p_TB None: yaw and tilt are fused, the position's gate is not counted, and no
+    number of such samples resets the position."""
+    filt = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=0)
+    for k in range(3 * TILT_NOISE.reset_after):
+        filt.push_vision(VisionSample(k * DT, None, 0.25, np.array([0.0, 0.0, 1.0])))
+    assert filt.resets == 0 and filt.accepted == 0 and filt.rejected == 0
+    np.testing.assert_array_equal(filt.x[0:3], hover_state()[0:3])
+    assert yaw_of_quat(filt.x[6:10]) == pytest.approx(0.25, abs=0.01)

@@ -1,6 +1,8 @@
 """Each hand-unrolled per-tick path against its plain numpy reference, for all inputs
 (hypothesis), with nonzero body rates. Their speed is in benchmarks/fast_paths.py."""
 
+import dataclasses
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -157,7 +159,10 @@ def test_camera_fast_projection_sees_the_plate():
     tgt = np.zeros(TARGET_STATE_SIZE)
     tgt[TARGET_STATE.p_WO] = [0.6, 0.1, 0.1]
     uv, visible, _ = cam._project(0.0, x, tgt)
-    assert visible.all() and cam._fast is not None
+    assert visible.all() and cam._fast_projection() is not None
+    # A replaced model is what the fast path projects with.
+    cam.model = dataclasses.replace(cam.model, cx=cam.model.cx + 50.0)
+    np.testing.assert_allclose(cam._project(0.0, x, tgt)[0], cam._project_reference(x, tgt)[0], atol=1e-9)
 
 
 @settings(max_examples=200)

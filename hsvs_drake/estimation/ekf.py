@@ -686,7 +686,7 @@ class VisionSample:
     and T's up axis seen in B (None: no tilt measured)."""
 
     time: float  # s, capture time
-    p_TB: np.ndarray  # m
+    p_TB: np.ndarray | None  # m (None: no position, only yaw and tilt)
     yaw: float  # rad
     up_B: np.ndarray | None = None  # unit vector
 
@@ -745,7 +745,9 @@ class DelayedEkf:
     rejected_in_a_row: int = 0
     last_d2: float = 0.0
     accel: float = 0.0  # m/s², the vehicle's own acceleration at the delayed time
-    out: np.ndarray | None = None  # the current state (None: to be predicted afresh)
+    # The current state (None: to be predicted afresh). Kept by push_imu and cleared by
+    # every fusion; whoever changes x, P or imu from outside must set it to None.
+    out: np.ndarray | None = None
 
     def push_imu(self, t: float, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> None:
         """A new IMU sample at time t (it covers the interval ending at t): advance the
@@ -795,12 +797,13 @@ class DelayedEkf:
         limit = self.noise.bias_learning_max_accel
         learn = limit <= 0.0 or self.accel <= limit
         self.x, self.P, d2, ok = ekf_update_vision(self.x, self.P, s.p_TB, s.yaw, s.up_B, self.noise, learn)
-        self.last_d2 = d2
-        self.accepted += ok
-        self.rejected += not ok
-        self.rejected_in_a_row = 0 if ok else self.rejected_in_a_row + 1
-        if self.rejected_in_a_row >= self.noise.reset_after:
-            self._reset_to(s)
+        if s.p_TB is not None:  # the position's gate counts (and resets) only when one was measured
+            self.last_d2 = d2
+            self.accepted += ok
+            self.rejected += not ok
+            self.rejected_in_a_row = 0 if ok else self.rejected_in_a_row + 1
+            if self.rejected_in_a_row >= self.noise.reset_after:
+                self._reset_to(s)
         self.out = None  # the current state is predicted afresh from the corrected one
 
     def _reset_to(self, s: VisionSample) -> None:
