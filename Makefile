@@ -26,9 +26,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 # One worker per core (2 in CI); a module's tests stay on one worker, so its
-# module-scoped simulations run once.
+# module-scoped simulations run once. The browser test runs alone afterwards: headless
+# Chromium stalled (over 3 min) beside a busy worker, and takes 40 s on its own.
 test: lint
-	$(BIN)/python -m pytest -n auto --dist loadscope
+	$(BIN)/python -m pytest -n auto --dist loadscope -m "not browser"
+	$(BIN)/python -m pytest -m browser
 
 format: $(STAMP)
 	$(BIN)/ruff format .

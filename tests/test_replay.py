@@ -117,6 +117,7 @@ def _chromium(html_path, png_path, profile) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt-get install chromium)")
 def test_chromium_shows_the_scene_from_the_file(short_tracking, tmp_path):
     """Loaded from disk with no server, the page draws the scene: the blue airframe,
