@@ -16,7 +16,7 @@ import numpy as np
 
 from analysis.paper import run_script
 from hsvs_drake.config import load_scenario
-from hsvs_drake.plots import new_figure, save_figure
+from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.margins import margins_against
 from hsvs_drake.studies.sweep import executor, run_one
 

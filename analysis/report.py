@@ -83,7 +83,7 @@ def _experiments(r) -> list[str]:
 
 def _arm_profiles() -> list[str]:
     """What the arm really does: a = 0.1 m/s² over the 0.6 m stroke never reaches 0.5 m/s."""
-    from hsvs_drake.target import trapezoid_leg
+    from hsvs_drake.world.target import trapezoid_leg
 
     L = []
     for a, label in ((0.1, "slow"), (1.0, "fast")):

@@ -55,7 +55,7 @@ class Reproduction:
 
 def _run_experiment(args: tuple[str, str, bool]) -> tuple[str, dict]:
     """(experiment file, output folder, realistic?) → (name, metrics)."""
-    from hsvs_drake.simulate import run
+    from hsvs_drake.sim.simulate import run
 
     scenario_file, out, realistic = args
     s = load_scenario(scenario_file)
@@ -79,8 +79,8 @@ def _growth_at(args: tuple[str, float]) -> float:
 def error_propagation(scenario: Scenario) -> dict:
     """Eq 16-17 at the hold pose: predicted position spread for our pixel noise, and the
     pixel noise that would give the paper's Δp."""
-    from hsvs_drake.camera import CameraModel, led_positions_C
-    from hsvs_drake.frames import R_WO_from_yaw
+    from hsvs_drake.geometry.frames import R_WO_from_yaw
+    from hsvs_drake.sensors.camera import CameraModel, led_positions_C
     from hsvs_drake.vision import predicted_position_std, solve_pnp
 
     cam = scenario.camera

@@ -18,9 +18,9 @@ import time
 import cv2
 import numpy as np
 
-from hsvs_drake.camera import CameraModel, led_positions_C
 from hsvs_drake.config import CameraConfig, VisionConfig
-from hsvs_drake.frames import R_WO_from_yaw, rot_z
+from hsvs_drake.geometry.frames import R_WO_from_yaw, rot_z
+from hsvs_drake.sensors.camera import CameraModel, led_positions_C
 from hsvs_drake.vision import detect_leds, moving_average, relative_pose, solve_pnp
 
 

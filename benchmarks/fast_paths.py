@@ -30,7 +30,7 @@ from hsvs_drake.estimation.ekf import (
     propagate_state,
     propagate_state_reference,
 )
-from hsvs_drake.frames import quat_to_matrix, yaw_of_quat
+from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_quat
 
 C, V = ControllerConfig(), VehicleConfig()
 PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)

@@ -30,14 +30,14 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
 
-from hsvs_drake.camera import FEATURES, FRAME_INFO, SNAPSHOT
 from hsvs_drake.config import Scenario, load_scenario
-from hsvs_drake.diagram import add_transport_delay
 from hsvs_drake.estimation.ekf import NOMINAL_SIZE
-from hsvs_drake.imu import IMU
-from hsvs_drake.plant import add_quadrotor
+from hsvs_drake.loop.diagram import add_transport_delay
+from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO, SNAPSHOT
+from hsvs_drake.sensors.imu import IMU
 from hsvs_drake.vision.estimator import COUNTERS, SAMPLE
 from hsvs_drake.vision.smoothing import MEASUREMENT
+from hsvs_drake.world.plant import add_quadrotor
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.simulate import simulate
+from hsvs_drake.sim.simulate import simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from floor import floor_factor  # noqa: E402  (a sibling script, not a package)

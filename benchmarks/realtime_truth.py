@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.simulate import simulate
+from hsvs_drake.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

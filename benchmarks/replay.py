@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.replay import write_replay
-from hsvs_drake.simulate import run
+from hsvs_drake.io.replay import write_replay
+from hsvs_drake.sim.simulate import run
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -95,7 +95,7 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
 
 def _video_path(text: str, scenario) -> Path:
     """Check `--video` before the run: a .avi/.mp4 in a writable folder, rendered frames."""
-    from hsvs_drake.video import CODECS
+    from hsvs_drake.io.video import CODECS
 
     path = Path(text)
     if path.suffix.lower() not in CODECS:
@@ -116,7 +116,7 @@ def _video_path(text: str, scenario) -> Path:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from hsvs_drake.simulate import run, write_outputs
+    from hsvs_drake.sim.simulate import run, write_outputs
 
     scenario = load_scenario(args.scenario)
     writable_dir(args.out)
@@ -148,8 +148,8 @@ def _mavlink_sender(args: argparse.Namespace, camera, leds_O, pose):
     import numpy as np
 
     from hsvs_drake.config import EkfConfig
-    from hsvs_drake.footage import FootageError, position_covariance_T
-    from hsvs_drake.mavlink import MavlinkOut, pose_covariance
+    from hsvs_drake.io.footage import FootageError, position_covariance_T
+    from hsvs_drake.io.mavlink import MavlinkOut, pose_covariance
     from hsvs_drake.vision.pnp import relative_pose
 
     try:
@@ -173,7 +173,7 @@ def _mavlink_sender(args: argparse.Namespace, camera, leds_O, pose):
 
 def cmd_track(args: argparse.Namespace) -> int:
     from hsvs_drake.config import VisionConfig
-    from hsvs_drake.footage import (
+    from hsvs_drake.io.footage import (
         CameraPose,
         FootageError,
         frame_times,
@@ -218,7 +218,7 @@ def cmd_track(args: argparse.Namespace) -> int:
 
 
 def cmd_diagram(args: argparse.Namespace) -> int:
-    from hsvs_drake.diagram import build_diagram, diagram_dot
+    from hsvs_drake.loop.diagram import build_diagram, diagram_dot
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
@@ -238,7 +238,7 @@ def cmd_diagram(args: argparse.Namespace) -> int:
 
 
 def cmd_metrics(args: argparse.Namespace) -> int:
-    from hsvs_drake.simulate import run
+    from hsvs_drake.sim.simulate import run
 
     metrics = run(load_scenario(args.scenario)).metrics
     print(json.dumps(metrics, indent=2))

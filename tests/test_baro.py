@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hsvs_drake.baro import Barometer, complementary_height_step
 from hsvs_drake.config import BaroConfig
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB
+from hsvs_drake.sensors.baro import Barometer, complementary_height_step
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
 
 
 @pytest.mark.parametrize("bias", [-0.1, 0.0, 0.05])

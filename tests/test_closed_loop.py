@@ -7,8 +7,8 @@ import pytest
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import load_scenario
-from hsvs_drake.diagram import build_diagram
-from hsvs_drake.simulate import run
+from hsvs_drake.loop.diagram import build_diagram
+from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
 

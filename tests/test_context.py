@@ -18,11 +18,11 @@ from hsvs_drake.config import (
     load_scenario,
 )
 from hsvs_drake.control import PositionController, RateController
-from hsvs_drake.diagram import build_diagram
 from hsvs_drake.estimation.ekf_system import EKF_STATS, EkfSystem
-from hsvs_drake.estimation.vision_feedback import VisionFeedback
-from hsvs_drake.frames import GRAVITY
-from hsvs_drake.simulate import run, run_built
+from hsvs_drake.feedback.vision_feedback import VisionFeedback
+from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.loop.diagram import build_diagram
+from hsvs_drake.sim.simulate import run, run_built
 from hsvs_drake.vision.estimator import SAMPLE
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 
@@ -179,7 +179,7 @@ def test_one_built_diagram_serves_many_seeds():
 def test_a_worker_builds_each_diagram_once_and_reuses_it_across_seeds():
     """`run_reusing` (what sweep and budget workers call): the first seed builds, the
     others reuse that diagram, and every result is the one a fresh `run` gives."""
-    from hsvs_drake.simulate import run_reusing
+    from hsvs_drake.sim.simulate import run_reusing
 
     s = _short()
     s.vehicle.mass_kg = 0.8765  # a scenario no other test has built in this process
@@ -196,7 +196,7 @@ def test_a_worker_builds_each_diagram_once_and_reuses_it_across_seeds():
 def test_with_dispersion_each_seed_is_its_own_diagram():
     """A seed that draws the true world (here the camera's mounting) builds its own
     diagram, and the build time says so."""
-    from hsvs_drake.simulate import _build_key
+    from hsvs_drake.sim.simulate import _build_key
 
     s = _short()
     s.uncertainty.camera_rotation_sigma_deg = 0.5
@@ -221,8 +221,8 @@ def test_images_too_are_seeded_from_the_context():
 
 
 def test_camera_seed_is_a_context_parameter():
-    from hsvs_drake.camera import Camera
-    from hsvs_drake.frames import R_WO_from_yaw
+    from hsvs_drake.geometry.frames import R_WO_from_yaw
+    from hsvs_drake.sensors.camera import Camera
 
     cam = Camera(CameraConfig(mode="features"), R_WO_from_yaw(0.0), seed=3)
     ctx = cam.CreateDefaultContext()

@@ -26,8 +26,8 @@ from hsvs_drake.control import (
     thrust_from_acceleration,
     velocity_setpoint,
 )
-from hsvs_drake.frames import GRAVITY, quat_from_matrix, quat_to_matrix, rot_z
-from hsvs_drake.plant import allocation_matrix
+from hsvs_drake.geometry.frames import GRAVITY, quat_from_matrix, quat_to_matrix, rot_z
+from hsvs_drake.world.plant import allocation_matrix
 
 C = ControllerConfig()
 V = VehicleConfig()
@@ -382,7 +382,7 @@ def test_float_quaternion_of_attitude_matches_drake(t, yaw):
     from pydrake.math import RotationMatrix
 
     from hsvs_drake.control.position import _attitude_columns
-    from hsvs_drake.frames import quat_from_columns
+    from hsvs_drake.geometry.frames import quat_from_columns
 
     q = np.array(quat_from_columns(*_attitude_columns(*t, yaw)))
     ref = RotationMatrix(attitude_from_thrust(np.array(t), yaw)).ToQuaternion().wxyz()

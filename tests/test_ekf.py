@@ -30,7 +30,7 @@ from hsvs_drake.estimation.ekf import (
     yaw_jacobian,
     yaw_of_quat,
 )
-from hsvs_drake.imu import imu_noise_sequences
+from hsvs_drake.sensors.imu import imu_noise_sequences
 from hsvs_drake.studies.consistency import nees_bounds, simulate_run
 
 NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig())

@@ -7,7 +7,6 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hsvs_drake.camera import Camera
 from hsvs_drake.config import CameraConfig, ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
 from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
 from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
@@ -21,9 +20,10 @@ from hsvs_drake.estimation.ekf import (
     propagate_state,
     propagate_state_reference,
 )
-from hsvs_drake.frames import R_WO_from_yaw
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
-from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
+from hsvs_drake.geometry.frames import R_WO_from_yaw
+from hsvs_drake.sensors.camera import Camera
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
 
 C, V = ControllerConfig(), VehicleConfig()
 PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)

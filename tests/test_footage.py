@@ -12,8 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hsvs_drake.camera import CameraModel
-from hsvs_drake.footage import (
+from hsvs_drake.io.footage import (
     FootageError,
     frame_times,
     load_calibration,
@@ -21,7 +20,8 @@ from hsvs_drake.footage import (
     parse_camera_pose,
     write_calibration,
 )
-from hsvs_drake.mavlink import frd_attitude, frd_position, pose_covariance
+from hsvs_drake.io.mavlink import frd_attitude, frd_position, pose_covariance
+from hsvs_drake.sensors.camera import CameraModel
 
 SCENARIO_800x600 = """\
 name: footage_800x600
@@ -201,7 +201,7 @@ def test_calibration_in_ros_camera_info_layout(tmp_path):
 
 
 def test_poses_keep_microseconds_at_unix_times(tmp_path):
-    from hsvs_drake.footage import TrackResult, write_poses
+    from hsvs_drake.io.footage import TrackResult, write_poses
 
     t = 1_765_000_000.123456
     rows = [{"frame": 0, "time_s": t, "valid": 0, "reason": "no_detection"}]
@@ -217,7 +217,7 @@ def test_heartbeats_go_on_while_no_frame_is_accepted():
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    from hsvs_drake.mavlink import MavlinkOut
+    from hsvs_drake.io.mavlink import MavlinkOut
 
     port = _free_udp_port()
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")

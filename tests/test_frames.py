@@ -6,8 +6,7 @@ from hypothesis import strategies as st
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from hsvs_drake.estimation.truth import truth_feedback_matrix
-from hsvs_drake.frames import (
+from hsvs_drake.geometry.frames import (
     R_OT,
     R_WO_from_yaw,
     R_WT_from_R_WO,
@@ -18,6 +17,7 @@ from hsvs_drake.frames import (
     relative_state,
     rot_z,
 )
+from hsvs_drake.sensors.truth import truth_feedback_matrix
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 coords = st.floats(-3.0, 3.0, allow_nan=False)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.simulate import run
+from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
 

@@ -4,7 +4,7 @@ recognition rate than at 350 Hz (the full loop of test_paper_loop.py)."""
 import pytest
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.simulate import run
+from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
 

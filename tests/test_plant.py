@@ -6,8 +6,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.primitives import Linearize
 
 from hsvs_drake.config import VehicleConfig
-from hsvs_drake.frames import GRAVITY
-from hsvs_drake.plant import (
+from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.world.plant import (
     allocation_matrix,
     make_plant_diagram,
     rotor_positions,

@@ -13,10 +13,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from hsvs_drake.config import ConfigError, Scenario, WindConfig, load_scenario
-from hsvs_drake.frames import GRAVITY
-from hsvs_drake.simulate import run
-from hsvs_drake.uncertainty import rotation_from_rpy_deg, true_world
-from hsvs_drake.wind import add_wind, drag_force_W, dryden_continuous, seed_wind
+from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.sim.simulate import run
+from hsvs_drake.world.uncertainty import rotation_from_rpy_deg, true_world
+from hsvs_drake.world.wind import add_wind, drag_force_W, dryden_continuous, seed_wind
 
 from conftest import DIAGRAMS
 

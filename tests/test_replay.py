@@ -11,8 +11,8 @@ import pytest
 from pydrake.geometry import Meshcat, MeshcatParams
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.replay import FRAMES_PER_SECOND, ROOT, build_replay, replay_frames, write_replay
-from hsvs_drake.simulate import run
+from hsvs_drake.io.replay import FRAMES_PER_SECOND, ROOT, build_replay, replay_frames, write_replay
+from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
 

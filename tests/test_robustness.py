@@ -111,7 +111,7 @@ def test_a_diverging_run_has_status_diverged_and_exit_3_with_outputs(tmp_path, c
 
 
 def test_a_normal_run_has_status_ok(tmp_path):
-    from hsvs_drake.simulate import run
+    from hsvs_drake.sim.simulate import run
 
     m = run(load_scenario(write(tmp_path, SHORT_TRUTH))).metrics
     assert m["status"] == "ok" and m["status_reason"] == ""
@@ -304,7 +304,7 @@ def lost_mid_leg(request):
     """tracking_fast (feature-level camera) with every LED hidden for 2 s from mid-leg:
     half-way through the first 1.7 s leg, or through the second (coming back)."""
     from hsvs_drake.config import OcclusionConfig
-    from hsvs_drake.simulate import run
+    from hsvs_drake.sim.simulate import run
 
     s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
     s.camera.mode = "features"
@@ -376,8 +376,8 @@ def test_a_dask_sweep_survives_a_worker_killed_mid_sweep(tmp_path):
 def test_figures_get_the_usual_file_permissions(tmp_path):
     """Written through a private temporary file, a figure still ends with 0666 less the
     umask, as every other output does (not mkstemp's 0600)."""
-    from hsvs_drake.files import default_file_mode
-    from hsvs_drake.plots import new_figure, save_figure
+    from hsvs_drake.io.files import default_file_mode
+    from hsvs_drake.io.plots import new_figure, save_figure
 
     fig = new_figure()
     fig.add_subplot().plot([0, 1], [0, 1])

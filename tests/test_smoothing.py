@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
 from hsvs_drake.config import Scenario, VisionConfig
-from hsvs_drake.frames import wrap_angle
+from hsvs_drake.geometry.frames import wrap_angle
 from hsvs_drake.studies.margins import low_pass_response, margins, smoothing_response
 from hsvs_drake.vision.estimator import SAMPLE
 from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step, moving_average
@@ -140,7 +140,7 @@ def test_margins_follow_the_filter_choice():
 
 def test_diagram_has_the_vision_estimator_and_smoothing_filter():
     from hsvs_drake.config import load_scenario
-    from hsvs_drake.diagram import build_diagram, diagram_dot
+    from hsvs_drake.loop.diagram import build_diagram, diagram_dot
 
     from conftest import DIAGRAMS
 

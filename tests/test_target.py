@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from pydrake.systems.framework import DiagramBuilder
 
 from hsvs_drake.config import TargetConfig
-from hsvs_drake.target import (
+from hsvs_drake.world.target import (
     add_target,
     arm_offset,
     leg_state,

@@ -7,9 +7,9 @@ import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from hsvs_drake.camera import LED_POSITIONS_O, R_BC, Blob, Camera, CameraModel, led_positions_C
 from hsvs_drake.config import CameraConfig, VisionConfig
-from hsvs_drake.frames import R_TO, R_WO_from_yaw, quat_from_matrix
+from hsvs_drake.geometry.frames import R_TO, R_WO_from_yaw, quat_from_matrix
+from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, Blob, Camera, CameraModel, led_positions_C
 from hsvs_drake.vision import detect_leds, moving_average, predicted_position_std, relative_pose, solve_pnp
 from hsvs_drake.vision.filters import alpha_beta_update, critically_damped_gains
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hsvs_drake.config import OcclusionConfig, load_scenario
-from hsvs_drake.diagram import build_diagram
-from hsvs_drake.simulate import run
+from hsvs_drake.loop.diagram import build_diagram
+from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
 
@@ -105,7 +105,7 @@ def test_transport_delay_delivers_each_sample_late_by_the_delay():
     comes out of the transport delay 5 ms later (to the 1 ms tick), not before."""
     from pydrake.systems.analysis import Simulator
 
-    from hsvs_drake.diagram import set_initial_conditions, set_seed
+    from hsvs_drake.loop.diagram import set_initial_conditions, set_seed
     from hsvs_drake.vision.smoothing import MEASUREMENT
 
     s = shortened(DIAGRAMS / "position_hold_vision.yaml", duration=2.0, mode="features")

@@ -17,9 +17,9 @@ from pydrake.systems.framework import LeafSystem
 from hsvs_drake.config import ControllerConfig
 from hsvs_drake.control.position import ATTITUDE_SETPOINT
 from hsvs_drake.control.rate import RATE_SETPOINT
-from hsvs_drake.frames import REL_Q_TB, RELATIVE_STATE_SIZE
-from hsvs_drake.frames import quat_from_two_vectors_floats as _shortest_arc
-from hsvs_drake.frames import quat_multiply_floats as _qmul
+from hsvs_drake.geometry.frames import REL_Q_TB, RELATIVE_STATE_SIZE
+from hsvs_drake.geometry.frames import quat_from_two_vectors_floats as _shortest_arc
+from hsvs_drake.geometry.frames import quat_multiply_floats as _qmul
 
 
 @dataclass(frozen=True)

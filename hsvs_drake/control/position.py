@@ -14,9 +14,9 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.estimation.target_lost import TARGET_LOST
-from hsvs_drake.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_columns
-from hsvs_drake.vectors import VectorLayout, as_floats
+from hsvs_drake.feedback.target_lost import TARGET_LOST
+from hsvs_drake.geometry.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_columns
+from hsvs_drake.geometry.vectors import VectorLayout, as_floats
 
 # [q_TB_sp (w, x, y, z), collective thrust (N)]
 ATTITUDE_SETPOINT = VectorLayout("attitude_setpoint", q_TB=4, thrust=1)
@@ -314,7 +314,7 @@ class PositionController(LeafSystem):
         - attitude_setpoint
         - thrust_T
 
-    ``relative_state`` is the 13-vector of `hsvs_drake.frames` (only p_BT and v_TB are
+    ``relative_state`` is the 13-vector of `hsvs_drake.geometry.frames` (only p_BT and v_TB are
     used); ``setpoint`` is [p_BT_sp (m, in T), yaw_sp (rad)]. ``attitude_setpoint`` is
     [q_TB_sp (w, x, y, z), collective thrust (N)]; ``thrust_T`` the thrust vector (N, T).
     Both are state, held between ticks (a zero-order hold).

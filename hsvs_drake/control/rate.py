@@ -15,8 +15,8 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.plant import allocation_matrix
-from hsvs_drake.vectors import VectorLayout, as_floats
+from hsvs_drake.geometry.vectors import VectorLayout, as_floats
+from hsvs_drake.world.plant import allocation_matrix
 
 # [body-rate setpoint (rad/s, B), collective thrust (N)]
 RATE_SETPOINT = VectorLayout("rate_setpoint", w_B=3, thrust=1)

@@ -28,9 +28,9 @@ import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from hsvs_drake.config import EkfConfig, ImuConfig
-from hsvs_drake.frames import GRAVITY, rotation_floats, wrap_angle, yaw_of_quat
-from hsvs_drake.frames import quat_multiply as quat_mul
-from hsvs_drake.frames import quat_to_matrix as quat_R
+from hsvs_drake.geometry.frames import GRAVITY, rotation_floats, wrap_angle, yaw_of_quat
+from hsvs_drake.geometry.frames import quat_multiply as quat_mul
+from hsvs_drake.geometry.frames import quat_to_matrix as quat_R
 
 P_, V_, Q_, BA_, BG_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
 PV_ = slice(0, 6)  # position and velocity together (the NEES's 6 dof)

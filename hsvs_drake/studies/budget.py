@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
-from hsvs_drake.plots import new_figure, save_figure
+from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.sweep import (
     append_row,
     executor,
@@ -148,7 +148,7 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
         estimate's mean error per axis (mm), the yaw errors' means (deg) and the wall time
         (s), under the names of RUN_COLUMNS.
     """
-    from hsvs_drake.simulate import run_reusing
+    from hsvs_drake.sim.simulate import run_reusing
 
     s = copy.deepcopy(scenario)
     s.simulation.seed = seed

@@ -41,7 +41,7 @@ from hsvs_drake.estimation.ekf import (
     quat_mul,
     quat_R,
 )
-from hsvs_drake.frames import wrap_angle, yaw_of_quat
+from hsvs_drake.geometry.frames import wrap_angle, yaw_of_quat
 
 
 @dataclass

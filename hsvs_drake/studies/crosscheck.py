@@ -48,7 +48,7 @@ def growth_ratio(scenario: Scenario, link_delay_s: float, duration_s: float = 20
         The largest ratio over x, y, z of the peak |p_BT - p_BT_sp| (in T) in the last 6 s
         to that in 4-10 s (the early peak floored at 1e-6 m), dimensionless.
     """
-    from hsvs_drake.simulate import run
+    from hsvs_drake.sim.simulate import run
 
     s = copy.deepcopy(scenario)
     s.camera.mode = "features"

@@ -23,8 +23,9 @@ from pydrake.math import RigidTransform
 from pydrake.systems.primitives import Linearize
 
 from hsvs_drake.config import Scenario
-from hsvs_drake.frames import GRAVITY
-from hsvs_drake.plant import (
+from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.io.plots import new_figure, save_figure
+from hsvs_drake.world.plant import (
     STATE_P_WB,
     STATE_Q_WB,
     WRENCH,
@@ -32,7 +33,6 @@ from hsvs_drake.plant import (
     make_plant_diagram,
     set_hover_context,
 )
-from hsvs_drake.plots import new_figure, save_figure
 
 AXES = ("x", "y", "z")
 _X, _Z = 0, 2  # entries of a position

@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from hsvs_drake import __version__
 from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
-from hsvs_drake.plots import new_figure, save_figure
+from hsvs_drake.io.plots import new_figure, save_figure
 
 RESULTS_FILE = "results.csv"
 KEY_COLUMNS = ("param", "value", "seed", "identity")
@@ -243,7 +243,7 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
         "status" and "diverged" besides the keys. "build_time_s" (not a table column) is
         the time spent building its diagram, 0 when the worker had built it already.
     """
-    from hsvs_drake.simulate import run_reusing
+    from hsvs_drake.sim.simulate import run_reusing
 
     s = apply_value(scenario, param, value)
     s.simulation.seed = seed

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from hsvs_drake.config import VisionConfig
-from hsvs_drake.frames import wrap_angle
+from hsvs_drake.geometry.frames import wrap_angle
 
 # Sections around C, in the paper's LED order: 1 top-left, 2 top-right, 3 bottom-left,
 # 4 bottom-right as the camera sees the upright plate (O_x right, O_y down).

@@ -14,9 +14,9 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
-from hsvs_drake.camera import FEATURES, FRAME_INFO, R_BC, CameraModel
 from hsvs_drake.config import CameraConfig, VisionConfig
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.vectors import VectorLayout
+from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO, R_BC, CameraModel
 from hsvs_drake.vision.detector import Detection, detect_leds
 from hsvs_drake.vision.pnp import PnpResult, relative_pose, solve_pnp
 
@@ -115,7 +115,7 @@ def estimator_step(
     """One frame through the estimator after detection: PnP, and what is remembered.
 
     The same step runs in the simulation (`VisionEstimator`) and on recorded footage
-    (`hsvs_drake.footage`). A rejected frame seeds neither the next PnP nor tracking.
+    (`hsvs_drake.io.footage`). A rejected frame seeds neither the next PnP nor tracking.
 
     Parameters
     ----------

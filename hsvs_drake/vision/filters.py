@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from hsvs_drake.frames import wrap_angle
+from hsvs_drake.geometry.frames import wrap_angle
 
 
 def moving_average(samples: np.ndarray, yaw_column: int | None = None) -> np.ndarray:

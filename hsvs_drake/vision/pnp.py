@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
-from hsvs_drake.frames import R_TO, yaw_of_rotation
+from hsvs_drake.geometry.frames import R_TO, yaw_of_rotation
+from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
 
 _OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
 _ZERO = np.zeros(3)

@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hsvs_drake.config import VisionConfig
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.vision.estimator import SAMPLE
 from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step, moving_average
 
@@ -90,7 +90,7 @@ class SmoothingFilter(LeafSystem):
 
     def take_in(self, history: np.ndarray, sample: np.ndarray) -> np.ndarray:
         """The memory after taking in a new sample (a `SAMPLE` vector); pure, so recorded
-        footage (`hsvs_drake.footage`) runs the very filter the simulation does."""
+        footage (`hsvs_drake.io.footage`) runs the very filter the simulation does."""
         h = self._layout
         out = history.copy()
         x = np.array([*sample[SAMPLE.p_BT], sample[SAMPLE.yaw]])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.vectors import VectorLayout
 
 # [lost (0/1), arrival time of the newest accepted measurement (s), its sequence number]
 TARGET_LOST = VectorLayout("target_lost", lost=1, arrival_s=1, seq=1)

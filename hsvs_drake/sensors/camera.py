@@ -20,10 +20,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterI
 from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig
-from hsvs_drake.frames import quat_multiply_floats, quat_to_matrix, rotation_floats
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
-from hsvs_drake.target import TARGET_STATE, TARGET_STATE_SIZE
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.frames import quat_multiply_floats, quat_to_matrix, rotation_floats
+from hsvs_drake.geometry.vectors import VectorLayout
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
 
 # LED positions in O (m), the paper's §3.2 numbering 1..4.
 LED_POSITIONS_O = np.array([[0.0, 0.0, 0.0], [0.21, 0.0, 0.0], [0.0, 0.15, 0.0], [0.21, 0.15, 0.0]])

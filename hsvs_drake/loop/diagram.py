@@ -19,26 +19,27 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from hsvs_drake.baro import Barometer
-from hsvs_drake.camera import Camera, TrueCamera
 from hsvs_drake.config import Scenario, ekf_horizon_s
 from hsvs_drake.control import AttitudeController, PositionController, RateController
-from hsvs_drake.estimation import TruthFeedback, add_truth_feedback
 from hsvs_drake.estimation.ekf import NOMINAL_SIZE
 from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
 from hsvs_drake.estimation.ekf import Q_ as EKF_Q_TB
 from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
-from hsvs_drake.estimation.ekf_system import EkfSystem, VisionEkfFeedback
-from hsvs_drake.estimation.vision_feedback import VisionFeedback
-from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, R_WT_from_R_WO, relative_state, rot_z
-from hsvs_drake.imu import ImuSampler, add_imu
-from hsvs_drake.plant import Quadrotor, add_quadrotor
-from hsvs_drake.target import TARGET_STATE, TargetPose, add_target, target_kinematics
-from hsvs_drake.uncertainty import TrueWorld, has_dispersion, true_world
-from hsvs_drake.video import VideoRecorder
+from hsvs_drake.estimation.ekf_system import EkfSystem
+from hsvs_drake.feedback.vision_ekf_feedback import VisionEkfFeedback
+from hsvs_drake.feedback.vision_feedback import VisionFeedback
+from hsvs_drake.geometry.frames import REL_P_BT, REL_Q_TB, REL_V_TB, R_WT_from_R_WO, relative_state, rot_z
+from hsvs_drake.io.video import VideoRecorder
+from hsvs_drake.sensors.baro import Barometer
+from hsvs_drake.sensors.camera import Camera, TrueCamera
+from hsvs_drake.sensors.imu import ImuSampler, add_imu
+from hsvs_drake.sensors.truth import TruthFeedback, add_truth_feedback
 from hsvs_drake.vision.estimator import VisionEstimator
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
-from hsvs_drake.wind import AirframeDrag, Wind, add_wind, seed_wind
+from hsvs_drake.world.plant import Quadrotor, add_quadrotor
+from hsvs_drake.world.target import TARGET_STATE, TargetPose, add_target, target_kinematics
+from hsvs_drake.world.uncertainty import TrueWorld, has_dispersion, true_world
+from hsvs_drake.world.wind import AirframeDrag, Wind, add_wind, seed_wind
 
 # The transport delay is a C++ DiscreteTimeDelay clocked at 1 kHz: 1 ms resolution.
 TRANSPORT_TICK_S = 0.001

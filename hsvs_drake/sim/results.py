@@ -11,8 +11,8 @@ from hsvs_drake.config import Scenario
 from hsvs_drake.control.position import ATTITUDE_SETPOINT
 from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
 from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
-from hsvs_drake.estimation.target_lost import TARGET_LOST
-from hsvs_drake.frames import (
+from hsvs_drake.feedback.target_lost import TARGET_LOST
+from hsvs_drake.geometry.frames import (
     REL_P_BT,
     REL_Q_TB,
     quat_to_matrix_batch,
@@ -20,8 +20,8 @@ from hsvs_drake.frames import (
     yaw_of_quat,
     yaw_of_rotation,
 )
-from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
-from hsvs_drake.target import TARGET_STATE
+from hsvs_drake.world.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
+from hsvs_drake.world.target import TARGET_STATE
 
 AXES = "xyz"
 

@@ -18,8 +18,8 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from hsvs_drake.config import ImuConfig
-from hsvs_drake.frames import GRAVITY
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.geometry.vectors import VectorLayout
 
 IMU = VectorLayout("imu", f_B=3, w_B=3)  # [specific force (m/s²), body rate (rad/s)], in B
 

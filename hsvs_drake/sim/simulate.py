@@ -24,15 +24,15 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from tqdm import tqdm
 
-from hsvs_drake.camera import CameraModel
 from hsvs_drake.config import Scenario, validate
-from hsvs_drake.diagram import BuiltDiagram, build_diagram, set_initial_conditions, set_seed
 from hsvs_drake.estimation.ekf_system import EKF_STATS
-from hsvs_drake.files import replace_file
-from hsvs_drake.plots import plot_relative_errors, plot_trajectory
-from hsvs_drake.results import SimulationResult, build_log, compute_metrics, logged_data
-from hsvs_drake.uncertainty import has_dispersion
+from hsvs_drake.io.files import replace_file
+from hsvs_drake.io.plots import plot_relative_errors, plot_trajectory
+from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_conditions, set_seed
+from hsvs_drake.sensors.camera import CameraModel
+from hsvs_drake.sim.results import SimulationResult, build_log, compute_metrics, logged_data
 from hsvs_drake.vision.estimator import frames_summary
+from hsvs_drake.world.uncertainty import has_dispersion
 
 
 def simulate(
@@ -139,7 +139,7 @@ def run(
         With `out_dir`, also write replay.html.
     video : str or Path, optional
         Record the camera's frames to this .avi/.mp4, with the calibration, frame times
-        and truth beside it (`hsvs_drake.video`); listed in the result's ``files``.
+        and truth beside it (`hsvs_drake.io.video`); listed in the result's ``files``.
 
     Returns
     -------
@@ -248,7 +248,7 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, replay: bool = 
     out_dir : str or Path
         Output directory (created if missing).
     replay : bool
-        Also write replay.html (`hsvs_drake.replay`).
+        Also write replay.html (`hsvs_drake.io.replay`).
 
     Returns
     -------
@@ -270,7 +270,7 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, replay: bool = 
     paths.append(plot_trajectory(result, out / "trajectory.png"))
     paths.append(plot_relative_errors(result, out / "relative_error.png"))
     if replay:
-        from hsvs_drake.replay import write_replay
+        from hsvs_drake.io.replay import write_replay
 
         paths.append(write_replay(result, out / "replay.html"))
     return paths

@@ -16,7 +16,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.primitives import MatrixGain, Multiplexer, ZeroOrderHold
 
-from hsvs_drake.frames import (
+from hsvs_drake.geometry.frames import (
     REL_P_BT,
     REL_Q_TB,
     REL_V_TB,
@@ -24,8 +24,8 @@ from hsvs_drake.frames import (
     RELATIVE_STATE_SIZE,
     quat_from_matrix,
 )
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB
-from hsvs_drake.target import TARGET_STATE_SIZE
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB
+from hsvs_drake.world.target import TARGET_STATE_SIZE
 
 # Column blocks of the multiplexed input [plant state, target state, gyro].
 _PLANT = 0

@@ -19,7 +19,7 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-from hsvs_drake.frames import GRAVITY
+from hsvs_drake.geometry.frames import GRAVITY
 
 FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
 POSITION_SOURCES = ("vision", "ekf")

@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.config import CameraConfig, ConfigError, VisionConfig
-from hsvs_drake.files import replace_file
+from hsvs_drake.io.files import replace_file
+from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.vision.detector import detect_leds
 from hsvs_drake.vision.estimator import SAMPLE, EstimatorMemory, estimator_step
 from hsvs_drake.vision.pnp import position_jacobian

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
-from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.config import CameraConfig, Scenario, UncertaintyConfig, VehicleConfig
+from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
 
 
 @dataclass

@@ -10,8 +10,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from hsvs_drake.files import default_file_mode
-from hsvs_drake.results import SimulationResult
+from hsvs_drake.io.files import default_file_mode
+from hsvs_drake.sim.results import SimulationResult
 
 
 def new_figure(**kwargs) -> Figure:

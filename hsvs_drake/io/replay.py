@@ -17,12 +17,12 @@ import numpy as np
 from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatAnimation, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 
-from hsvs_drake.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.config import Scenario
-from hsvs_drake.files import replace_file
-from hsvs_drake.frames import R_WO_from_yaw, R_WT_from_R_WO, quat_to_matrix, rot_z
-from hsvs_drake.plant import rotor_positions
-from hsvs_drake.results import SimulationResult
+from hsvs_drake.geometry.frames import R_WO_from_yaw, R_WT_from_R_WO, quat_to_matrix, rot_z
+from hsvs_drake.io.files import replace_file
+from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.sim.results import SimulationResult
+from hsvs_drake.world.plant import rotor_positions
 
 ROOT = "/hsvs"
 FRAMES_PER_SECOND = 30  # replay frames per simulated second (the browser plays them in real time)

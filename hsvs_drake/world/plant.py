@@ -18,7 +18,7 @@ from pydrake.systems.primitives import FirstOrderLowPassFilter
 from pydrake.systems.sensors import Gyroscope
 
 from hsvs_drake.config import VehicleConfig
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.vectors import VectorLayout
 
 # Unit vectors (x, y) of the rotors in FLU and their spin (+1 CCW seen from above).
 ROTOR_DIRECTIONS = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / np.sqrt(2.0)

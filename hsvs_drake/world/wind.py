@@ -32,8 +32,8 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, O
 from pydrake.systems.primitives import Adder, ConstantVectorSource, LinearSystem, RandomSource
 
 from hsvs_drake.config import VehicleConfig, WindConfig
-from hsvs_drake.frames import quat_to_matrix, rot_z
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_Q_WB, STATE_V_WB
+from hsvs_drake.geometry.frames import quat_to_matrix, rot_z
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_Q_WB, STATE_V_WB
 
 # The free body's generalized force: [torque (N·m, in W), force (N, in W)].
 GENERALIZED_FORCE_SIZE = 6

@@ -9,9 +9,9 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from hsvs_drake.estimation.target_lost import TARGET_LOST, update_target_lost
-from hsvs_drake.frames import REL_P_BT, REL_Q_TB, REL_V_TB, RELATIVE_STATE_SIZE, yaw_of_quat
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.feedback.target_lost import TARGET_LOST, update_target_lost
+from hsvs_drake.geometry.frames import REL_P_BT, REL_Q_TB, REL_V_TB, RELATIVE_STATE_SIZE, yaw_of_quat
+from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.vision.filters import alpha_beta_update, critically_damped_gains
 from hsvs_drake.vision.smoothing import MEASUREMENT
 

@@ -7,7 +7,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hsvs_drake.config import BaroConfig
-from hsvs_drake.plant import PLANT_STATE_SIZE, STATE_P_WB
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
 
 _STREAM = 0xBA20  # the barometer's own random stream, beside the camera's and the IMU's
 

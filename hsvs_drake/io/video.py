@@ -20,12 +20,12 @@ from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
-from hsvs_drake.camera import FRAME_INFO, SNAPSHOT, CameraModel
 from hsvs_drake.config import CameraConfig
-from hsvs_drake.files import replace_file
-from hsvs_drake.frames import quat_to_matrix, yaw_of_rotation
-from hsvs_drake.plant import STATE_P_WB, STATE_Q_WB
-from hsvs_drake.target import TARGET_STATE
+from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_rotation
+from hsvs_drake.io.files import replace_file
+from hsvs_drake.sensors.camera import FRAME_INFO, SNAPSHOT, CameraModel
+from hsvs_drake.world.plant import STATE_P_WB, STATE_Q_WB
+from hsvs_drake.world.target import TARGET_STATE
 
 CODECS = {".avi": "MJPG", ".mp4": "mp4v"}
 TRUTH_COLUMNS = [
@@ -127,7 +127,7 @@ class VideoRecorder(LeafSystem):
         list of Path
             The video and its three companions.
         """
-        from hsvs_drake.footage import write_calibration
+        from hsvs_drake.io.footage import write_calibration
 
         if self._writer is not None:
             self._writer.release()

@@ -20,8 +20,8 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from hsvs_drake.config import TargetConfig
-from hsvs_drake.frames import R_WO_from_yaw
-from hsvs_drake.vectors import VectorLayout
+from hsvs_drake.geometry.frames import R_WO_from_yaw
+from hsvs_drake.geometry.vectors import VectorLayout
 
 # Layout of the target_state output: [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
 TARGET_STATE = VectorLayout("target_state", p_WO=3, v_WO=3, a_WO=3)

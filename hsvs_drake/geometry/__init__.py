@@ -1,0 +1,1 @@
+"""Frames, quaternions and the named layouts of the vectors systems exchange."""

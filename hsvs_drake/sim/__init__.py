@@ -1,0 +1,1 @@
+"""Running a scenario: simulate, the log and its metrics."""
