@@ -16,7 +16,7 @@ from hsvs_drake.config import ConfigError, Scenario, WindConfig, load_scenario
 from hsvs_drake.geometry.frames import GRAVITY
 from hsvs_drake.sim.simulate import run
 from hsvs_drake.world.uncertainty import rotation_from_rpy_deg, true_world
-from hsvs_drake.world.wind import add_wind, drag_force_W, dryden_continuous, seed_wind
+from hsvs_drake.world.wind import WindField, drag_force_W, dryden_continuous
 
 from conftest import DIAGRAMS
 
@@ -52,11 +52,11 @@ def test_turbulence_std_and_correlation_time_match_the_specification():
     """400 correlation times of the Drake blocks: std within 15%, 1/e time within 25%."""
     wind = WindConfig(turbulence_sigma_mps=[0.8, 0.5, 0.3], correlation_time_s=0.5, rate_hz=100)
     builder = DiagramBuilder()
-    w = add_wind(builder, wind)
-    log = LogVectorOutput(w.output, builder, 1.0 / wind.rate_hz)
+    w = builder.AddNamedSystem("wind", WindField(wind))
+    log = LogVectorOutput(w.get_output_port(), builder, 1.0 / wind.rate_hz)
     diagram = builder.Build()
     sim = Simulator(diagram)
-    seed_wind(w, sim.get_mutable_context(), 3)
+    w.set_seed(sim.get_mutable_context(), 3)
     sim.AdvanceTo(400 * wind.correlation_time_s)
     data = log.FindLog(sim.get_context()).data()
     h = 1.0 / wind.rate_hz

@@ -105,7 +105,8 @@ def test_transport_delay_delivers_each_sample_late_by_the_delay():
     comes out of the transport delay 5 ms later (to the 1 ms tick), not before."""
     from pydrake.systems.analysis import Simulator
 
-    from hsvs_drake.loop.diagram import set_initial_conditions, set_seed
+    from hsvs_drake.loop.diagram import set_initial_conditions
+    from hsvs_drake.seeding import seed_all
     from hsvs_drake.vision.smoothing import MEASUREMENT
 
     s = shortened(DIAGRAMS / "position_hold_vision.yaml", duration=2.0, mode="features")
@@ -114,7 +115,7 @@ def test_transport_delay_delivers_each_sample_late_by_the_delay():
     delay = built.diagram.GetSubsystemByName("transport_delay")
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
-    set_seed(built, ctx, 0)
+    seed_all(built.diagram, ctx, 0)
     set_initial_conditions(built, s, ctx)
     sim.Initialize()
 

@@ -39,7 +39,7 @@ from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 from hsvs_drake.world.plant import Quadrotor, add_quadrotor
 from hsvs_drake.world.target import TARGET_STATE, TargetPose, add_target, target_kinematics
 from hsvs_drake.world.uncertainty import TrueWorld, has_dispersion, true_world
-from hsvs_drake.world.wind import AirframeDrag, Wind, add_wind, seed_wind
+from hsvs_drake.world.wind import AirframeDrag, WindField
 
 # The transport delay is a C++ DiscreteTimeDelay clocked at 1 kHz: 1 ms resolution.
 TRANSPORT_TICK_S = 0.001
@@ -62,7 +62,7 @@ class BuiltDiagram:
     imu: ImuSampler | None = None
     ekf: EkfSystem | None = None
     baro: Barometer | None = None
-    wind: Wind | None = None
+    wind: WindField | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
     failure: str | None = None  # why the last simulation stopped early (None: it ran to the end)
     video: VideoRecorder | None = None  # with `build_diagram(..., video=PATH)`
@@ -153,7 +153,7 @@ def _add_loggers(builder, scenario: Scenario, quad, target, vision: dict, positi
         signals.append(("ekf_estimate", vision["ekf"].GetOutputPort("estimate")))
         signals.append(("ekf_velocity_W", vision["ekf"].GetOutputPort("velocity_W")))
     if wind is not None:
-        signals.append(("wind", wind.output))
+        signals.append(("wind", wind.get_output_port()))
     period = 1.0 / scenario.simulation.log_rate_hz
     loggers = {}
     for name, port in signals:
@@ -163,7 +163,7 @@ def _add_loggers(builder, scenario: Scenario, quad, target, vision: dict, positi
     return loggers
 
 
-def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> Wind | None:
+def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> WindField | None:
     """Airframe drag on the plant, in the scenario's wind (none: still air); nothing when
     the vehicle has no drag coefficients (the ideal airframe)."""
     v = scenario.vehicle
@@ -178,8 +178,8 @@ def _add_drag_and_wind(builder, scenario: Scenario, quad: Quadrotor, world: True
     hold = builder.AddNamedSystem("drag_hold", ZeroOrderHold(1.0 / scenario.wind.rate_hz, 6))
     builder.Connect(drag.GetOutputPort("generalized_force"), hold.get_input_port())
     builder.Connect(hold.get_output_port(), quad.plant.get_applied_generalized_force_input_port())
-    wind = add_wind(builder, scenario.wind)
-    builder.Connect(wind.output, drag.GetInputPort("wind_W"))
+    wind = builder.AddNamedSystem("wind", WindField(scenario.wind))
+    builder.Connect(wind.get_output_port(), drag.GetInputPort("wind_W"))
     return wind
 
 
@@ -316,31 +316,6 @@ def _add_vision(builder, scenario: Scenario, quad, target, target_pose, truth, w
         target_lost=feedback.GetOutputPort("target_lost"),
     )
     return out
-
-
-def set_seed(built: BuiltDiagram, context: Context, seed: int) -> None:
-    """Seed every random source of the run in `context` (the root context): the camera's
-    frames and the IMU's errors. The diagram is not rebuilt; the IMU draws its errors at
-    the simulator's initialization.
-
-    Parameters
-    ----------
-    built : BuiltDiagram
-        The diagram whose random sources are seeded.
-    context : Context
-        The diagram's root context, modified in place.
-    seed : int
-        The run's seed.
-
-    Returns
-    -------
-    None
-    """
-    for system in (built.camera, built.imu, built.baro):
-        if system is not None:
-            system.set_seed(context, seed)
-    if built.wind is not None:
-        seed_wind(built.wind, context, seed)
 
 
 def initial_X_WB(scenario: Scenario, R_WT: np.ndarray) -> RigidTransform:

@@ -4,9 +4,9 @@ fuses it with the IMU: the world reference the target-lost failsafe brakes again
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
 
 from hsvs_drake.config import BaroConfig
+from hsvs_drake.seeding import SeededSystem
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
 
 _STREAM = 0xBA20  # the barometer's own random stream, beside the camera's and the IMU's
@@ -53,7 +53,7 @@ def complementary_height_step(
     return height, v_up, bias_up
 
 
-class Barometer(LeafSystem):
+class Barometer(SeededSystem):
     """The vehicle's height as a barometer reports it, at `rate_hz`, with white noise.
 
     .. pydrake_system::
@@ -73,22 +73,16 @@ class Barometer(LeafSystem):
         super().__init__()
         self._noise = config.noise_m
         self._rate = config.rate_hz
-        self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._seed = self.DeclareSeedParameter(seed)
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._height = self.DeclareDiscreteState(1)
         self.DeclareStateOutputPort("height", self._height)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._sample)
         self.DeclareInitializationDiscreteUpdateEvent(self._sample)
 
-    def set_seed(self, context, seed: int) -> None:
-        """Seed this barometer's noise in `context` (its own or the root's)."""
-        self.GetMyMutableContextFromRoot(context).get_mutable_numeric_parameter(self._seed).SetAtIndex(
-            0, float(seed)
-        )
-
     def _sample(self, context, discrete_state) -> None:
         k = int(round(context.get_time() * self._rate))
-        seed = int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
+        seed = self.get_seed(context)
         noise = self._noise * np.random.default_rng([seed, _STREAM, k]).standard_normal()
         z = self._plant_state.Eval(context)[STATE_P_WB][2]
         discrete_state.get_mutable_vector(int(self._height)).SetAtIndex(0, z + noise)

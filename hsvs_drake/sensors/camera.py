@@ -16,12 +16,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from pydrake.common.value import Value
-from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex
+from pydrake.systems.framework import NumericParameterIndex
 from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.geometry.frames import quat_multiply_floats, quat_to_matrix, rotation_floats
 from hsvs_drake.geometry.vectors import VectorLayout
+from hsvs_drake.seeding import SeededSystem
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
 
@@ -518,7 +519,7 @@ SNAPSHOT = VectorLayout(
 )
 
 
-class Camera(LeafSystem):
+class Camera(SeededSystem):
     """Captures the target at `rate_hz` from the plant and target states.
 
     .. pydrake_system::
@@ -558,7 +559,7 @@ class Camera(LeafSystem):
         self._period = 1.0 / config.rate_hz
         self._image_mode = config.mode == "image"
         self._fast, self._fast_model = None, None  # see _fast_projection
-        self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._seed = self.DeclareSeedParameter(seed)
         self._plant_state = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
         # The image is rendered from the snapshot only when asked (and cached), so the
@@ -581,19 +582,10 @@ class Camera(LeafSystem):
         self.DeclareStateOutputPort("snapshot", self._snapshot)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._capture)
 
-    def set_seed(self, context, seed: int) -> None:
-        """Seed this camera's frames in `context` (its own context or the root's)."""
-        self.GetMyMutableContextFromRoot(context).get_mutable_numeric_parameter(self._seed).SetAtIndex(
-            0, float(seed)
-        )
-
-    def _seed_of(self, context) -> int:
-        return int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
-
     def _capture(self, context, discrete_state) -> None:
         t = context.get_time()
         index = int(round(t / self._period))
-        seed = self._seed_of(context)
+        seed = self.get_seed(context)
         rng = np.random.default_rng([seed, index])
         c = self._config
         info = discrete_state.get_mutable_value(self._info)
@@ -685,7 +677,7 @@ class Camera(LeafSystem):
         p_CL = snapshot[SNAPSHOT.p_CL].reshape(4, 3)
         features = context.get_discrete_state(self._features).value()
         uv, visible = features[FEATURES.uv].reshape(4, 2), features[FEATURES.visible] > 0.5
-        seed = self._seed_of(context)
+        seed = self.get_seed(context)
         rng = np.random.default_rng([seed, int(info[FRAME_INFO.index]), 2])
         self._render(x, tgt, p_CL, uv, visible, rng, seed, out=image[:, :, 0])
 

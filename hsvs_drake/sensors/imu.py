@@ -14,12 +14,13 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from hsvs_drake.config import ImuConfig
 from hsvs_drake.geometry.frames import GRAVITY
 from hsvs_drake.geometry.vectors import VectorLayout
+from hsvs_drake.seeding import SeededSystem
 
 IMU = VectorLayout("imu", f_B=3, w_B=3)  # [specific force (m/s²), body rate (rad/s)], in B
 
@@ -62,7 +63,7 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndar
     return bias + white
 
 
-class ImuSampler(LeafSystem):
+class ImuSampler(SeededSystem):
     """The IMU as the flight controller reads it: ideal signals plus errors, saturated.
 
     .. pydrake_system::
@@ -85,7 +86,7 @@ class ImuSampler(LeafSystem):
         self._duration = duration_s
         self._rate = imu.rate_hz
         self._limit = np.repeat([imu.accel_saturation, imu.gyro_saturation], 3)
-        self._seed = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self._seed = self.DeclareSeedParameter(seed)
         self._errors = self.DeclareAbstractState(AbstractValue.Make(np.zeros((1, IMU.size))))
         self._force = self.DeclareVectorInputPort("specific_force", 3)
         self._rates = self.DeclareVectorInputPort("angular_velocity", 3)
@@ -100,15 +101,8 @@ class ImuSampler(LeafSystem):
         )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_errors)
 
-    def set_seed(self, context, seed: int) -> None:
-        """Seed this IMU's errors in `context` (its own or the root's); takes effect at
-        the simulator's initialization."""
-        self.GetMyMutableContextFromRoot(context).get_mutable_numeric_parameter(self._seed).SetAtIndex(
-            0, float(seed)
-        )
-
     def _draw_errors(self, context, state) -> None:
-        seed = int(context.get_numeric_parameter(self._seed).GetAtIndex(0))
+        seed = self.get_seed(context)
         errors = imu_noise_sequences(self._config, self._duration, seed)
         state.get_mutable_abstract_state(int(self._errors)).set_value(errors)
 

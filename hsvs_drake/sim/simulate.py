@@ -28,7 +28,8 @@ from hsvs_drake.config import Scenario, validate
 from hsvs_drake.estimation.ekf_system import EKF_STATS
 from hsvs_drake.io.files import replace_file
 from hsvs_drake.io.plots import plot_relative_errors, plot_trajectory
-from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_conditions, set_seed
+from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_conditions
+from hsvs_drake.seeding import seed_all
 from hsvs_drake.sensors.camera import CameraModel
 from hsvs_drake.sim.results import SimulationResult, build_log, compute_metrics, logged_data
 from hsvs_drake.vision.estimator import frames_summary
@@ -68,7 +69,7 @@ def simulate(
         simulator,
     )
     context = simulator.get_mutable_context()
-    set_seed(built, context, m.seed if seed is None else seed)
+    seed_all(built.diagram, context, m.seed if seed is None else seed)
     set_initial_conditions(built, scenario, context)
     start = time.perf_counter()
     simulator.Initialize()

@@ -12,7 +12,7 @@ each with variance σ². They are discretised exactly (the stochastic ZOH-free f
 x_{k+1} = Φ x_k + w_k, w_k ~ N(0, Q_d) from Van Loan's method) and built from Drake's
 C++ blocks: a `RandomSource` of unit Gaussian samples, a discrete `LinearSystem`, the
 mean wind added by an `Adder`. The random source and the filter's stationary initial
-state are seeded from the Context (`seed_wind`).
+state are seeded from the Context (`WindField.set_seed`).
 
 Drag (`drag_force_W`): rotor drag linear in the air velocity in the rotor plane,
 F = -m R D Rᵀ v_rel with D = diag(d_x, d_y, 0) (the blade-flapping / induced-drag model
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 from pydrake.common import RandomDistribution, RandomGenerator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, OutputPort
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, ConstantVectorSource, LinearSystem, RandomSource
 
 from hsvs_drake.config import VehicleConfig, WindConfig
@@ -160,71 +160,48 @@ def wind_model(wind: WindConfig) -> WindModel:
     return WindModel(Phi, L, C_W, 0.5 * (P + P.T), h)
 
 
-@dataclass
-class Wind:
-    """Handles of the wind blocks; `output` is the wind at the vehicle (m/s, in W)."""
+class WindField(Diagram):
+    """The wind at the vehicle: RandomSource → discrete Dryden LinearSystem → + mean, all
+    C++ blocks (``wind_noise``, ``wind_turbulence``, ``wind_mean``, ``wind_sum``).
 
-    noise: RandomSource
-    filter: LinearSystem
-    model: WindModel
-    output: OutputPort
+    .. pydrake_system::
 
+        name: WindField
+        output_ports:
+        - wind_W
 
-def add_wind(builder: DiagramBuilder, wind: WindConfig) -> Wind:
-    """RandomSource → discrete Dryden LinearSystem → + mean, all C++ and named.
-
-    Parameters
-    ----------
-    builder : DiagramBuilder
-        Builder the blocks (``wind_noise``, ``wind_turbulence``, ``wind_mean``, ``wind``)
-        are added to and connected in.
-    wind : WindConfig
-        The `wind:` section.
-
-    Returns
-    -------
-    Wind
-        Handles of the blocks, the discrete model, and `output`: the wind at the vehicle,
-        (3,) m/s, in W.
+    ``wind_W`` is the wind at the vehicle, (3,) m/s, in W. `set_seed` seeds the white
+    noise and draws the filter's start from its stationary distribution (so the run has
+    no start-up transient), both from the seed.
     """
-    model = wind_model(wind)
-    noise = builder.AddNamedSystem(
-        "wind_noise", RandomSource(RandomDistribution.kGaussian, 5, model.period_s)
-    )
-    shaping = builder.AddNamedSystem(
-        "wind_turbulence", LinearSystem(model.Phi, model.L, model.C_W, np.zeros((3, 5)), model.period_s)
-    )
-    mean = builder.AddNamedSystem("wind_mean", ConstantVectorSource(np.asarray(wind.mean_mps, float)))
-    total = builder.AddNamedSystem("wind", Adder(2, 3))
-    builder.Connect(noise.get_output_port(), shaping.get_input_port())
-    builder.Connect(shaping.get_output_port(), total.get_input_port(0))
-    builder.Connect(mean.get_output_port(), total.get_input_port(1))
-    return Wind(noise, shaping, model, total.get_output_port())
 
+    def __init__(self, wind: WindConfig):
+        super().__init__()
+        self.model = wind_model(wind)
+        b = DiagramBuilder()
+        m = self.model
+        self._noise = b.AddNamedSystem(
+            "wind_noise", RandomSource(RandomDistribution.kGaussian, 5, m.period_s)
+        )
+        self._filter = b.AddNamedSystem(
+            "wind_turbulence", LinearSystem(m.Phi, m.L, m.C_W, np.zeros((3, 5)), m.period_s)
+        )
+        mean = b.AddNamedSystem("wind_mean", ConstantVectorSource(np.asarray(wind.mean_mps, float)))
+        total = b.AddNamedSystem("wind_sum", Adder(2, 3))
+        b.Connect(self._noise.get_output_port(), self._filter.get_input_port())
+        b.Connect(self._filter.get_output_port(), total.get_input_port(0))
+        b.Connect(mean.get_output_port(), total.get_input_port(1))
+        b.ExportOutput(total.get_output_port(), "wind_W")
+        b.BuildInto(self)
 
-def seed_wind(wind: Wind, root_context, seed: int) -> None:
-    """Seed the white noise and draw the filter's start from its stationary distribution
-    (so the run has no start-up transient), both from `seed`.
-
-    Parameters
-    ----------
-    wind : Wind
-        Handles from `add_wind`.
-    root_context : Context
-        The diagram's root context, modified in place (the noise source's random context
-        and the filter's discrete state).
-    seed : int
-        The run's seed (taken modulo 2³² for Drake's generator).
-
-    Returns
-    -------
-    None
-    """
-    noise_ctx = wind.noise.GetMyMutableContextFromRoot(root_context)
-    wind.noise.SetRandomContext(noise_ctx, RandomGenerator(int(seed) % (2**32)))
-    rng = np.random.default_rng([int(seed), 0x817D])
-    x0 = np.linalg.cholesky(wind.model.P_stationary + 1e-18 * np.eye(5)) @ rng.standard_normal(5)
-    wind.filter.GetMyMutableContextFromRoot(root_context).SetDiscreteState(x0)
+    def set_seed(self, root_context: Context, seed: int) -> None:
+        """Seed the noise (Drake's generator takes the seed modulo 2³²) and draw the
+        filter's stationary start, in `root_context` (modified in place)."""
+        noise_ctx = self._noise.GetMyMutableContextFromRoot(root_context)
+        self._noise.SetRandomContext(noise_ctx, RandomGenerator(int(seed) % (2**32)))
+        rng = np.random.default_rng([int(seed), 0x817D])
+        x0 = np.linalg.cholesky(self.model.P_stationary + 1e-18 * np.eye(5)) @ rng.standard_normal(5)
+        self._filter.GetMyMutableContextFromRoot(root_context).SetDiscreteState(x0)
 
 
 def drag_force_W(R_WB: np.ndarray, v_rel_W: np.ndarray, mass_kg: float, vehicle: VehicleConfig, rho: float):
