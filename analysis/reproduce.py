@@ -26,7 +26,7 @@ from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_ro
 from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
 from analysis.realism import REALISTIC_TEMPLATE, realistic_variant, run_budgets
 from analysis.report import report_text
-from hsvs_drake.cli import writable_dir
+from hsvs_drake.commands.common import writable_dir
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
 from hsvs_drake.studies.margins import AxisMargins, margins, plot_margins

@@ -18,7 +18,9 @@ from pathlib import Path
 import cv2
 
 from hsvs_drake.config import load_scenario
-from hsvs_drake.io.footage import frame_times, load_calibration, open_frames, parse_camera_pose, track
+from hsvs_drake.io.footage import parse_camera_pose, track
+from hsvs_drake.io.frames import frame_times, open_frames
+from hsvs_drake.sensors.calibration import load_calibration
 from hsvs_drake.sim.simulate import run
 
 ROOT = Path(__file__).resolve().parents[1]

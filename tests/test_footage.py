@@ -12,16 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
-from hsvs_drake.io.footage import (
-    FootageError,
-    frame_times,
-    load_calibration,
-    load_target,
-    parse_camera_pose,
-    write_calibration,
-)
+from hsvs_drake.io.footage import load_target, parse_camera_pose
+from hsvs_drake.io.frames import FootageError, frame_times, open_frames
 from hsvs_drake.io.mavlink import frd_attitude, frd_position, pose_covariance
-from hsvs_drake.sensors.camera import CameraModel
+from hsvs_drake.sensors.calibration import CalibrationError, load_calibration, write_calibration
+from hsvs_drake.sensors.camera_model import CameraModel
 
 SCENARIO_800x600 = """\
 name: footage_800x600
@@ -247,6 +242,66 @@ def test_frame_times_from_fps_or_a_file(tmp_path):
     with pytest.raises(FootageError, match="increasing"):
         (tmp_path / "bad.csv").write_text("1.0\n0.5\n")
         frame_times(2, None, tmp_path / "bad.csv")
+
+
+def test_library_errors_name_the_input_not_a_command_line_option(tmp_path):
+    """Calibration, frames, times, target and camera pose errors say which input and what
+    is wrong with it, in the library's words; no option of the CLI is spelled."""
+    cases = [
+        (CalibrationError, lambda: load_calibration(tmp_path / "none.yaml"), "calibration", "no such file"),
+        (FootageError, lambda: open_frames(tmp_path / "none.avi"), "frames", "no such video file or folder"),
+        (FootageError, lambda: frame_times(3, 1e-300, None), "fps", "must be a frame rate in Hz"),
+        (FootageError, lambda: frame_times(3, None, tmp_path / "none.csv"), "timestamps", "cannot read it"),
+        (FootageError, lambda: load_target(tmp_path / "none.yaml"), "target", "no such file"),
+        (FootageError, lambda: parse_camera_pose("1,2"), "camera pose", "expected X,Y,Z"),
+    ]
+    for kind, call, what, problem in cases:
+        with pytest.raises(kind) as info:
+            call()
+        e = info.value
+        assert (e.what, problem in e.problem) == (what, True), str(e)
+        assert "--" not in str(e) and "FRAMES" not in str(e), str(e)
+    with pytest.raises(FootageError) as info:
+        frame_times(3, 1e-300, None)
+    assert str(info.value) == "fps 1e-300: must be a frame rate in Hz, 0.01 <= fps <= 100000"
+
+
+def test_track_names_the_option_that_gave_the_bad_input(tmp_path, capsys):
+    """The CLI says the library's error by its option: --calibration, --target,
+    --camera-pose, FRAMES, --fps, one line each and exit 2."""
+    from hsvs_drake.cli import main
+
+    calib = write_calibration(CameraModel(64, 48, 50.0, 50.0, 32.0, 24.0), tmp_path / "c.yaml")
+    (tmp_path / "frames").mkdir()
+    cv2.imwrite(str(tmp_path / "frames" / "f_0.png"), np.zeros((48, 64), np.uint8))
+    (tmp_path / "line.yaml").write_text(
+        "led_positions_m: [[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]]\n"
+    )
+    base = ["track", str(tmp_path / "frames"), "--calibration", str(calib), "--out", str(tmp_path / "o")]
+    cases = [
+        (
+            ["--calibration", str(tmp_path / "none.yaml"), "--fps", "30"],
+            f"--calibration {tmp_path / 'none.yaml'}: no such file",
+        ),
+        (
+            ["--target", str(tmp_path / "line.yaml"), "--fps", "30"],
+            f"--target {tmp_path / 'line.yaml'}: the four LEDs lie on a line",
+        ),
+        (["--camera-pose=1,2", "--fps", "30"], "--camera-pose '1,2': expected X,Y,Z (m)"),
+        (["--fps", "1e-300"], "--fps 1e-300: must be a frame rate in Hz"),
+    ]
+    for extra, expect in cases:
+        assert main(base + extra) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"hsvs: {expect}") and err.count("\n") == 1, err
+    missing = tmp_path / "none.avi"
+    assert (
+        main(
+            ["track", str(missing), "--calibration", str(calib), "--fps", "30", "--out", str(tmp_path / "o")]
+        )
+        == 2
+    )
+    assert capsys.readouterr().err == f"hsvs: FRAMES {missing}: no such video file or folder\n"
 
 
 # --- MAVLink ---------------------------------------------------------------------------

@@ -1,42 +1,37 @@
-"""The simulation's estimator on recorded footage: `hsvs track`.
+"""The simulation's estimator on recorded footage: the loop of `hsvs track`.
 
-Frames come from a video OpenCV can read or a folder of numbered PNG/JPEG files; the
-intrinsics from an OpenCV calibration file (`cv::FileStorage` YAML with camera_matrix,
-distortion_coefficients, image_width, image_height, as OpenCV's calibration tools write
-it); the LED plate from a target YAML. Each frame goes through the same detector,
-`estimator_step` (PnP) and `SmoothingFilter` as in the simulation, and one row of
-poses.csv. Bad input raises `FootageError`, whose message is one line.
+Each frame (from `hsvs_drake.io.frames`) goes through the same detector, `estimator_step`
+(PnP) and `SmoothingFilter` as in the simulation, with the intrinsics of a calibration
+file (`hsvs_drake.sensors.calibration`), the LED plate of a target YAML (`load_target`)
+and the camera's pose in the body (`parse_camera_pose`); `write_poses` writes one row of
+poses.csv per frame. Bad input raises `FootageError`, whose message is one line naming
+the input (the target file, the camera pose, the frames) and what is wrong with it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import math
-import os
-import re
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from hsvs_drake.config import CameraConfig, ConfigError, VisionConfig
 from hsvs_drake.io.files import replace_file
+from hsvs_drake.io.frames import FootageError, FrameSource
 from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
 from hsvs_drake.vision.detector import detect_leds
 from hsvs_drake.vision.estimator import SAMPLE, EstimatorMemory, estimator_step
-from hsvs_drake.vision.pnp import position_jacobian
+from hsvs_drake.vision.pnp import PnpResult, position_jacobian
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 
-DISTORTION_LENGTHS = (4, 5, 8, 12, 14)  # what OpenCV accepts
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 POSE_COLUMNS = [
     "frame",
     "time_s",
@@ -58,10 +53,6 @@ BODY_COLUMNS = [
 ]
 
 
-class FootageError(ConfigError):
-    """Bad footage, calibration, target or option: the message is one line (exit 2)."""
-
-
 @dataclass(frozen=True)
 class CameraPose:
     """The camera in the body: p_BC (m, in B) and R_BC (C in B)."""
@@ -76,8 +67,9 @@ class CameraPose:
 
 
 def parse_camera_pose(text: str) -> CameraPose:
-    """`--camera-pose X,Y,Z[,ROLL,PITCH,YAW]`: p_BC in m and the camera's rotation in B
-    in degrees (roll, pitch, yaw about B's x, y, z, applied to the forward-looking mount).
+    """The camera in the body from ``X,Y,Z[,ROLL,PITCH,YAW]`` (`hsvs track --camera-pose`):
+    p_BC in m and the camera's rotation in B in degrees (roll, pitch, yaw about B's x, y,
+    z, applied to the forward-looking mount).
 
     Parameters
     ----------
@@ -88,6 +80,11 @@ def parse_camera_pose(text: str) -> CameraPose:
     -------
     CameraPose
         p_BC (m) and R_BC.
+
+    Raises
+    ------
+    FootageError
+        ``what == "camera pose"``: not three or six finite numbers, or out of range.
     """
     try:
         values = [float(v) for v in text.split(",")]
@@ -95,142 +92,16 @@ def parse_camera_pose(text: str) -> CameraPose:
         values = []
     if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
         raise FootageError(
-            f"--camera-pose {text!r}: expected X,Y,Z (m) or X,Y,Z,ROLL,PITCH,YAW (m, deg), finite numbers"
+            "camera pose", repr(text), "expected X,Y,Z (m) or X,Y,Z,ROLL,PITCH,YAW (m, deg), finite numbers"
         )
     if any(abs(v) > 10.0 for v in values[:3]) or any(abs(v) > 180.0 for v in values[3:]):
-        raise FootageError(f"--camera-pose {text!r}: position within ±10 m, angles within ±180 deg")
+        raise FootageError("camera pose", repr(text), "position within ±10 m, angles within ±180 deg")
     R = np.eye(3)
     if len(values) == 6:
         from pydrake.math import RollPitchYaw, RotationMatrix
 
         R = RotationMatrix(RollPitchYaw(*np.radians(values[3:]))).matrix()
     return CameraPose(np.array(values[:3]), R @ R_BC)
-
-
-def _file_storage(path: Path) -> cv2.FileStorage:
-    if not path.is_file():
-        raise FootageError(f"--calibration {path}: no such file")
-    head = path.read_bytes()[:4096]
-    if b"\0" in head:
-        raise FootageError(f"--calibration {path}: not a text file (expected OpenCV FileStorage YAML)")
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError):  # OpenCV raises SystemError on some truncated files
-        fs = None
-    if fs is None or not fs.isOpened():
-        raise FootageError(
-            f"--calibration {path}: not an OpenCV FileStorage file (YAML starting with %YAML:1.0)"
-        )
-    return fs
-
-
-def load_calibration(path: str | Path) -> CameraModel:
-    """Intrinsics from an OpenCV calibration file.
-
-    Parameters
-    ----------
-    path : str or Path
-        OpenCV FileStorage YAML with ``camera_matrix`` (3×3), ``distortion_coefficients``
-        (4, 5, 8, 12 or 14 numbers) and ``image_width``, ``image_height`` (px); the
-        matrices as ``!!opencv-matrix`` or as ROS camera_info's ``{rows, cols, data}``.
-
-    Returns
-    -------
-    CameraModel
-        fx, fy, cx, cy (px), the size and the whole distortion vector.
-    """
-    path = Path(path)
-    fs = _file_storage(path)
-    try:
-        return _read_calibration(fs, path)
-    except (cv2.error, SystemError) as e:
-        text = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
-        reason = text.split("error: ", 1)[-1][:100]
-        raise FootageError(f"--calibration {path}: OpenCV cannot read it ({reason})") from None
-    finally:
-        fs.release()
-
-
-def _matrix(fs: cv2.FileStorage, name: str) -> np.ndarray | None:
-    """An !!opencv-matrix node, or a ROS camera_info style {rows, cols, data} mapping."""
-    node = fs.getNode(name)
-    if node.empty() or node.isNone():
-        return None
-    if node.isMap() and not node.getNode("data").empty() and node.getNode("dt").empty():
-        rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
-        if not (rows.isInt() and cols.isInt() and data.isSeq() and rows.real() >= 1 and cols.real() >= 1):
-            return np.zeros((0, 0))
-        values = [
-            data.at(i).real() if data.at(i).isReal() or data.at(i).isInt() else math.nan
-            for i in range(data.size())
-        ]
-        if len(values) != int(rows.real()) * int(cols.real()):
-            return np.zeros((0, 0))
-        return np.array(values, dtype=float).reshape(int(rows.real()), int(cols.real()))
-    if not node.isMap():
-        return np.zeros((0, 0))  # a number, a string or a plain list: not a matrix
-    return node.mat()
-
-
-def _read_calibration(fs: cv2.FileStorage, path: Path) -> CameraModel:
-    K = _matrix(fs, "camera_matrix")
-    if K is None:
-        raise FootageError(f"--calibration {path}: no camera_matrix (a 3x3 !!opencv-matrix)")
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise FootageError(f"--calibration {path}: camera_matrix is {K.shape}, must be a finite 3x3 matrix")
-    model = fs.getNode("distortion_model")
-    if model.isString() and model.string() not in ("plumb_bob", "rational_polynomial"):
-        raise FootageError(
-            f"--calibration {path}: distortion_model {model.string()!r}; OpenCV's model takes plumb_bob"
-            " or rational_polynomial (for fisheye lenses, calibrate with OpenCV's standard model)"
-        )
-    dist = _matrix(fs, "distortion_coefficients")
-    if dist is None:
-        raise FootageError(f"--calibration {path}: no distortion_coefficients (an !!opencv-matrix)")
-    dist = dist.ravel()
-    if len(dist) not in DISTORTION_LENGTHS or not np.all(np.isfinite(dist)):
-        raise FootageError(
-            f"--calibration {path}: distortion_coefficients has {len(dist)} numbers;"
-            f" OpenCV takes {', '.join(map(str, DISTORTION_LENGTHS))} finite numbers"
-        )
-    size = []
-    for name in ("image_width", "image_height"):
-        node = fs.getNode(name)
-        value = node.real() if node.isReal() or node.isInt() else None
-        if value is None or not math.isfinite(value) or value != int(value) or not 8 <= value <= 8192:
-            raise FootageError(f"--calibration {path}: {name} must be an integer pixel count, 8..8192")
-        size.append(int(value))
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    if not (fx > 0 and fy > 0):
-        raise FootageError(f"--calibration {path}: camera_matrix focal lengths must be > 0 (got {fx}, {fy})")
-    return CameraModel(
-        size[0], size[1], float(fx), float(fy), float(cx), float(cy), distortion=tuple(map(float, dist))
-    )
-
-
-def write_calibration(model: CameraModel, path: str | Path) -> Path:
-    """Write `model` as OpenCV's calibration tools would (the file `load_calibration` reads).
-
-    Parameters
-    ----------
-    model : CameraModel
-        Intrinsics, size and distortion.
-    path : str or Path
-        The .yaml file to write.
-
-    Returns
-    -------
-    Path
-        The file written.
-    """
-    path = Path(path)
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    fs.write("image_width", model.width)
-    fs.write("image_height", model.height)
-    fs.write("camera_matrix", model.K)
-    fs.write("distortion_coefficients", model.dist_coeffs.reshape(-1, 1))
-    fs.release()
-    return path
 
 
 def load_target(path: str | Path | None) -> np.ndarray:
@@ -248,6 +119,11 @@ def load_target(path: str | Path | None) -> np.ndarray:
     -------
     (4, 3) ndarray
         The LED positions, m.
+
+    Raises
+    ------
+    FootageError
+        ``what == "target"``: the file is missing, not YAML, or not a planar plate.
     """
     if path is None:
         return LED_POSITIONS_O.copy()
@@ -255,167 +131,29 @@ def load_target(path: str | Path | None) -> np.ndarray:
 
     path = Path(path)
     if not path.is_file():
-        raise FootageError(f"--target {path}: no such file")
+        raise FootageError("target", path, "no such file")
     try:
         data = read_yaml(path)
     except ConfigError as e:
-        raise FootageError(f"--target {e}") from None
+        raise FootageError("target", path, str(e).removeprefix(f"{path}: ")) from None
     leds = data.get("led_positions_m") if isinstance(data, dict) else None
     extra = sorted(set(data) - {"led_positions_m"}) if isinstance(data, dict) else []
     if extra:
-        raise FootageError(f"--target {path}: unknown key {extra[0]!r}; the only key is led_positions_m")
+        raise FootageError("target", path, f"unknown key {extra[0]!r}; the only key is led_positions_m")
     try:
         p = np.array(leds, dtype=float)
     except (TypeError, ValueError):
         p = np.zeros(0)
     if p.shape != (4, 3) or not np.all(np.isfinite(p)) or np.abs(p).max() > 10.0:
-        raise FootageError(f"--target {path}: led_positions_m must be four [x, y, z] points in m (|.| <= 10)")
+        raise FootageError("target", path, "led_positions_m must be four [x, y, z] points in m (|.| <= 10)")
     if np.abs(p[:, 2]).max() > 1e-9:
         raise FootageError(
-            f"--target {path}: the plate is planar: every LED needs z = 0 (in the plate frame O)"
+            "target", path, "the plate is planar: every LED needs z = 0 (in the plate frame O)"
         )
     span = np.linalg.svd(p[:, 0:2] - p[:, 0:2].mean(axis=0), compute_uv=False)
     if span[-1] < 1e-3:
-        raise FootageError(f"--target {path}: the four LEDs lie on a line; PnP needs a plate")
+        raise FootageError("target", path, "the four LEDs lie on a line; PnP needs a plate")
     return p
-
-
-@contextlib.contextmanager
-def quiet_native_stderr():
-    """Silence what OpenCV's and FFmpeg's C code print to the process's stderr (a damaged
-    container or frame makes them print lines no environment variable turns off): a bad
-    video is reported once, in our own words."""
-    sys.stderr.flush()
-    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 2)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
-@dataclass
-class FrameSource:
-    """Frames of a video or an image folder, grey, with their decode time."""
-
-    path: Path
-    count: int  # frames, as the container or the folder says
-    files: list[Path] = field(default_factory=list)
-    capture: cv2.VideoCapture | None = None
-    decode_s: float = 0.0
-
-    def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
-        """(index, grey uint8 frame, or None if that frame cannot be decoded)."""
-        for k in range(self.count):
-            start = time.perf_counter()
-            if self.files:
-                with quiet_native_stderr():
-                    image = cv2.imread(str(self.files[k]), cv2.IMREAD_GRAYSCALE)
-            else:
-                with quiet_native_stderr():
-                    ok, image = self.capture.read()
-                if not ok:
-                    image = None
-                    # A damaged frame: skip to the next one rather than end the video.
-                    self.capture.set(cv2.CAP_PROP_POS_FRAMES, k + 1)
-                elif image.ndim == 3:
-                    image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-            self.decode_s += time.perf_counter() - start
-            yield k, image
-
-
-def _frame_number(p: Path) -> int:
-    numbers = re.findall(r"\d+", p.stem)
-    return int(numbers[-1]) if numbers else -1
-
-
-def open_frames(path: str | Path) -> FrameSource:
-    """A video file OpenCV can read, or a folder of numbered PNG/JPEG frames (sorted by
-    the last number in their names).
-
-    Parameters
-    ----------
-    path : str or Path
-        The video or the folder.
-
-    Returns
-    -------
-    FrameSource
-        Iterable of (index, frame).
-    """
-    path = Path(path)
-    if path.is_dir():
-        files = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
-        if not files:
-            raise FootageError(f"FRAMES {path}: a folder with no .png/.jpg/.jpeg frames")
-        unnumbered = [p.name for p in files if _frame_number(p) < 0]
-        if unnumbered:
-            raise FootageError(f"FRAMES {path}: frame {unnumbered[0]!r} has no number in its name")
-        files.sort(key=lambda p: (_frame_number(p), p.name))
-        return FrameSource(path, len(files), files=files)
-    if not path.is_file():
-        raise FootageError(f"FRAMES {path}: no such video file or folder")
-    with quiet_native_stderr():
-        capture = cv2.VideoCapture(str(path))
-    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if capture.isOpened() else 0
-    if not capture.isOpened() or count <= 0:
-        capture.release()
-        raise FootageError(
-            f"FRAMES {path}: OpenCV cannot read this video (e.g. MJPG .avi, .mp4 it can decode)"
-        )
-    return FrameSource(path, count, capture=capture)
-
-
-MAX_TIME_S = 1e10  # s: Unix time until the year 2286
-
-
-def frame_times(count: int, fps: float | None, timestamps: str | Path | None) -> np.ndarray:
-    """Capture time of each frame (s): index / fps, or from a timestamps file.
-
-    Parameters
-    ----------
-    count : int
-        Number of frames.
-    fps : float, optional
-        Frame rate, Hz.
-    timestamps : str or Path, optional
-        A CSV with a ``time_s`` column, or one number per line (one row per frame).
-
-    Returns
-    -------
-    (count,) ndarray
-        Times, s, increasing.
-    """
-    if (fps is None) == (timestamps is None):
-        raise FootageError("give the frame times with exactly one of --fps HZ or --timestamps FILE")
-    if fps is not None:
-        if not (math.isfinite(fps) and 0.01 <= fps <= 100_000):
-            raise FootageError(f"--fps {fps}: must be a frame rate in Hz, 0.01 <= fps <= 100000")
-        return np.arange(count) / fps
-    path = Path(timestamps)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise FootageError(f"--timestamps {path}: cannot read it ({type(e).__name__})") from None
-    rows = [r for r in csv.reader(io.StringIO(text)) if r]
-    column = 0
-    if rows and "time_s" in rows[0]:
-        column = rows[0].index("time_s")
-        rows = rows[1:]
-    try:
-        t = np.array([float(r[column]) for r in rows])
-    except (ValueError, IndexError):
-        raise FootageError(f"--timestamps {path}: every row needs a number (s) in its time column") from None
-    if len(t) != count:
-        raise FootageError(f"--timestamps {path}: {len(t)} times for {count} frames; need one per frame")
-    # MAVLink stamps are unsigned microseconds: times before 0 or past 1e10 s cannot be sent.
-    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0) or np.any(t < 0) or np.any(t > MAX_TIME_S):
-        raise FootageError(
-            f"--timestamps {path}: times must be increasing, in 0..{MAX_TIME_S:g} s (e.g. since the first frame, or Unix time)"
-        )
-    return t
 
 
 @dataclass
@@ -434,8 +172,29 @@ def _sample(estimate, time_s: float, seq: float) -> np.ndarray:
     return s
 
 
-def position_covariance_T(result, camera: CameraModel, pose: CameraPose, leds_O: np.ndarray, sigma_px: float):
-    """Eq 17's covariance of p_BT (m², in T) for independent pixel noise sigma_px."""
+def position_covariance_T(
+    result: PnpResult, camera: CameraModel, pose: CameraPose, leds_O: np.ndarray, sigma_px: float
+) -> np.ndarray:
+    """Eq 17's covariance of p_BT (m², in T) for independent pixel noise sigma_px.
+
+    Parameters
+    ----------
+    result : PnpResult
+        The frame's PnP solution.
+    camera : CameraModel
+        The intrinsics it was solved with.
+    pose : CameraPose
+        The camera in the body.
+    leds_O : (4, 3) ndarray
+        The plate, m.
+    sigma_px : float
+        Pixel noise of each LED coordinate, px.
+
+    Returns
+    -------
+    (3, 3) ndarray
+        Cov(p_BT) = sigma_px² J Jᵀ, m², J = d p_BT / d(pixels) (eq 17).
+    """
     J = position_jacobian(result, camera, pose.p_BC, leds_O, pose.R_BC)
     return sigma_px**2 * (J @ J.T)
 
@@ -447,8 +206,8 @@ def track(
     vision: VisionConfig | None = None,
     leds_O: np.ndarray | None = None,
     pose: CameraPose | None = None,
-    on_pose=None,
-    on_frame=None,
+    on_pose: Callable[[dict, PnpResult, tuple], None] | None = None,
+    on_frame: Callable[[float], None] | None = None,
 ) -> TrackResult:
     """Run the estimator over every frame.
 
@@ -496,8 +255,10 @@ def track(
         elif image.shape != (camera.height, camera.width):
             if k == 0:
                 raise FootageError(
-                    f"FRAMES {frames.path}: frames are {image.shape[1]}x{image.shape[0]} px, the calibration"
-                    f" is for {camera.width}x{camera.height}"
+                    "frames",
+                    frames.path,
+                    f"frames are {image.shape[1]}x{image.shape[0]} px, the calibration"
+                    f" is for {camera.width}x{camera.height}",
                 )
             row["reason"] = "size"
         else:

@@ -65,12 +65,13 @@ def plot_trajectory(result: SimulationResult, path: Path) -> Path:
         A finished run; its log columns time (s), p_WB_*, p_WB_sp_*, p_WO_* (m, in W) and
         yaw_deg, yaw_est_deg, yaw_sp_deg (deg) are drawn.
     path : Path
-        Output image file.
+        The image to write (``trajectory.png`` among a run's outputs; the suffix picks the
+        format).
 
     Returns
     -------
     Path
-        The written file.
+        `path`, holding the four panels (paper Fig 15-17 for the moving target).
     """
     log = result.log
     t = log["time"]
@@ -105,16 +106,15 @@ def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
         A finished run; its log columns p_BT_* and p_BT_sp_* (m, in T; drawn in mm),
         yaw_deg and yaw_sp_deg (deg), and the metric "evaluation_window_s" (s) are used.
     path : Path
-        Output image file.
+        The image to write (``relative_error.png`` among a run's outputs).
 
     Returns
     -------
     Path
-        The written file.
+        `path`, holding the four error panels (paper Fig 12 for a position hold).
     """
-    log = result.log
+    log, ev = result.log, result.metrics["evaluation_window_s"]
     t = log["time"]
-    ev = result.metrics["evaluation_window_s"]
     fig = new_figure(figsize=(9, 9))
     axes = fig.subplots(4, 1, sharex=True)
     for ax, a in zip(axes[:3], "xyz"):

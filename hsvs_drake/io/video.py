@@ -23,7 +23,9 @@ from pydrake.systems.sensors import ImageGrey8U
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_rotation
 from hsvs_drake.io.files import replace_file
-from hsvs_drake.sensors.camera import FRAME_INFO, SNAPSHOT, CameraModel
+from hsvs_drake.sensors.calibration import write_calibration
+from hsvs_drake.sensors.camera import FRAME_INFO, SNAPSHOT
+from hsvs_drake.sensors.camera_model import CameraModel
 from hsvs_drake.world.plant import STATE_P_WB, STATE_Q_WB
 from hsvs_drake.world.target import TARGET_STATE
 
@@ -127,8 +129,6 @@ class VideoRecorder(LeafSystem):
         list of Path
             The video and its three companions.
         """
-        from hsvs_drake.io.footage import write_calibration
-
         if self._writer is not None:
             self._writer.release()
             self._writer = None

@@ -1,0 +1,118 @@
+"""What the `hsvs` subcommands share: exit codes, output folders proven writable before a
+run, and the options (and their checks) of the commands that run many simulations."""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from hsvs_drake.config import ConfigError
+
+EXIT_BAD_INPUT = 2
+EXIT_RUN_FAILED = 3  # the run diverged or the simulator stopped; outputs are written
+
+
+def writable_dir(path: str | Path, option: str = "--out") -> Path:
+    """Create `path` as an output directory and prove it writable, before anything runs
+    (so no result is computed only to be lost).
+
+    Parameters
+    ----------
+    path : str or Path
+        The directory to create (with its parents) if missing.
+    option : str, optional
+        The command-line option that named it, for the error message.
+
+    Returns
+    -------
+    Path
+        `path` as a Path, now an existing, writable directory.
+
+    Raises
+    ------
+    ConfigError
+        If `path` exists and is not a directory, or cannot be created or written to.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{option} {out}: exists and is not a directory; give a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{option} {out}: cannot write there ({e.strerror or type(e).__name__})") from None
+    return out
+
+
+def add_scenario_command(
+    sub: argparse._SubParsersAction,
+    name: str,
+    help: str,
+    func: Callable[[argparse.Namespace], int],
+    scenario_help: str | None = None,
+) -> argparse.ArgumentParser:
+    """Register a subcommand that reads one scenario YAML (its first argument).
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The `hsvs` subcommands.
+    name, help : str
+        The subcommand and its one-line help.
+    func : callable
+        Runs it: func(args) -> exit code.
+    scenario_help : str, optional
+        The help of the scenario argument.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The subcommand's parser, for its own options.
+    """
+    p = sub.add_parser(name, help=help)
+    p.add_argument("scenario", help=scenario_help)
+    p.set_defaults(func=func)
+    return p
+
+
+def add_run_options(p: argparse.ArgumentParser, seeds: int, out_help: str) -> None:
+    """The options of a command that runs a scenario many times: --seeds, --out,
+    --workers and --scheduler.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    seeds : int
+        The default number of seeds.
+    out_help : str
+        The help of --out (it names the default results directory).
+    """
+    p.add_argument("--seeds", type=int, default=seeds)
+    p.add_argument("--out", help=out_help)
+    p.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", help="tcp://HOST:PORT of a Dask distributed scheduler")
+
+
+def check_run_options(args: argparse.Namespace) -> None:
+    """Check what `add_run_options` parsed, before anything runs.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``seeds``, ``workers`` and ``scheduler``.
+
+    Raises
+    ------
+    ConfigError
+        If --seeds or --workers is not a positive integer, or --scheduler not tcp://HOST:PORT.
+    """
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds {args.seeds}: must be a positive integer")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
+    if args.scheduler and not args.scheduler.startswith("tcp://"):
+        raise ConfigError(f"--scheduler {args.scheduler}: must look like tcp://HOST:PORT")

@@ -1,0 +1,146 @@
+"""`hsvs track`: the simulation's estimator on recorded footage, poses.csv out and, with
+--mavlink, VISION_POSITION_ESTIMATE to a flight controller.
+
+The library (`hsvs_drake.io.frames`, `hsvs_drake.io.footage`,
+`hsvs_drake.sensors.calibration`) names the input that is wrong (the calibration file,
+the fps, the target, ...); this command says it by the option that gave it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hsvs_drake.commands.common import writable_dir
+from hsvs_drake.config import ConfigError
+
+if TYPE_CHECKING:  # imported where they run: `hsvs --help` and the other commands skip OpenCV
+    from hsvs_drake.io.footage import CameraPose
+    from hsvs_drake.io.frames import FootageError
+    from hsvs_drake.sensors.calibration import CalibrationError
+    from hsvs_drake.sensors.camera_model import CameraModel
+
+# The input a library error names -> the argument of `hsvs track` that gave it.
+OPTION_OF_INPUT = {
+    "calibration": "--calibration",
+    "target": "--target",
+    "camera pose": "--camera-pose",
+    "fps": "--fps",
+    "timestamps": "--timestamps",
+    "frames": "FRAMES",
+}
+
+
+def _by_option(e: CalibrationError | FootageError) -> ConfigError:
+    """The library's one-line error with the input named by the option that gave it."""
+    option = OPTION_OF_INPUT.get(e.what)
+    return e if option is None else ConfigError(f"{option} {e.subject}: {e.problem}")
+
+
+def _mavlink_sender(
+    args: argparse.Namespace, camera: CameraModel, leds_O: np.ndarray, pose: CameraPose
+) -> tuple:
+    """(MavlinkOut, on_pose callback) for `hsvs track --mavlink URL`."""
+    from hsvs_drake.config import EkfConfig
+    from hsvs_drake.io.footage import position_covariance_T
+    from hsvs_drake.io.mavlink import MavlinkOut, pose_covariance
+    from hsvs_drake.vision.pnp import relative_pose
+
+    try:
+        out = MavlinkOut(args.mavlink, pace=not args.no_pace)
+    except Exception as e:  # pymavlink raises what its transport raises (OSError, serial, ValueError)
+        raise ConfigError(f"--mavlink {args.mavlink}: cannot open it ({type(e).__name__}: {e})") from None
+    angle_sigma = EkfConfig().yaw_noise_rad  # the vision angle sigma the EKF assumes
+
+    def on_pose(row, result, estimate):
+        p_BT, _, R_TB = relative_pose(result.R_CO, result.tvec, pose.p_BC, pose.R_BC)
+        cov = position_covariance_T(result, camera, pose, leds_O, args.pixel_sigma)
+        out.send(
+            row["time_s"],
+            -p_BT,
+            R_TB,
+            pose_covariance(cov if np.all(np.isfinite(cov)) else None, angle_sigma),
+        )
+
+    return out, on_pose
+
+
+def _track(args: argparse.Namespace) -> int:
+    """`hsvs track FRAMES ...`: 0; bad input as a ConfigError naming the option that gave it."""
+    from hsvs_drake.io.frames import FootageError
+    from hsvs_drake.sensors.calibration import CalibrationError
+
+    try:
+        return _track_footage(args)
+    except (CalibrationError, FootageError) as e:
+        raise _by_option(e) from None
+
+
+def _track_footage(args: argparse.Namespace) -> int:
+    """Read the inputs, run `track` over the frames, write poses.csv and say what it found."""
+    from hsvs_drake.config import VisionConfig
+    from hsvs_drake.io.footage import CameraPose, load_target, parse_camera_pose, track, write_poses
+    from hsvs_drake.io.frames import frame_times, open_frames
+    from hsvs_drake.sensors.calibration import load_calibration
+
+    writable_dir(args.out)
+    if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
+        raise ConfigError(f"--pixel-sigma {args.pixel_sigma}: must be a pixel noise in px, 0 < sigma < 100")
+    camera = load_calibration(args.calibration)
+    leds_O = load_target(args.target)
+    pose = parse_camera_pose(args.camera_pose) if args.camera_pose else CameraPose.default()
+    frames = open_frames(args.frames)
+    times = frame_times(frames.count, args.fps, args.timestamps)
+    vision = VisionConfig()
+    sender, on_pose = (None, None)
+    if args.mavlink is not None:
+        if not args.mavlink.strip():
+            raise ConfigError("--mavlink: empty; give a URL such as udpout:127.0.0.1:14550")
+        sender, on_pose = _mavlink_sender(args, camera, leds_O, pose)
+    on_frame: Callable[[float], None] | None = sender.frame if sender else None
+    try:
+        result = track(frames, camera, times, vision, leds_O, pose, on_pose, on_frame)
+    finally:
+        if sender is not None:
+            sender.close()
+    paths = write_poses(result, args.out, with_body=args.camera_pose is not None)
+    s = result.summary
+    rejected = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
+    print(
+        f"{frames.path.name}: {s['frames']} frames, {s['valid']} valid, rejected: {rejected};"
+        f" {s['fps']:.0f} frames/s ({s['fps_without_decode']:.0f} without decoding)"
+        + (f"; {sender.sent} MAVLink poses to {args.mavlink}" if sender is not None else "")
+    )
+    for p in paths:
+        print(f"  wrote {p}")
+    return 0
+
+
+def add_track_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register `hsvs track` in the subcommands `sub`; returns its parser."""
+    p = sub.add_parser(
+        "track", help="run the estimator on recorded footage; write poses.csv (and send MAVLink)"
+    )
+    p.add_argument("frames", help="a video OpenCV can read, or a folder of numbered PNG/JPEG frames")
+    p.add_argument("--calibration", required=True, help="OpenCV FileStorage YAML (camera_matrix, ...)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--target", help="target YAML with led_positions_m (default: the paper's plate)")
+    times = p.add_mutually_exclusive_group(required=True)
+    times.add_argument("--fps", type=float, help="frame rate, Hz (frame k at k / fps)")
+    times.add_argument("--timestamps", help="CSV with a time_s column (or one time per line), s")
+    p.add_argument(
+        "--camera-pose",
+        help="X,Y,Z[,ROLL,PITCH,YAW]: the camera in the body (m, deg); adds p_BT columns (write --camera-pose=-0.08,0,0.02 when X is negative)",
+    )
+    p.add_argument(
+        "--mavlink", help="send VISION_POSITION_ESTIMATE to this pymavlink URL, e.g. udpout:127.0.0.1:14550"
+    )
+    p.add_argument(
+        "--no-pace", action="store_true", help="with --mavlink: send as fast as frames are processed"
+    )
+    p.add_argument("--pixel-sigma", type=float, default=0.05, help="pixel noise for eq 17's covariance, px")
+    p.set_defaults(func=_track)
+    return p
