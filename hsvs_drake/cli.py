@@ -37,7 +37,8 @@ SUBCOMMANDS = (
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, not usage + message
+    def error(self, message: str) -> None:
+        """A bad argument: one line on stderr (not usage + message) and exit 2."""
         self.exit(EXIT_BAD_INPUT, f"hsvs: {message} (see 'hsvs --help')\n")
 
 

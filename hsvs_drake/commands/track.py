@@ -22,6 +22,7 @@ if TYPE_CHECKING:  # imported where they run: `hsvs --help` and the other comman
     from hsvs_drake.io.frames import FootageError
     from hsvs_drake.sensors.calibration import CalibrationError
     from hsvs_drake.sensors.camera_model import CameraModel
+    from hsvs_drake.vision.pnp import PnpResult
 
 # The input a library error names -> the argument of `hsvs track` that gave it.
 OPTION_OF_INPUT = {
@@ -55,7 +56,8 @@ def _mavlink_sender(
         raise ConfigError(f"--mavlink {args.mavlink}: cannot open it ({type(e).__name__}: {e})") from None
     angle_sigma = EkfConfig().yaw_noise_rad  # the vision angle sigma the EKF assumes
 
-    def on_pose(row, result, estimate):
+    def on_pose(row: dict, result: PnpResult, estimate: tuple) -> None:
+        """Send the accepted frame's pose, with eq 17's position covariance."""
         p_BT, _, R_TB = relative_pose(result.R_CO, result.tvec, pose.p_BC, pose.R_BC)
         cov = position_covariance_T(result, camera, pose, leds_O, args.pixel_sigma)
         out.send(

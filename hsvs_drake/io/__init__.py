@@ -1,2 +1,3 @@
-"""Input and output: footage and `hsvs track`, MAVLink, the 3-D replay, video, figures and
-atomic output files."""
+"""Input and output: recorded frames and their times, the tracking loop of `hsvs track`
+and its poses.csv, MAVLink out, the 3-D replay, the --video recorder, figures, the
+loop's Graphviz drawing and atomic output files."""

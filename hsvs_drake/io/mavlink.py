@@ -164,4 +164,5 @@ class MavlinkOut:
         self.sent += 1
 
     def close(self) -> None:
+        """Close the connection (the last messages are sent)."""
         self.connection.close()
