@@ -18,7 +18,7 @@ from analysis.latency_study import DIAGRAMS
 from analysis.paper import run_script
 from hsvs_drake.config import ConfigError, OcclusionConfig, load_scenario
 from hsvs_drake.sim.simulate import run
-from hsvs_drake.studies.sweep import executor
+from hsvs_drake.studies.executor import executor
 
 # s: half-way through the first 1.7 s leg, and through the second (coming back)
 LOSS_STARTS_S = (3.0 + 0.85, 6.55)

@@ -16,8 +16,8 @@ from pathlib import Path
 from analysis.latency_study import DIAGRAMS, study_point
 from analysis.paper import run_script
 from hsvs_drake.config import load_scenario
+from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.margins import margins_against
-from hsvs_drake.studies.sweep import executor
 
 FILTERS = ["none", "moving_average", "low_pass"]
 

@@ -17,8 +17,9 @@ import numpy as np
 from analysis.paper import run_script
 from hsvs_drake.config import load_scenario
 from hsvs_drake.io.plots import new_figure, save_figure
+from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.margins import margins_against
-from hsvs_drake.studies.sweep import executor, run_one
+from hsvs_drake.studies.sweep import run_one
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 RATES = ["30", "60", "120", "240", "350", "1000"]

@@ -29,8 +29,8 @@ from analysis.report import report_text
 from hsvs_drake.commands.common import writable_dir
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
+from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.margins import AxisMargins, margins, plot_margins
-from hsvs_drake.studies.sweep import executor
 
 
 @dataclass

@@ -136,7 +136,7 @@ def test_outputs_replace_a_symlink_instead_of_following_it(tmp_path):
 def test_a_dask_sweep_with_no_worker_is_one_line(tmp_path, capsys, monkeypatch):
     from distributed import LocalCluster
 
-    import hsvs_drake.studies.sweep as sweep_module
+    import hsvs_drake.studies.executor as sweep_module
 
     monkeypatch.setattr(sweep_module, "WORKER_WAIT_S", 3.0)
     f = write(tmp_path, SHORT_TRUTH)
@@ -289,7 +289,7 @@ def test_fuzz_cli_arguments_exit_0_2_or_3_in_one_line(tmp_path, command, extra):
 
 
 def test_values_sweep_run_once_for_120_and_0120(tmp_path):
-    from hsvs_drake.studies.sweep import normalized_values
+    from hsvs_drake.config.overrides import normalized_values
 
     assert normalized_values(
         load_scenario(DIAGRAMS / "tracking_fast.yaml"), "camera.rate_hz", ["120", "0120"]

@@ -154,14 +154,14 @@ def test_diagram_has_the_vision_estimator_and_smoothing_filter():
 
 @pytest.mark.parametrize("value", ["moving_average", "low_pass", "none"])
 def test_sweep_takes_the_filter_name(value):
-    from hsvs_drake.studies.sweep import apply_value
+    from hsvs_drake.config.overrides import apply_value
 
     assert apply_value(Scenario(), "vision.smoothing", value).vision.smoothing == value
 
 
 def test_sweep_refuses_an_unknown_filter():
     from hsvs_drake.config import ConfigError
-    from hsvs_drake.studies.sweep import apply_value
+    from hsvs_drake.config.overrides import apply_value
 
     with pytest.raises(
         ConfigError, match="vision.smoothing: 'median' is not allowed; must be one of moving_average"

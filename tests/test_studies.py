@@ -10,6 +10,7 @@ import pytest
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.config.overrides import apply_value, parse_param
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
 from hsvs_drake.studies.margins import (
     GRAVITY,
@@ -20,7 +21,8 @@ from hsvs_drake.studies.margins import (
     moving_average_response,
     zoh,
 )
-from hsvs_drake.studies.sweep import RESULTS_FILE, apply_value, parse_param, read_table, sweep
+from hsvs_drake.studies.sweep import RESULTS_FILE, sweep
+from hsvs_drake.studies.table import read_table
 
 from conftest import DIAGRAMS
 
@@ -218,7 +220,7 @@ def test_the_seed_is_swept_with_seeds_not_param():
 
 
 def test_values_are_normalised_and_deduplicated():
-    from hsvs_drake.studies.sweep import normalized_values
+    from hsvs_drake.config.overrides import normalized_values
 
     s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
     assert normalized_values(s, "camera.rate_hz", ["120", "120", "0120", "350"]) == ["120", "350"]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses as dc
-import hashlib
 import io
 import json
 import sys
@@ -32,6 +31,7 @@ from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_con
 from hsvs_drake.seeding import seed_all
 from hsvs_drake.sensors.camera import CameraModel
 from hsvs_drake.sim.results import SimulationResult, build_log, compute_metrics, logged_data
+from hsvs_drake.studies.identity import scenario_identity
 from hsvs_drake.vision.estimator import frames_summary
 from hsvs_drake.world.uncertainty import has_dispersion
 
@@ -194,12 +194,12 @@ _BUILT_KEPT = 4
 
 
 def _build_key(scenario: Scenario) -> str:
-    """The scenario without its seed, unless the seed draws the true world (dispersion):
-    then the diagram itself differs from seed to seed."""
-    d = dc.asdict(scenario)
-    if not has_dispersion(scenario.uncertainty):
-        d["simulation"]["seed"] = 0
-    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+    """The scenario's identity (`scenario_identity`) without its seed, unless the seed
+    draws the true world (dispersion): then the diagram itself differs from seed to seed."""
+    if has_dispersion(scenario.uncertainty):
+        return scenario_identity(scenario, scenario.simulation.seed)
+    unseeded = dc.replace(scenario, simulation=dc.replace(scenario.simulation, seed=0))
+    return scenario_identity(unseeded, None)
 
 
 def run_reusing(scenario: Scenario) -> tuple[SimulationResult, float]:

@@ -11,10 +11,8 @@ with the all-sources total beside the root-sum-square of the singles.
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses as dc
 import gc
-import io
 import math
 import os
 from collections.abc import Iterable
@@ -24,14 +22,9 @@ import numpy as np
 
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.io.plots import new_figure, save_figure
-from hsvs_drake.studies.sweep import (
-    append_row,
-    executor,
-    progress_bar,
-    rewrite_table,
-    scenario_identity,
-    wait_all,
-)
+from hsvs_drake.studies.executor import executor, progress_bar, wait_all
+from hsvs_drake.studies.identity import scenario_identity
+from hsvs_drake.studies.table import append_row, drop_torn_tail, read_table, rewrite_table
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -175,16 +168,6 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
     return row
 
 
-def _read(path: Path, columns: Iterable[str]) -> list[dict]:
-    if not path.exists():
-        return []
-    lines = path.read_text().splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        lines = lines[:-1]  # a torn last line: an interrupted write
-    rows = list(csv.DictReader(io.StringIO("".join(lines))))
-    return [r for r in rows if r.get("status")]
-
-
 def budget(
     scenario_file: str | Path | Scenario,
     seeds: Iterable[int],
@@ -219,7 +202,8 @@ def budget(
     runs_path = out / RUNS_FILE
     seeds = sorted({int(s) for s in seeds})
     wanted = {(c, seed): scenario_identity(s, seed) for c, s in cases.items() for seed in seeds}
-    existing = _read(runs_path, RUN_COLUMNS)
+    drop_torn_tail(runs_path)  # a row torn by an interruption; the next one must not join it
+    existing = read_table(runs_path)
     kept = [r for r in existing if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
     done = {(r["case"], int(r["seed"])) for r in kept}
     stale = len(existing) - len(kept)
@@ -233,7 +217,7 @@ def budget(
             for fut in wait_all(pool, futures, "budget"):
                 append_row(runs_path, fut.result(), RUN_COLUMNS)
                 bar.update()
-    rows = summarize_budget(_read(runs_path, RUN_COLUMNS), list(cases))
+    rows = summarize_budget(read_table(runs_path), list(cases))
     rewrite_table(out / BUDGET_FILE, rows, _summary_columns(rows))
     plot_budget(rows, out / "budget.png", scenario.name)
     return rows, {"reused": len(done), "ran": len(todo), "stale": stale}

@@ -362,7 +362,7 @@ def margins_against(scenario: Scenario, field: str, values: list) -> list[float]
     ConfigError
         A value the field does not allow (range-checked as in a sweep).
     """
-    from hsvs_drake.studies.sweep import apply_value
+    from hsvs_drake.config.overrides import apply_value
 
     out = []
     for v in values:

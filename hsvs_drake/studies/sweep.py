@@ -1,40 +1,29 @@
 """Parameter sweeps: any scalar scenario field (numbers, booleans, strings such as
-`vision.smoothing`) × seeds, on local processes or a Dask cluster through one
-`concurrent.futures` executor interface.
+`vision.smoothing`) × seeds, on local processes or a Dask cluster
+(`hsvs_drake.studies.executor`).
 
-Each finished run is appended to `results.csv` at once (one line, flushed), so an
-interrupted sweep resumes without redoing or losing runs: on start, the (value, seed)
-pairs already in the table are skipped. Every run builds its own diagram in its worker
-process, and the worker collects garbage between runs (Drake's C++ memory is invisible
-to Python's GC otherwise).
+Each finished run is appended to `results.csv` at once (`hsvs_drake.studies.table`), so
+an interrupted sweep resumes without redoing or losing runs: on start, the (value, seed)
+pairs already in the table with a matching identity (`run_identity`) are skipped. A worker
+builds each distinct diagram once and reuses it for every seed it is given (the seed
+lives in the Context; `hsvs_drake.sim.simulate.run_reusing`), unless the seed draws the
+true world (dispersion), and collects garbage between runs (Drake's C++ memory is
+invisible to Python's GC otherwise).
 """
 
-from __future__ import annotations
-
-import copy
-import csv
-import dataclasses as dc
 import gc
-import hashlib
-import io
-import json
 import os
-import sys
-import threading
-import time
-import typing
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
-from contextlib import contextmanager
-from multiprocessing import get_context
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from hsvs_drake import __version__
-from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
+from hsvs_drake.config import Scenario, load_scenario
+from hsvs_drake.config.overrides import apply_value, normalized_values
 from hsvs_drake.io.plots import new_figure, save_figure
+from hsvs_drake.studies.executor import executor, progress_bar, wait_all
+from hsvs_drake.studies.identity import scenario_identity
+from hsvs_drake.studies.table import append_row, drop_torn_tail, read_table, rewrite_table
 
 RESULTS_FILE = "results.csv"
 KEY_COLUMNS = ("param", "value", "seed", "identity")
@@ -58,160 +47,6 @@ METRIC_COLUMNS = (
     "wall_time_s",
 )
 COLUMNS = KEY_COLUMNS + METRIC_COLUMNS
-
-
-def parse_param(text: str) -> tuple[str, list[str]]:
-    """'camera.rate_hz=30,60,120' → ('camera.rate_hz', ['30', '60', '120']).
-
-    Parameters
-    ----------
-    text : str
-        The --param argument, FIELD=V1,V2,... (spaces around the values and empty values
-        are dropped).
-
-    Returns
-    -------
-    field : str
-        The field's dotted path.
-    values : list of str
-        Its values, as text, in the given order.
-
-    Raises
-    ------
-    ConfigError
-        If there is no "=", no field, or no value.
-    """
-    if "=" not in text:
-        raise ConfigError(f"--param {text!r}: expected FIELD=V1,V2,... (e.g. camera.rate_hz=30,120,350)")
-    field, values = text.split("=", 1)
-    items = [v.strip() for v in values.split(",") if v.strip()]
-    if not field.strip() or not items:
-        raise ConfigError(f"--param {text!r}: expected FIELD=V1,V2,... with at least one value")
-    return field.strip(), items
-
-
-def _field_type(scenario: Scenario, path: str) -> tuple[object, str | int, type]:
-    """(container, key, type) of a scalar field; `a.b[i]` picks one entry of a list field
-    (a gain of one axis, say)."""
-    index = None
-    if path.endswith("]") and "[" in path:
-        path, _, idx = path[:-1].partition("[")
-        try:
-            index = int(idx)
-        except ValueError:
-            raise ConfigError(f"--param {path}[{idx}]: the index must be an integer") from None
-    node: object = scenario
-    parts = path.split(".")
-    for part in parts[:-1]:
-        if not dc.is_dataclass(node) or part not in {f.name for f in dc.fields(node)}:
-            raise ConfigError(f"--param {path}: no such scenario section {part!r}")
-        node = getattr(node, part)
-    name = parts[-1]
-    if not dc.is_dataclass(node):
-        raise ConfigError(f"--param {path}: not a scenario field")
-    hints = typing.get_type_hints(type(node))
-    if name not in hints:
-        allowed = ", ".join(f.name for f in dc.fields(node))
-        raise ConfigError(f"--param {path}: unknown field {name!r}; fields here: {allowed}")
-    tp = hints[name]
-    if index is not None:
-        if typing.get_origin(tp) is not list:
-            raise ConfigError(f"--param {path}[{index}]: {path} is not a list")
-        values = getattr(node, name)
-        if not 0 <= index < len(values):
-            raise ConfigError(f"--param {path}[{index}]: index out of range 0..{len(values) - 1}")
-        return values, index, typing.get_args(tp)[0]
-    if path == "simulation.seed":
-        raise ConfigError("--param simulation.seed: seeds are swept with --seeds, not --param")
-    if tp not in (int, float, bool, str):
-        raise ConfigError(
-            f"--param {path}: is {tp}, not a scalar; sweeps take int, float, bool or str fields"
-        )
-    return node, name, tp
-
-
-def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
-    """A copy of the scenario with one field set from text, type- and range-checked.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The base scenario (not modified).
-    path : str
-        The field's dotted path, e.g. "camera.rate_hz"; "section.field[i]" sets entry i
-        of a list field. The field must be an int, float, bool or str.
-    value : str
-        The value as text (a bool is "true", "false", "1" or "0").
-
-    Returns
-    -------
-    Scenario
-        The modified copy, validated; ConfigError if the path or the value is bad.
-    """
-    s = copy.deepcopy(scenario)
-    node, name, tp = _field_type(s, path)
-    try:
-        if tp is bool:
-            if value.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(value)
-            v: object = value.lower() in ("true", "1")
-        elif tp is int:
-            v = int(value)
-        elif tp is float:
-            v = float(value)
-        else:
-            v = value
-    except ValueError:
-        raise ConfigError(f"--param {path}={value}: not a valid {tp.__name__}") from None
-    if isinstance(name, int):
-        node[name] = v
-    else:
-        setattr(node, name, v)
-    try:
-        validate(s)
-    except ConfigError as e:
-        raise ConfigError(f"--param {path}={value}: {e}") from None
-    return s
-
-
-def normalize_value(scenario: Scenario, path: str, value: str) -> str:
-    """The canonical text of a value for a field: "0120" → "120", "1e2" → "100.0" for a
-    float, "True" → "true", strings as given; ConfigError if it is not valid there."""
-    _, _, tp = _field_type(copy.deepcopy(scenario), path)
-    apply_value(scenario, path, value)  # the same checks as a run
-    if tp is bool:
-        return "true" if value.lower() in ("true", "1") else "false"
-    if tp is int:
-        return str(int(value))
-    if tp is float:
-        return repr(float(value))
-    return value
-
-
-def normalized_values(scenario: Scenario, path: str, values: list[str]) -> list[str]:
-    """Each value in canonical text, duplicates dropped, the given order kept."""
-    return list(dict.fromkeys(normalize_value(scenario, path, v) for v in values))
-
-
-def scenario_identity(scenario: Scenario, seed: int) -> str:
-    """A short hash of the resolved scenario, the seed and the package version.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The case's resolved scenario.
-    seed : int
-        The run's seed.
-
-    Returns
-    -------
-    str
-        The first 16 hex digits of the SHA-256 of the JSON of all three.
-    """
-    payload = json.dumps(
-        {"scenario": dc.asdict(scenario), "seed": seed, "version": __version__}, sort_keys=True
-    )
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def run_identity(scenario: Scenario, param: str, value: str, seed: int) -> str:
@@ -282,176 +117,6 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
     return row
 
 
-def read_table(path: Path) -> list[dict]:
-    """Rows of a results table; a torn last line (interrupted mid-write) is dropped.
-
-    Parameters
-    ----------
-    path : Path
-        The results.csv file (missing: no rows).
-
-    Returns
-    -------
-    list of dict
-        One dict per row with a non-empty "status", column name to text (as
-        csv.DictReader reads it).
-    """
-    if not path.exists():
-        return []
-    text = path.read_text()
-    lines = text.splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        lines = lines[:-1]
-    rows = list(csv.DictReader(io.StringIO("".join(lines))))
-    return [r for r in rows if r.get("status")]
-
-
-def _drop_torn_tail(path: Path) -> None:
-    """Cut an unterminated last line (a run interrupted mid-write) off the table, so the
-    next row does not get glued to it."""
-    if not path.exists():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        with path.open("r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
-
-
-def rewrite_table(path: Path, rows: list[dict], columns: tuple[str, ...] = COLUMNS) -> None:
-    """Replace a results table by these rows, through a temporary file and a rename."""
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
-
-
-def append_row(path: Path, row: dict, columns: tuple[str, ...] = COLUMNS) -> None:
-    """Append one row to a results table at once (a header first if it is new), flushed
-    and synced, so an interrupted run loses at most the row being written."""
-    new = not path.exists() or path.stat().st_size == 0
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
-    if new:
-        writer.writeheader()
-    writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
-    with path.open("a", newline="") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-
-
-@contextmanager
-def executor(workers: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
-    """A `concurrent.futures.Executor`: local spawn processes, or a Dask cluster's
-    client executor when `scheduler` (tcp://HOST:PORT) is given.
-
-    Parameters
-    ----------
-    workers : int, optional
-        Local worker processes (default: the CPU count); unused with a scheduler.
-    scheduler : str, optional
-        Address of a Dask scheduler, tcp://HOST:PORT.
-
-    Yields
-    ------
-    context manager of concurrent.futures.Executor
-        Use as ``with executor(...) as pool``; the pool (or the Dask client) is shut
-        down on exit. ConfigError if the scheduler cannot be reached.
-    """
-    if scheduler:
-        from distributed import Client
-
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as e:
-            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
-        with client:
-            try:
-                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
-            except (TimeoutError, OSError):
-                raise ConfigError(
-                    f"--scheduler {scheduler}: no worker joined in {WORKER_WAIT_S:.0f} s; start dask workers"
-                ) from None
-            # A task whose worker dies is rerun elsewhere (retries); a cluster left with
-            # no worker at all is noticed by `wait_all`.
-            pool = client.get_executor(pure=False, retries=2)
-            pool.alive = lambda: bool(client.scheduler_info().get("workers"))
-            yield pool
-        return
-    # spawn, not fork: the parent has pydrake (and maybe threads) loaded already. The
-    # workers end with their parent, even one killed with SIGKILL.
-    with ProcessPoolExecutor(
-        max_workers=workers or os.cpu_count() or 1,
-        mp_context=get_context("spawn"),
-        initializer=_end_with_parent,
-        initargs=(os.getpid(),),
-    ) as pool:
-        pool.alive = lambda: True
-        yield pool
-
-
-WORKER_WAIT_S = 45.0  # s, how long a Dask cluster may have no worker (with start-up: a reply within 60 s)
-
-
-def _end_with_parent(parent_pid: int) -> None:
-    """In a worker process: exit as soon as the parent is gone (a killed parent's pool
-    would otherwise leave its workers running, re-parented)."""
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
-def wait_all(pool: Executor, futures: list, what: str):
-    """Yield each future as it finishes; ConfigError if the pool has had no worker for
-    `WORKER_WAIT_S` while runs are left (the rows finished so far are kept)."""
-    pending = set(futures)
-    idle_since = None
-    while pending:
-        finished, pending = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
-        yield from finished
-        if finished or pool.alive():
-            idle_since = None
-        elif idle_since is None:
-            idle_since = time.monotonic()
-        elif time.monotonic() - idle_since > WORKER_WAIT_S:
-            raise ConfigError(
-                f"{what}: no worker for {WORKER_WAIT_S:.0f} s, {len(pending)} runs left undone; "
-                "the finished ones are in the table: rerun to resume"
-            )
-
-
-def progress_bar(total: int, done: int, what: str = "sweep"):
-    """A tqdm bar on stderr (in a log, refreshed at most every 10 s).
-
-    Parameters
-    ----------
-    total : int
-        Number of runs in all.
-    done : int
-        Runs already done (the bar's starting count).
-    what : str, optional
-        The bar's label.
-
-    Returns
-    -------
-    tqdm
-        The bar, to use as a context manager and `update()` once per finished run;
-        refreshed at most every 0.5 s on a terminal.
-    """
-    tty = sys.stderr.isatty()
-    return tqdm(
-        total=total, initial=done, desc=what, unit="run", file=sys.stderr, mininterval=0.5 if tty else 10.0
-    )
-
-
 def sweep(
     scenario_file: str | Path,
     param: str,
@@ -503,7 +168,7 @@ def sweep(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = out / RESULTS_FILE
-    _drop_torn_tail(table)
+    drop_torn_tail(table)
     seeds = list(dict.fromkeys(int(s) for s in seeds))
     wanted = {(v, s): run_identity(scenario, param, v, s) for v in values for s in seeds}
     rows = read_table(table)
@@ -517,7 +182,7 @@ def sweep(
     stale = [r for r in rows if is_stale(r)]
     if stale:
         rows = [r for r in rows if not is_stale(r)]
-        rewrite_table(table, rows)
+        rewrite_table(table, rows, COLUMNS)
     done = {(r["value"], int(r["seed"])) for r in rows if r["param"] == param} & set(wanted)
     todo = [key for key in wanted if key not in done]
     if stop_after is not None:
@@ -531,7 +196,7 @@ def sweep(
         futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
         for fut in wait_all(pool, futures, "sweep"):
             row = fut.result()
-            append_row(table, row)
+            append_row(table, row, COLUMNS)
             bar.update()
             if counts is not None:
                 counts["built"] += row.get("build_time_s", 0.0) > 0

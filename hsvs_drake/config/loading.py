@@ -1,0 +1,204 @@
+"""Reading a scenario file: bounded YAML, each key once, walked against the schema and
+built into a `Scenario` in that one walk, then range-checked (`validate`).
+
+The file is parsed once, by PyYAML's safe loader. The walk names an unknown key or a
+wrong type by its full dotted path, and converts as Drake's `yaml_load_typed` does: an
+integer or a YAML 1.2 number that PyYAML reads as a string (5e-4, with no dot) becomes a
+float for a float field; a section merges into its defaults; a list replaces its default
+whole, each list item starting from its own defaults.
+
+Drake's loader used to parse every file a second time, to build the dataclasses once this
+walk had checked the raw YAML. It caught nothing the walk had not refused first (unknown
+keys, a list or mapping for a scalar, a value of another type; the walk is the stricter,
+refusing e.g. 2.0 for an integer field), so the walk now builds the scenario itself.
+"""
+
+import dataclasses as dc
+import re
+import typing
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import yaml
+
+from hsvs_drake.config.rules import ConfigError, short
+from hsvs_drake.config.scenario import Scenario
+from hsvs_drake.config.validation import validate
+
+MAX_SCENARIO_BYTES = 1_000_000  # a scenario is a page of YAML, not a data file
+MAX_YAML_NODES = 20_000  # mappings, lists and scalars, counting each alias use
+
+# YAML 1.2 numbers that PyYAML (YAML 1.1) reads as strings, e.g. 5e-4 (no dot); Drake's
+# own loader reads them as numbers.
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def load_scenario(filename: str | Path) -> Scenario:
+    """Read, type-check and range-check a scenario file; raise ConfigError if it is bad.
+
+    Parameters
+    ----------
+    filename : str or Path
+        The scenario's YAML file.
+
+    Returns
+    -------
+    Scenario
+        The scenario, every unset field at its default; its name is the file's stem
+        unless the file sets one.
+    """
+    path = Path(filename)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such scenario file")
+    raw = read_yaml(path)
+    with _in_file(path):
+        # An empty file (or only comments) is the default scenario.
+        scenario = _build(raw, Scenario, "", Scenario())
+        if not scenario.name:
+            scenario.name = path.stem
+        validate(scenario)
+    return scenario
+
+
+@contextmanager
+def _in_file(path: Path) -> Iterator[None]:
+    """A ConfigError raised inside, with the file's name in front of its message."""
+    try:
+        yield
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def _build(node: object, schema: type, path: str, into: object) -> object:
+    """Walk raw YAML against a dataclass schema, setting each value given into `into` (a
+    `schema` instance at its defaults); ConfigError naming the first bad key or type."""
+    if not isinstance(node, dict):
+        raise ConfigError(f"{path or 'scenario'}: expected a mapping of fields, got {short(node)}")
+    hints = typing.get_type_hints(schema)
+    for key, value in node.items():
+        where = f"{path}.{key}" if path else str(key)
+        if key not in hints:
+            allowed = ", ".join(f.name for f in dc.fields(schema))
+            raise ConfigError(f"{where}: unknown key; allowed keys here: {allowed}")
+        setattr(into, key, _typed(value, hints[key], where, getattr(into, key)))
+    return into
+
+
+def _typed(value: object, tp: object, where: str, default: object) -> object:
+    """A raw YAML value as a field of type `tp` whose default is `default`."""
+    if dc.is_dataclass(tp):
+        return _build(value, tp, where, default)
+    if typing.get_origin(tp) is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: got {short(value)}, expected {_type_name(tp)}")
+        (item,) = typing.get_args(tp)
+        fresh = dc.is_dataclass(item)  # each list item starts from its own defaults
+        return [_typed(v, item, f"{where}[{i}]", item() if fresh else None) for i, v in enumerate(value)]
+    if not _is_scalar(value, tp):
+        expected = "true or false" if tp is bool else _type_name(tp)
+        raise ConfigError(f"{where}: got {short(value)}, expected {expected}")
+    if tp is not float:
+        return value
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(f"{where}: {short(value)} is too large for a number") from None
+
+
+def _is_scalar(value: object, tp: object) -> bool:
+    """Whether raw YAML `value` can be a field of scalar type `tp`."""
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is float:
+        return (isinstance(value, (int, float)) and not isinstance(value, bool)) or (
+            isinstance(value, str) and _NUMBER.fullmatch(value) is not None
+        )
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return tp is str and isinstance(value, str)
+
+
+def _type_name(tp: object) -> str:
+    if tp is bool:
+        return "a boolean"
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is str:
+        return "a string"
+    if dc.is_dataclass(tp):
+        return "a mapping of fields"
+    if typing.get_origin(tp) is list:
+        item = typing.get_args(tp)[0]
+        if dc.is_dataclass(item):
+            return "a list of mappings of fields"
+        return f"a list of {_type_name(item).split(' ', 1)[1]}s"
+    return str(tp)
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML would
+    keep the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(
+                    f"{short(key)}: given twice (line {key_node.start_mark.line + 1}); give each key once"
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _count_nodes(node, budget: list[int]) -> None:
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise ConfigError(f"more than {MAX_YAML_NODES} values (nested aliases?); a scenario is far smaller")
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _count_nodes(k, budget)
+            _count_nodes(v, budget)
+    elif isinstance(node, list):
+        for v in node:
+            _count_nodes(v, budget)
+
+
+def read_yaml(path: Path) -> dict:
+    """The raw YAML of a scenario file: UTF-8 text of bounded size, each key once, a
+    bounded number of values; ConfigError naming the file otherwise.
+
+    Parameters
+    ----------
+    path : Path
+        The YAML file.
+
+    Returns
+    -------
+    dict
+        The parsed document ({} for an empty file or one of only comments; any other
+        root, e.g. `false` or a list, is returned as it is for the caller to refuse).
+    """
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"{path}: {size} bytes; a scenario file must be under {MAX_SCENARIO_BYTES} bytes")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{path}: not UTF-8 text (byte {e.start}); a scenario is a YAML text file"
+        ) from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+    with _in_file(path):
+        try:
+            raw = yaml.load(text, Loader=_UniqueKeyLoader)
+        except yaml.YAMLError as e:
+            first = str(e).strip().splitlines()[0]
+            raise ConfigError(f"not valid YAML ({short(first, 120)})") from None
+        raw = {} if raw is None else raw  # an empty file (or only comments); `false` is not
+        _count_nodes(raw, [MAX_YAML_NODES])
+    return raw

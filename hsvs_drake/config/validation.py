@@ -1,0 +1,51 @@
+"""Range-checking a scenario: every field's own rule, then each section's rules that
+relate its fields (`check_together`), depth first."""
+
+import dataclasses as dc
+
+from hsvs_drake.config.scenario import Scenario
+
+
+def check_fields(obj: object, where: str = "") -> None:
+    """Apply every field's own rule, depth first, then the section's `check_together`.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        A Scenario or one of its sections.
+    where : str, optional
+        Dotted path prefix of `obj` in error messages, e.g. "camera." ("" at the root).
+
+    Returns
+    -------
+    None
+        Raises ConfigError at the first field that breaks its rule.
+    """
+    for f in dc.fields(obj):
+        value = getattr(obj, f.name)
+        path = f"{where}{f.name}"
+        if dc.is_dataclass(value):
+            check_fields(value, path + ".")
+        elif isinstance(value, list) and value and dc.is_dataclass(value[0]):
+            for i, item in enumerate(value):
+                check_fields(item, f"{path}[{i}].")
+        elif "rule" in f.metadata:
+            f.metadata["rule"].check(path, value)
+    together = getattr(obj, "check_together", None)
+    if together is not None:
+        together(where)
+
+
+def validate(s: Scenario) -> None:
+    """Range-check a Scenario; raise ConfigError naming the first bad field.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario to check.
+
+    Returns
+    -------
+    None
+    """
+    check_fields(s)
