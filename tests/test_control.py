@@ -18,6 +18,7 @@ from hsvs_drake.control import (
     PositionGains,
     RateController,
     RateGains,
+    attitude_axes,
     attitude_control,
     attitude_from_thrust,
     mix,
@@ -26,7 +27,7 @@ from hsvs_drake.control import (
     thrust_from_acceleration,
     velocity_setpoint,
 )
-from hsvs_drake.geometry.frames import GRAVITY, quat_from_matrix, quat_to_matrix, rot_z
+from hsvs_drake.geometry.frames import GRAVITY, quat_from_columns, quat_from_matrix, quat_to_matrix, rot_z
 from hsvs_drake.world.plant import allocation_matrix
 
 C = ControllerConfig()
@@ -136,6 +137,50 @@ def test_position_step_horizontal_tracking_anti_windup():
     assert integral[0] < unsaturated
 
 
+def test_position_step_tilt_limited_hand_values():
+    """PX4's horizontal tracking anti-windup on a hand-worked case: 1 m behind, at rest.
+
+    v_sp = K_p e = 2 m/s, a_sp = K_v v_sp = 10 m/s² asks for more than the 45° tilt
+    allows at hover thrust: T_xy = min(m g tan 45°, sqrt(T_max² - (m g)²)), and the
+    integrator takes e_v - (2 / K_v) (a_sp - T_xy / m).
+    """
+    dt = 1.0 / C.position_rate_hz
+    thrust, integral, _ = position_control_step(
+        np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3), PG, dt
+    )
+    assert C.kp_position[0] == 2.0 and C.kp_velocity[0] == 5.0 and C.max_tilt_deg == 45.0
+    t_max = C.thrust_max_fraction * 4 * V.thrust_max_per_rotor_n
+    t_xy = min(MG, math.sqrt(t_max**2 - MG**2))
+    np.testing.assert_allclose(thrust, [t_xy, 0.0, MG], rtol=1e-12)
+    e_x = 2.0 - (2.0 / 5.0) * (10.0 - t_xy / V.mass_kg)
+    assert integral[0] == pytest.approx(C.ki_velocity[0] * e_x * dt, rel=1e-12)
+    assert integral[1] == 0.0 and integral[2] == 0.0
+
+
+def test_position_step_vertical_saturation_clamps_thrust():
+    """Far below the setpoint: T_z = T_max (MPC_THR_MAX), nothing left for the horizontal."""
+    dt = 1.0 / C.position_rate_hz
+    thrust, _, _ = position_control_step(
+        np.zeros(3), np.zeros(3), np.array([0.5, 0.0, 10.0]), np.zeros(3), np.zeros(3), np.zeros(3), PG, dt
+    )
+    t_max = C.thrust_max_fraction * 4 * V.thrust_max_per_rotor_n
+    # v_z,sp = MPC_Z_VEL_MAX_UP, a_z = K_v,z v_z,sp: m (g + a_z) > T_max
+    assert V.mass_kg * (GRAVITY + C.kp_velocity[2] * C.max_velocity_up_mps) > t_max
+    np.testing.assert_allclose(thrust, [0.0, 0.0, t_max], atol=1e-12)
+
+
+def test_position_step_brake_holds_the_integrator():
+    """Target lost: v_sp = 0 whatever the setpoint, so a = K_v (-v) + ∫; ∫ unchanged."""
+    dt = 1.0 / C.position_rate_hz
+    v, integral0 = np.array([0.2, -0.1, 0.05]), np.array([0.3, -0.2, 0.1])
+    thrust, integral, _ = position_control_step(
+        np.zeros(3), v, np.array([1.0, 1.0, 1.0]), integral0, v, np.zeros(3), PG, dt, brake=True
+    )
+    acc = np.array(C.kp_velocity) * -v + integral0
+    np.testing.assert_allclose(thrust, V.mass_kg * (acc + [0, 0, GRAVITY]), rtol=1e-12)
+    np.testing.assert_array_equal(integral, integral0)
+
+
 # --- attitude setpoint (eq 9-12) ----------------------------------------------------
 
 finite = st.floats(-50.0, 50.0, allow_nan=False)
@@ -187,6 +232,14 @@ def test_forward_thrust_pitches_nose_down():
     R = attitude_from_thrust(np.array([1.0, 0.0, 8.0]), 0.0)
     assert R[2, 0] < 0  # body x points below the horizon (FLU)
     assert R[0, 2] > 0
+
+
+@given(st.floats(-1.2, 1.2), st.floats(-1.2, 1.2), angles, st.floats(0.1, 50.0, allow_nan=False))
+def test_attitude_from_thrust_is_drakes_roll_pitch_yaw(roll, pitch, yaw, magnitude):
+    """Against Drake: R = R_z(ψ) R_y(θ) R_x(φ) has x_B = [cψ cθ, sψ cθ, -sθ], in the vertical
+    plane of the yaw, so PX4's attitude for the thrust along its z_B at yaw ψ is that R."""
+    R = RotationMatrix(RollPitchYaw(roll, pitch, yaw)).matrix()
+    np.testing.assert_allclose(attitude_from_thrust(magnitude * R[:, 2], yaw), R, atol=1e-9)
 
 
 # --- attitude P (eq 13-15) ----------------------------------------------------------
@@ -303,6 +356,20 @@ def test_mix_spread_too_large_scales_roll_pitch():
     assert sat[0] == 1.0
 
 
+@given(st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4))
+def test_mix_of_a_feasible_demand_is_the_least_squares_solve(u):
+    """A demand [F, τ] = A f* made from rotor thrusts f* within the limits is met exactly:
+    the mixer returns numpy.linalg.lstsq's (here unique) solution of A f = [F, τ]."""
+    f_min, f_max = V.thrust_min_per_rotor_n, V.thrust_max_per_rotor_n
+    f_true = f_min + 1e-6 + np.array(u) * (f_max - f_min - 2e-6)
+    demand = A @ f_true
+    f, sat = mix(demand[0], demand[1:], MX)
+    f_lstsq, *_ = np.linalg.lstsq(A, demand, rcond=None)
+    np.testing.assert_allclose(f, f_lstsq, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(f, f_true, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(sat, 0.0)
+
+
 @given(st.floats(0.0, 30.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-0.5, 0.5))
 def test_mix_always_within_limits(thrust, tx, ty, tz):
     f, _ = mix(thrust, np.array([tx, ty, tz]), MX)
@@ -379,12 +446,7 @@ def test_rate_controller_system():
 def test_float_quaternion_of_attitude_matches_drake(t, yaw):
     """The 250 Hz path's quaternion of the attitude setpoint against Drake's own
     RotationMatrix → Quaternion (an independent implementation), sign made w >= 0."""
-    from pydrake.math import RotationMatrix
-
-    from hsvs_drake.control.position import _attitude_columns
-    from hsvs_drake.geometry.frames import quat_from_columns
-
-    q = np.array(quat_from_columns(*_attitude_columns(*t, yaw)))
+    q = np.array(quat_from_columns(*attitude_axes(*t, yaw)))
     ref = RotationMatrix(attitude_from_thrust(np.array(t), yaw)).ToQuaternion().wxyz()
     ref = ref if ref[0] >= 0 else -ref
     np.testing.assert_allclose(q, ref, atol=1e-12)

@@ -4,6 +4,7 @@ from hsvs_drake.control.attitude import AttitudeController, AttitudeGains, attit
 from hsvs_drake.control.position import (
     PositionController,
     PositionGains,
+    attitude_axes,
     attitude_from_thrust,
     position_control_step,
     thrust_from_acceleration,
@@ -19,6 +20,7 @@ __all__ = [
     "PositionGains",
     "RateController",
     "RateGains",
+    "attitude_axes",
     "attitude_control",
     "attitude_from_thrust",
     "mix",

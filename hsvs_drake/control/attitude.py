@@ -24,9 +24,11 @@ from hsvs_drake.geometry.frames import quat_multiply_floats as _qmul
 
 @dataclass(frozen=True)
 class AttitudeGains:
-    kp: tuple[float, float, float]  # 1/s, [roll, pitch, yaw], yaw already divided by yaw_weight
-    yaw_weight: float  # -
-    rate_limit: tuple[float, float, float]  # rad/s
+    """Numeric form of the attitude part of ControllerConfig, per body axis [roll, pitch, yaw]."""
+
+    kp: tuple[float, float, float]  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P / MC_YAW_WEIGHT
+    yaw_weight: float  # -, MC_YAW_WEIGHT
+    rate_limit: tuple[float, float, float]  # rad/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
 
     @staticmethod
     def from_config(c: ControllerConfig) -> AttitudeGains:
@@ -71,16 +73,20 @@ def attitude_control(q: np.ndarray, q_sp: np.ndarray, g: AttitudeGains) -> np.nd
     """
     q = tuple(float(v) for v in q)
     q_sp = tuple(float(v) for v in q_sp)
+    # Reduced attitude: q_red = q_arc(z_B, z_B,sp) ⊗ q, the shortest tilt to the thrust axis
     q_red = _shortest_arc(_z_axis(q), _z_axis(q_sp))
     if abs(q_red[1]) > 1 - 1e-5 or abs(q_red[2]) > 1 - 1e-5:
         q_red = q_sp  # thrust exactly reversed: full attitude control gives no yaw anyway
     else:
         q_red = _qmul(q_red, q)
+    # q_mix = q_red⁻¹ ⊗ q_sp is a pure yaw; keep the fraction yaw_weight of it (PX4):
+    # q_d = q_red ⊗ [cos(w acos q_mix,w), 0, 0, sin(w asin q_mix,z)]
     q_mix = _canonical(_qmul(_qconj(q_red), q_sp))
     w = min(max(q_mix[0], -1.0), 1.0)
     z = min(max(q_mix[3], -1.0), 1.0)
     yw = g.yaw_weight
     q_d = _qmul(q_red, (math.cos(yw * math.acos(w)), 0.0, 0.0, math.sin(yw * math.asin(z))))
+    # q_e = q⁻¹ ⊗ q_d (w >= 0); ω_sp = 2 K_p q_e,xyz, clamped to the rate limits (eq 13-15)
     q_e = _canonical(_qmul(_qconj(q), q_d))
     kp, lim = g.kp, g.rate_limit
     return np.array([min(max(2.0 * q_e[i + 1] * kp[i], -lim[i]), lim[i]) for i in range(3)])
@@ -98,9 +104,12 @@ class AttitudeController(LeafSystem):
         output_ports:
         - rate_setpoint
 
-    ``attitude_setpoint`` is [q_TB_sp (w, x, y, z), thrust (N)]; the attitude is read
-    from ``relative_state`` (13-vector). ``rate_setpoint`` is [body rates (rad/s),
-    collective thrust (N)], held between ticks.
+    - ``attitude_setpoint``: `ATTITUDE_SETPOINT`, [q_TB_sp (w, x, y, z), collective
+      thrust (N)].
+    - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
+      v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)]; only q_TB is used.
+    - ``rate_setpoint``: `RATE_SETPOINT`, [body-rate setpoint w_B (rad/s, B), collective
+      thrust (N), passed through]; state, held between ticks.
     """
 
     def __init__(self, controller: ControllerConfig, hover_thrust: float):

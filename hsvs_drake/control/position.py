@@ -16,7 +16,7 @@ from pydrake.systems.framework import LeafSystem
 from hsvs_drake.config import ControllerConfig, VehicleConfig
 from hsvs_drake.feedback.target_lost import TARGET_LOST
 from hsvs_drake.geometry.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_columns
-from hsvs_drake.geometry.vectors import VectorLayout, as_floats
+from hsvs_drake.geometry.vectors import VectorLayout
 
 # [q_TB_sp (w, x, y, z), collective thrust (N)]
 ATTITUDE_SETPOINT = VectorLayout("attitude_setpoint", q_TB=4, thrust=1)
@@ -32,7 +32,8 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
 
     Body z points along the thrust; body x lies in the vertical plane of the yaw
     direction [cos yaw, sin yaw, 0] (PX4 ``bodyzToAttitude``, paper eq 9-12 in z-up).
-    A zero thrust gives the level attitude at that yaw. Floats: runs at 250 Hz.
+    A zero thrust gives the level attitude at that yaw. The matrix form of
+    `attitude_axes`, which the 250 Hz loop calls.
 
     Parameters
     ----------
@@ -47,20 +48,36 @@ def attitude_from_thrust(thrust: np.ndarray, yaw: float) -> np.ndarray:
         The desired orientation (R_TB_sp in the controller): its columns are the body axes
         x_B, y_B, z_B expressed in the z-up frame.
     """
-    xx, xy, xz, yx, yy, yz, zx, zy, zz = _attitude_columns(*(float(v) for v in thrust), float(yaw))
+    xx, xy, xz, yx, yy, yz, zx, zy, zz = attitude_axes(*(float(v) for v in thrust), float(yaw))
     return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
-def _attitude_columns(tx: float, ty: float, tz: float, yaw: float) -> tuple[float, ...]:
-    """`attitude_from_thrust` as the 9 floats x_B, y_B, z_B (for the 250 Hz loop)."""
+def attitude_axes(tx: float, ty: float, tz: float, yaw: float) -> tuple[float, ...]:
+    """The body axes x_B, y_B, z_B of `attitude_from_thrust`, as 9 floats (250 Hz).
+
+    Parameters
+    ----------
+    tx, ty, tz : float
+        Thrust vector in the z-up frame (T), N.
+    yaw : float
+        Yaw setpoint about z, rad.
+
+    Returns
+    -------
+    tuple of 9 float
+        (x_B, y_B, z_B) expressed in T, each axis as 3 components: the columns of R_TB_sp,
+        the order `quat_from_columns` takes.
+    """
     n = math.sqrt(tx * tx + ty * ty + tz * tz)
+    # z_B = t / |t| (eq 9); level if there is no thrust to follow
     zx, zy, zz = (tx / n, ty / n, tz / n) if n > 1e-9 else (0.0, 0.0, 1.0)
     cy, sy = math.cos(yaw), math.sin(yaw)
-    # x_B = y_C × z_B with y_C = [-sin yaw, cos yaw, 0]
+    # x_B = y_C × z_B with y_C = [-sin yaw, cos yaw, 0] (eq 10), then normalised
     xx, xy, xz = cy * zz, sy * zz, -sy * zy - cy * zx
     nx = math.sqrt(xx * xx + xy * xy + xz * xz)
     if nx < 1e-9:
-        # Thrust along y_C (horizontal, sideways): keep body x horizontal at the yaw.
+        # Thrust along y_C (horizontal, sideways): x_B = x_C - (x_C · z_B) z_B keeps body
+        # x horizontal at the yaw.
         d = cy * zx + sy * zy
         xx, xy, xz = cy - d * zx, sy - d * zy, -d * zz
         nx = math.sqrt(xx * xx + xy * xy + xz * xz)
@@ -68,27 +85,31 @@ def _attitude_columns(tx: float, ty: float, tz: float, yaw: float) -> tuple[floa
     if zz < 0.0:
         # Upside-down thrust: PX4 flips x so the vehicle does not yaw by 180°.
         xx, xy, xz = -xx, -xy, -xz
+    # y_B = z_B × x_B (eq 11); R_TB_sp = [x_B y_B z_B] (eq 12)
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
     return xx, xy, xz, yx, yy, yz, zx, zy, zz
 
 
 @dataclass(frozen=True)
 class PositionGains:
-    """Numeric form of the position/velocity part of ControllerConfig, SI units."""
+    """Numeric form of the position/velocity part of ControllerConfig, SI units.
+
+    The per-axis gains are [x, y, z] arrays in T (PX4's XY and Z parameters).
+    """
 
     mass: float  # kg
-    kp_position: tuple[float, float, float]  # 1/s
-    kp_velocity: tuple[float, float, float]  # 1/s
-    ki_velocity: tuple[float, float, float]  # 1/s²
-    kd_velocity: tuple[float, float, float]  # -
+    kp_position: np.ndarray  # 1/s, MPC_XY_P, MPC_Z_P
+    kp_velocity: np.ndarray  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    ki_velocity: np.ndarray  # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    kd_velocity: np.ndarray  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
     derivative_alpha: float  # -, low-pass coefficient of the velocity derivative
-    max_velocity_xy: float  # m/s
-    max_velocity_up: float  # m/s
-    max_velocity_down: float  # m/s
-    max_tilt: float  # rad
+    max_velocity_xy: float  # m/s, MPC_XY_VEL_MAX
+    max_velocity_up: float  # m/s, MPC_Z_VEL_MAX_UP
+    max_velocity_down: float  # m/s, MPC_Z_VEL_MAX_DN
+    max_tilt: float  # rad, MPC_TILTMAX_AIR
     tan_max_tilt: float  # -
-    thrust_min: float  # N, collective
-    thrust_max: float  # N, collective
+    thrust_min: float  # N, collective, MPC_THR_MIN × full thrust
+    thrust_max: float  # N, collective, MPC_THR_MAX × full thrust
 
     @staticmethod
     def from_config(c: ControllerConfig, v: VehicleConfig) -> PositionGains:
@@ -97,11 +118,11 @@ class PositionGains:
         full = 4.0 * v.thrust_max_per_rotor_n
         return PositionGains(
             mass=v.mass_kg,
-            kp_position=tuple(c.kp_position),
-            kp_velocity=tuple(c.kp_velocity),
-            ki_velocity=tuple(c.ki_velocity),
-            kd_velocity=tuple(c.kd_velocity),
-            derivative_alpha=dt / (dt + rc),
+            kp_position=_read_only(c.kp_position),
+            kp_velocity=_read_only(c.kp_velocity),
+            ki_velocity=_read_only(c.ki_velocity),
+            kd_velocity=_read_only(c.kd_velocity),
+            derivative_alpha=dt / (dt + rc),  # α = dt / (dt + RC), RC = 1 / (2π f_c)
             max_velocity_xy=c.max_velocity_xy_mps,
             max_velocity_up=c.max_velocity_up_mps,
             max_velocity_down=c.max_velocity_down_mps,
@@ -110,6 +131,12 @@ class PositionGains:
             thrust_min=c.thrust_min_fraction * full,
             thrust_max=c.thrust_max_fraction * full,
         )
+
+
+def _read_only(values: list[float]) -> np.ndarray:
+    out = np.array(values, dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 def velocity_setpoint(p_TB: np.ndarray, p_TB_sp: np.ndarray, g: PositionGains) -> np.ndarray:
@@ -129,16 +156,12 @@ def velocity_setpoint(p_TB: np.ndarray, p_TB_sp: np.ndarray, g: PositionGains) -
     (3,) ndarray
         Velocity setpoint v_TB_sp in T, m/s.
     """
-    return np.array(_velocity_setpoint(list(p_TB), list(p_TB_sp), g))
-
-
-def _velocity_setpoint(p: list[float], p_sp: list[float], g: PositionGains) -> list[float]:
-    kp = g.kp_position
-    vx, vy, vz = (kp[i] * (p_sp[i] - p[i]) for i in range(3))
-    n = math.hypot(vx, vy)
+    v_sp = g.kp_position * (np.asarray(p_TB_sp, dtype=float) - p_TB)  # v_sp = K_p (p_sp - p) (eq 6)
+    n = math.hypot(v_sp[0], v_sp[1])
     if n > g.max_velocity_xy:
-        vx, vy = vx * g.max_velocity_xy / n, vy * g.max_velocity_xy / n
-    return [vx, vy, min(max(vz, -g.max_velocity_down), g.max_velocity_up)]
+        v_sp[0:2] = v_sp[0:2] * g.max_velocity_xy / n  # |v_sp,xy| <= MPC_XY_VEL_MAX
+    v_sp[2] = min(max(v_sp[2], -g.max_velocity_down), g.max_velocity_up)
+    return v_sp
 
 
 def thrust_from_acceleration(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray:
@@ -159,17 +182,15 @@ def thrust_from_acceleration(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray
     (3,) ndarray
         Thrust vector in T, N.
     """
-    return np.array(_thrust_from_acceleration(list(acc_sp), g))
-
-
-def _thrust_from_acceleration(acc: list[float], g: PositionGains) -> list[float]:
-    t_z = min(max(g.mass * (acc[2] + GRAVITY), g.thrust_min), g.thrust_max)
-    tx, ty = g.mass * acc[0], g.mass * acc[1]
+    # T_z = m (a_z + g), within [MPC_THR_MIN, MPC_THR_MAX]
+    t_z = min(max(g.mass * (float(acc_sp[2]) + GRAVITY), g.thrust_min), g.thrust_max)
+    t_x, t_y = g.mass * float(acc_sp[0]), g.mass * float(acc_sp[1])  # T_xy = m a_xy
+    # |T_xy| <= min(T_z tan(tilt_max), sqrt(T_max² - T_z²))
     xy_max = min(t_z * g.tan_max_tilt, math.sqrt(max(g.thrust_max**2 - t_z**2, 0.0)))
-    n = math.hypot(tx, ty)
+    n = math.hypot(t_x, t_y)
     if n > xy_max:
-        tx, ty = tx * xy_max / n, ty * xy_max / n
-    return [tx, ty, t_z]
+        t_x, t_y = t_x * xy_max / n, t_y * xy_max / n
+    return np.array([t_x, t_y, t_z])
 
 
 def position_control_step(
@@ -183,16 +204,14 @@ def position_control_step(
     dt: float,
     brake: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One tick of the position/velocity cascade.
+    """One tick of the position/velocity cascade (the one the 250 Hz loop runs).
 
     With `brake` (target lost) the position loop is open: the velocity setpoint is zero
     and the integrators hold, so the vehicle levels out as it stops and keeps its
     setpoint for when the target is seen again.
 
-    Returns (thrust_T [N], new integral [m/s²], new filtered velocity derivative [m/s²]).
     The D term acts on the measured velocity (no derivative kick on setpoint steps);
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
-    Floats inside: this runs at the position rate.
 
     Parameters
     ----------
@@ -224,80 +243,35 @@ def position_control_step(
     vdot : (3,) ndarray
         The new filtered velocity derivative, m/s².
     """
-    thrust, it, vd = _position_floats(
-        *(as_floats(x) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)), g, dt, brake
-    )
-    return np.array(thrust), np.array(it), np.array(vd)
+    v, it = np.asarray(v_TB, dtype=float), np.asarray(integral, dtype=float)
+    v_sp = np.zeros(3) if brake else velocity_setpoint(np.asarray(p_TB, dtype=float), p_TB_sp, g)
+    # v̇_f += α ((v - v_prev) / dt - v̇_f): first-order low-pass of the derivative
+    vdot = vdot + g.derivative_alpha * ((v - v_prev) / dt - vdot)
+    e_v = v_sp - v
+    acc = g.kp_velocity * e_v + it - g.kd_velocity * vdot  # a_sp = K_p e_v + ∫ - K_d v̇_f (eq 7-8)
+    thrust = thrust_from_acceleration(acc, g)
+    if brake:
+        return thrust, it, vdot
+    return thrust, it + g.ki_velocity * _anti_windup(e_v, acc, thrust, g) * dt, vdot  # ∫ += K_i e_v dt (eq 8)
 
 
-def _position_floats(p, v, p_sp, it, vp, vd, g: PositionGains, dt: float, brake: bool):
-    """`position_control_step` on lists of floats, returning lists (the 250 Hz path)."""
-    v_sp = [0.0, 0.0, 0.0] if brake else _velocity_setpoint(p, p_sp, g)
-    alpha = g.derivative_alpha
-    vd = [vd[i] + alpha * ((v[i] - vp[i]) / dt - vd[i]) for i in range(3)]
-    e_v = [v_sp[i] - v[i] for i in range(3)]
-    kp, ki, kd = g.kp_velocity, g.ki_velocity, g.kd_velocity
-    acc = [kp[i] * e_v[i] + it[i] - kd[i] * vd[i] for i in range(3)]
-    thrust = _thrust_from_acceleration(acc, g)
+def _anti_windup(e_v: np.ndarray, acc: np.ndarray, thrust: np.ndarray, g: PositionGains) -> np.ndarray:
+    """The velocity error the integrator takes in, after PX4's anti-windup.
 
+    Vertical: no integration further into a collective thrust limit. Horizontal:
+    tracking, e_v,xy -= (2 / K_p) (a_sp,xy - a_xy), with a_xy the acceleration the
+    limited thrust gives (the setpoint's own if that is no smaller).
+    """
+    e_v = e_v.copy()
     if (thrust[2] >= g.thrust_max and e_v[2] > 0) or (thrust[2] <= g.thrust_min and e_v[2] < 0):
         e_v[2] = 0.0
-    ax, ay = thrust[0] / g.mass, thrust[1] / g.mass
-    if acc[0] ** 2 + acc[1] ** 2 <= ax * ax + ay * ay:
-        ax, ay = acc[0], acc[1]
-    for i, limited in ((0, ax), (1, ay)):
-        arw = 2.0 / kp[i] if kp[i] > 0 else 2.0
-        e_v[i] -= arw * (acc[i] - limited)
-    if not brake:
-        it = [it[i] + ki[i] * e_v[i] * dt for i in range(3)]
-    return thrust, it, vd
-
-
-def position_control_reference(
-    p_TB: np.ndarray,
-    v_TB: np.ndarray,
-    p_TB_sp: np.ndarray,
-    integral: np.ndarray,
-    v_prev: np.ndarray,
-    vdot: np.ndarray,
-    g: PositionGains,
-    dt: float,
-    brake: bool = False,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`position_control_step` written plainly in numpy: the reference the 250 Hz float
-    path is tested against (tests/test_fast_paths.py) and benchmarked against
-    (benchmarks/fast_paths.py).
-
-    Parameters and returns are those of `position_control_step`.
-    """
-    p, v, p_sp, it, vp, vd = (
-        np.asarray(x, dtype=float) for x in (p_TB, v_TB, p_TB_sp, integral, v_prev, vdot)
-    )
-    kp, ki, kd = (np.asarray(k, dtype=float) for k in (g.kp_velocity, g.ki_velocity, g.kd_velocity))
-    v_sp = np.zeros(3)
-    if not brake:
-        v_sp = np.asarray(g.kp_position) * (p_sp - p)
-        n = np.linalg.norm(v_sp[0:2])
-        if n > g.max_velocity_xy:
-            v_sp[0:2] *= g.max_velocity_xy / n
-        v_sp[2] = np.clip(v_sp[2], -g.max_velocity_down, g.max_velocity_up)
-    vd = vd + g.derivative_alpha * ((v - vp) / dt - vd)
-    e_v = v_sp - v
-    acc = kp * e_v + it - kd * vd
-    t_z = np.clip(g.mass * (acc[2] + GRAVITY), g.thrust_min, g.thrust_max)
-    t_xy = g.mass * acc[0:2]
-    xy_max = min(t_z * g.tan_max_tilt, np.sqrt(max(g.thrust_max**2 - t_z**2, 0.0)))
-    if np.linalg.norm(t_xy) > xy_max:
-        t_xy *= xy_max / np.linalg.norm(t_xy)
-    thrust = np.array([*t_xy, t_z])
-    if (t_z >= g.thrust_max and e_v[2] > 0) or (t_z <= g.thrust_min and e_v[2] < 0):
-        e_v[2] = 0.0
-    limited = t_xy / g.mass
-    if acc[0:2] @ acc[0:2] <= limited @ limited:
+    limited = thrust[0:2] / g.mass
+    if acc[0] ** 2 + acc[1] ** 2 <= limited[0] * limited[0] + limited[1] * limited[1]:
         limited = acc[0:2]
-    arw = np.where(kp[0:2] > 0, 2.0 / np.where(kp[0:2] > 0, kp[0:2], 1.0), 2.0)
+    kp = g.kp_velocity[0:2]
+    arw = np.divide(2.0, kp, out=np.full(2, 2.0), where=kp > 0)  # 2 / K_p, or 2 if K_p = 0
     e_v[0:2] -= arw * (acc[0:2] - limited)
-    return thrust, (it if brake else it + ki * e_v * dt), vd
+    return e_v
 
 
 class PositionController(LeafSystem):
@@ -314,10 +288,16 @@ class PositionController(LeafSystem):
         - attitude_setpoint
         - thrust_T
 
-    ``relative_state`` is the 13-vector of `hsvs_drake.geometry.frames` (only p_BT and v_TB are
-    used); ``setpoint`` is [p_BT_sp (m, in T), yaw_sp (rad)]. ``attitude_setpoint`` is
-    [q_TB_sp (w, x, y, z), collective thrust (N)]; ``thrust_T`` the thrust vector (N, T).
-    Both are state, held between ticks (a zero-order hold).
+    - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
+      v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)]; only p_BT and v_TB are used.
+    - ``setpoint``: `SETPOINT`, [p_BT_sp (m, T), yaw_sp (rad)].
+    - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time (s), sequence number];
+      unconnected means the target is seen. While lost the controller brakes.
+    - ``attitude_setpoint``: `ATTITUDE_SETPOINT`, [q_TB_sp (w, x, y, z), collective
+      thrust (N)].
+    - ``thrust_T``: the thrust vector (N, in T).
+
+    Both outputs are state, held between ticks (a zero-order hold).
     """
 
     def __init__(self, controller: ControllerConfig, vehicle: VehicleConfig):
@@ -327,7 +307,6 @@ class PositionController(LeafSystem):
         hover = vehicle.hover_thrust_n()
         self._relative_state = self.DeclareVectorInputPort("relative_state", RELATIVE_STATE_SIZE)
         self._setpoint = self.DeclareVectorInputPort("setpoint", SETPOINT.size)
-        # Optional: `TARGET_LOST` from the vision feedback; unconnected means seen.
         self._target_lost = self.DeclareVectorInputPort("target_lost", TARGET_LOST.size)
         self._att_sp = self.DeclareDiscreteState(np.array([1.0, 0.0, 0.0, 0.0, hover]))
         self._thrust = self.DeclareDiscreteState(np.array([0.0, 0.0, hover]))
@@ -336,26 +315,33 @@ class PositionController(LeafSystem):
         self.DeclareStateOutputPort("thrust_T", self._thrust)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
+    def _lost(self, context) -> bool:
+        port = self._target_lost
+        return port.HasValue(context) and port.Eval(context)[TARGET_LOST.lost] > 0.5
+
     def _update(self, context, discrete_state) -> None:
         M = POSITION_MEMORY
-        x = self._relative_state.Eval(context).tolist()
-        sp = self._setpoint.Eval(context).tolist()
-        mem_vector = discrete_state.get_mutable_value(self._memory)
-        mem = mem_vector.tolist()
+        x = self._relative_state.Eval(context)
+        sp = self._setpoint.Eval(context)
+        memory = discrete_state.get_mutable_value(self._memory)
         v_TB = x[REL_V_TB]
-        v_prev = mem[M.v_prev] if mem[M.primed] else v_TB
-        brake = (
-            self._target_lost.HasValue(context) and self._target_lost.Eval(context)[TARGET_LOST.lost] > 0.5
+        v_prev = memory[M.v_prev] if memory[M.primed] else v_TB
+        thrust, integral, vdot = position_control_step(
+            -x[REL_P_BT],  # p_TB = -p_BT
+            v_TB,
+            -sp[SETPOINT.p_BT],
+            memory[M.integral],
+            v_prev,
+            memory[M.vdot],
+            self._gains,
+            self._dt,
+            self._lost(context),
         )
-        p_TB = [-c for c in x[REL_P_BT]]
-        p_sp = [-c for c in sp[SETPOINT.p_BT]]
-        thrust, integral, vdot = _position_floats(
-            p_TB, v_TB, p_sp, mem[M.integral], v_prev, mem[M.vdot], self._gains, self._dt, brake
-        )
-        q = quat_from_columns(*_attitude_columns(thrust[0], thrust[1], thrust[2], sp[SETPOINT.yaw]))
-        discrete_state.get_mutable_value(self._att_sp)[:] = (*q, math.sqrt(sum(t * t for t in thrust)))
+        t = thrust.tolist()
+        q = quat_from_columns(*attitude_axes(t[0], t[1], t[2], float(sp[SETPOINT.yaw])))
+        discrete_state.get_mutable_value(self._att_sp)[:] = (*q, math.sqrt(sum(c * c for c in t)))
         discrete_state.get_mutable_value(self._thrust)[:] = thrust
-        mem_vector[M.integral] = integral
-        mem_vector[M.v_prev] = v_TB
-        mem_vector[M.vdot] = vdot
-        mem_vector[M.primed] = 1.0
+        memory[M.integral] = integral
+        memory[M.v_prev] = v_TB
+        memory[M.vdot] = vdot
+        memory[M.primed] = 1.0

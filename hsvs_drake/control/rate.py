@@ -28,26 +28,28 @@ _I_FACTOR_RATE = math.radians(400.0)  # rad/s, PX4: integrate less when the erro
 
 @dataclass(frozen=True)
 class RateGains:
-    inertia: np.ndarray  # kg·m², diagonal
-    kp: np.ndarray  # 1/s
-    ki: np.ndarray  # 1/s²
-    kd: np.ndarray  # -
-    integrator_limit: np.ndarray  # rad/s²
+    """Numeric form of the rate part of ControllerConfig: per body axis [roll, pitch,
+    yaw], as plain floats (the 1 kHz loop's arithmetic on floats beats numpy's on
+    3-vectors)."""
 
-    # Plain-float copies for the 1 kHz loop.
-    def __post_init__(self) -> None:
-        for name in ("inertia", "kp", "ki", "kd"):
-            object.__setattr__(self, f"{name}_list", np.asarray(getattr(self, name), float).tolist())
-        object.__setattr__(self, "limit_list", np.asarray(self.integrator_limit, float).tolist())
+    inertia: tuple[float, float, float]  # kg·m², diagonal of J
+    kp: tuple[float, float, float]  # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    ki: tuple[float, float, float]  # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    kd: tuple[float, float, float]  # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
+    integrator_limit: tuple[float, float, float]  # rad/s², MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
 
     @staticmethod
     def from_config(c: ControllerConfig, v: VehicleConfig) -> RateGains:
+        def floats(values: list[float]) -> tuple[float, float, float]:
+            x, y, z = (float(value) for value in values)
+            return x, y, z
+
         return RateGains(
-            np.array(v.inertia_kgm2),
-            np.array(c.kp_rate),
-            np.array(c.ki_rate),
-            np.array(c.kd_rate),
-            np.array(c.rate_integrator_limit),
+            floats(v.inertia_kgm2),
+            floats(c.kp_rate),
+            floats(c.ki_rate),
+            floats(c.kd_rate),
+            floats(c.rate_integrator_limit),
         )
 
 
@@ -64,7 +66,8 @@ def rate_control_step(
 
     `saturation` holds, per axis, +1 / -1 if the mixer could not deliver the last
     torque in the positive / negative direction, else 0; the integrator then does not
-    grow further that way. Written per axis in floats: this runs at 1 kHz.
+    grow further that way. Written per axis in floats: this runs at 1 kHz, and plain
+    numpy would cost ~5% more of a simulated second (benchmarks/fast_paths.py).
 
     Parameters
     ----------
@@ -90,49 +93,30 @@ def rate_control_step(
     integral : list of 3 float
         The new integrator, rad/s², clamped to ±g.integrator_limit.
     """
-    torque = [0.0, 0.0, 0.0]
-    new_int = [0.0, 0.0, 0.0]
-    sp, r, rp, it, sat = (as_floats(v) for v in (rate_sp, rate, rate_prev, integral, saturation))
+    w_sp, w, w_prev, w_int, sat = (as_floats(v) for v in (rate_sp, rate, rate_prev, integral, saturation))
+    torque, new_integral = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
     for i in range(3):
-        e = sp[i] - r[i]
-        acc = g.kp_list[i] * e + it[i] - g.kd_list[i] * (r[i] - rp[i]) / dt
-        torque[i] = g.inertia_list[i] * acc
-        d_int = 0.0 if sat[i] * e > 0 else max(0.0, 1.0 - (e / _I_FACTOR_RATE) ** 2) * g.ki_list[i] * e * dt
-        lim = g.limit_list[i]
-        new_int[i] = min(max(it[i] + d_int, -lim), lim)
-    return torque, new_int
-
-
-def rate_control_reference(
-    rate_sp: np.ndarray,
-    rate: np.ndarray,
-    rate_prev: np.ndarray,
-    integral: np.ndarray,
-    saturation: np.ndarray,
-    g: RateGains,
-    dt: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """`rate_control_step` written plainly in numpy: the reference the 1 kHz float path
-    is tested (tests/test_fast_paths.py) and benchmarked (benchmarks/fast_paths.py) against.
-
-    Parameters and returns are those of `rate_control_step`.
-    """
-    sp, r, rp, it, sat = (
-        np.asarray(x, dtype=float) for x in (rate_sp, rate, rate_prev, integral, saturation)
-    )
-    e = sp - r
-    torque = g.inertia * (g.kp * e + it - g.kd * (r - rp) / dt)
-    d_int = np.maximum(0.0, 1.0 - (e / _I_FACTOR_RATE) ** 2) * g.ki * e * dt
-    d_int[sat * e > 0] = 0.0
-    return torque, np.clip(it + d_int, -g.integrator_limit, g.integrator_limit)
+        error = w_sp[i] - w[i]
+        # ω̇_sp = K_p e + ∫ - K_d (ω - ω_prev) / dt: D on the measurement, no setpoint kick
+        angular_acc = g.kp[i] * error + w_int[i] - g.kd[i] * (w[i] - w_prev[i]) / dt
+        torque[i] = g.inertia[i] * angular_acc  # τ = J ω̇_sp
+        if sat[i] * error > 0:
+            d_int = 0.0  # the mixer is saturated that way: do not wind up further
+        else:
+            # PX4: i_factor = max(0, 1 - (e / 400°/s)²); ∫ += i_factor K_i e dt
+            i_factor = max(0.0, 1.0 - (error / _I_FACTOR_RATE) ** 2)
+            d_int = i_factor * g.ki[i] * error * dt
+        limit = g.integrator_limit[i]
+        new_integral[i] = min(max(w_int[i] + d_int, -limit), limit)
+    return torque, new_integral
 
 
 @dataclass(frozen=True)
 class Mixer:
     """Quad-X allocation with per-rotor limits; plain floats for the 1 kHz loop."""
 
-    A: tuple  # 4×4, [F, tau] = A f
-    A_inv: tuple  # 4×4
+    A: tuple[tuple[float, ...], ...]  # 4×4 rows, [F (N), τ (N·m)] = A f
+    A_inv: tuple[tuple[float, ...], ...]  # 4×4 rows, f = A⁻¹ [F, τ]
     f_min: float  # N, per rotor
     f_max: float  # N, per rotor
 
@@ -147,35 +131,45 @@ class Mixer:
     def allocate(self, thrust: float, tx: float, ty: float, tz: float) -> tuple[list[float], list[float]]:
         """(rotor thrusts, saturation flags per torque axis); see `mix`."""
         Ai, f_min, f_max = self.A_inv, self.f_min, self.f_max
+        # f = A⁻¹ [F, τ_x, τ_y, τ_z]
         f = [a[0] * thrust + a[1] * tx + a[2] * ty + a[3] * tz for a in Ai]
         if f_min <= min(f) and max(f) <= f_max:
             return f, [0.0, 0.0, 0.0]  # the common case: nothing saturates
+        # 1. Roll/pitch: f_rp = A⁻¹ [0, τ_x, τ_y, 0], scaled by span / spread if its spread
+        # alone exceeds the rotor range f_max - f_min.
         f_rp = [a[1] * tx + a[2] * ty for a in Ai]
         span = f_max - f_min
         spread = max(f_rp) - min(f_rp)
-        if spread > span:  # not even a collective shift fits: scale roll/pitch down
+        if spread > span:
             f_rp = [v * (span / spread) for v in f_rp]
+        # 2. Collective: f = A⁻¹ [F, 0, 0, 0] + f_rp, shifted down (or up) until it fits,
+        # giving up collective thrust to keep roll/pitch.
         f = [a[0] * thrust + r for a, r in zip(Ai, f_rp)]
-        hi, lo = max(f) - f_max, f_min - min(f)
-        if hi > 0:
-            f = [v - hi for v in f]  # give up collective thrust to keep roll/pitch
-        elif lo > 0:
-            f = [v + lo for v in f]
-        f_y = [a[3] * tz for a in Ai]
+        above, below = max(f) - f_max, f_min - min(f)
+        if above > 0:
+            f = [v - above for v in f]
+        elif below > 0:
+            f = [v + below for v in f]
+        # 3. Yaw last: f += k A⁻¹ [0, 0, 0, τ_z], k in [0, 1] the largest that fits every rotor.
+        f_yaw = [a[3] * tz for a in Ai]
         k = 1.0
-        for fi, fy in zip(f, f_y):
+        for fi, fy in zip(f, f_yaw):
             if fy > 1e-12:
                 k = min(k, (f_max - fi) / fy)
             elif fy < -1e-12:
                 k = min(k, (f_min - fi) / fy)
         k = max(k, 0.0)
-        f = [min(max(fi + k * fy, f_min), f_max) for fi, fy in zip(f, f_y)]
-        sat = []
-        for row, demand in zip(self.A[1:], (tx, ty, tz)):
-            lost = demand - (row[0] * f[0] + row[1] * f[1] + row[2] * f[2] + row[3] * f[3])
+        f = [min(max(fi + k * fy, f_min), f_max) for fi, fy in zip(f, f_yaw)]
+        return f, self._saturation(f, (tx, ty, tz))
+
+    def _saturation(self, f: list[float], torque: tuple[float, float, float]) -> list[float]:
+        """Per torque axis, the sign of what `f` fails to deliver: τ - (A f)_τ, beyond 1e-9."""
+        flags = []
+        for row, demand in zip(self.A[1:], torque):
+            missing = demand - (row[0] * f[0] + row[1] * f[1] + row[2] * f[2] + row[3] * f[3])
             tol = 1e-9 * (1.0 + abs(demand))
-            sat.append(1.0 if lost > tol else (-1.0 if lost < -tol else 0.0))
-        return f, sat
+            flags.append(1.0 if missing > tol else (-1.0 if missing < -tol else 0.0))
+        return flags
 
 
 def mix(thrust: float, torque: np.ndarray, mixer: Mixer) -> tuple[np.ndarray, np.ndarray]:
@@ -218,8 +212,11 @@ class RateController(LeafSystem):
         output_ports:
         - rotor_thrust_cmd
 
-    ``rate_setpoint`` is [body rates (rad/s), collective thrust (N)]; ``body_rates``
-    the gyro (rad/s, B). ``rotor_thrust_cmd`` (N, rotors 1-4) is held between ticks.
+    - ``rate_setpoint``: `RATE_SETPOINT`, [body-rate setpoint w_B (rad/s, B), collective
+      thrust (N)].
+    - ``body_rates``: the measured body rates (the gyro, or the true rates), rad/s, in B.
+    - ``rotor_thrust_cmd``: the commanded thrusts of rotors 1-4 (PX4 quad-X numbering), N,
+      each in [f_min, f_max]; state, held between ticks.
     """
 
     def __init__(self, controller: ControllerConfig, vehicle: VehicleConfig):

@@ -4,12 +4,12 @@
 
 from __future__ import annotations
 
-import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.estimation.ekf import BG_, NOMINAL_SIZE, P_, Q_, V_
-from hsvs_drake.feedback.target_lost import TARGET_LOST, update_target_lost
-from hsvs_drake.geometry.frames import REL_P_BT, REL_Q_TB, REL_V_TB, REL_W_B, RELATIVE_STATE_SIZE
+from hsvs_drake.feedback.outputs import declare_feedback_outputs
+from hsvs_drake.feedback.target_lost import update_target_lost
+from hsvs_drake.geometry.frames import REL_P_BT, REL_Q_TB, REL_V_TB, REL_W_B
 from hsvs_drake.sensors.imu import IMU
 from hsvs_drake.vision.smoothing import MEASUREMENT
 
@@ -29,10 +29,23 @@ class VisionEkfFeedback(LeafSystem):
         - relative_state
         - target_lost
 
-    Runs at the position controller's rate. ``target_lost`` (`TARGET_LOST`) is 1 once
-    no newly accepted vision has arrived for `timeout_s`, and 0 again with the next one;
-    while lost the position comes from the EKF (its prediction), which the position
-    controller ignores as it brakes.
+    - ``vision``: the smoothing filter's `MEASUREMENT` as the link delivers it [valid,
+      p_BT (m, T), yaw (rad), capture time (s), sequence number, raw p_BT (m), raw yaw
+      (rad), raw up_B (unit)].
+    - ``estimate``: the EKF's nominal state [p_TB (m, T), v_TB (m/s, T), q_TB (w, x, y,
+      z), b_a (m/s², B), b_g (rad/s, B)].
+    - ``imu``: `IMU`, [f_B (m/s²), w_B (rad/s)], in B.
+    - ``velocity_W``: the vehicle's own velocity (m/s, in T's axes), for the brake.
+    - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
+      v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)]; w_B is the gyro less the EKF's
+      bias b_g.
+    - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time of the newest accepted
+      measurement (s), its sequence number].
+
+    Runs at the position controller's rate. ``target_lost`` is 1 once no newly
+    accepted vision has arrived for `timeout_s`, and 0 again with the next one; while
+    lost the position comes from the EKF (its prediction), which the position controller
+    ignores as it brakes, and the velocity is ``velocity_W``.
     """
 
     def __init__(self, rate_hz: int, position_source: str, timeout_s: float):
@@ -43,14 +56,7 @@ class VisionEkfFeedback(LeafSystem):
         self._estimate = self.DeclareVectorInputPort("estimate", NOMINAL_SIZE)
         self._imu = self.DeclareVectorInputPort("imu", IMU.size)
         self._velocity_W = self.DeclareVectorInputPort("velocity_W", 3)
-        initial = np.zeros(RELATIVE_STATE_SIZE)
-        initial[REL_Q_TB.start] = 1.0
-        self._output = self.DeclareDiscreteState(initial)
-        self._lost = self.DeclareDiscreteState(TARGET_LOST.size)
-        self.DeclareStateOutputPort("relative_state", self._output)
-        self.DeclareStateOutputPort("target_lost", self._lost)
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self._output, self._lost = declare_feedback_outputs(self, rate_hz, self._update)
 
     def _update(self, context, discrete_state) -> None:
         meas = self._vision.Eval(context)

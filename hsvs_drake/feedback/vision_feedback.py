@@ -9,7 +9,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from hsvs_drake.feedback.target_lost import TARGET_LOST, update_target_lost
+from hsvs_drake.feedback.outputs import declare_feedback_outputs
+from hsvs_drake.feedback.target_lost import update_target_lost
 from hsvs_drake.geometry.frames import REL_P_BT, REL_Q_TB, REL_V_TB, RELATIVE_STATE_SIZE, yaw_of_quat
 from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.vision.filters import alpha_beta_update, critically_damped_gains
@@ -54,6 +55,16 @@ class VisionFeedback(LeafSystem):
         - relative_state
         - target_lost
 
+    - ``measurement``: the smoothing filter's `MEASUREMENT` [valid, p_BT (m, T), yaw
+      (rad), capture time (s), sequence number, raw p_BT (m), raw yaw (rad), raw up_B
+      (unit)].
+    - ``truth_state``: the true relative state (13-vector, as ``relative_state``), for
+      the tilt and body rates.
+    - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
+      v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)].
+    - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time of the newest accepted
+      measurement (s), its sequence number].
+
     Runs at `rate_hz` (the position controller's rate). A new measurement (its sequence
     number changed) updates a critically damped alpha-beta filter of bandwidth
     `velocity_filter_hz` with the time between captures;
@@ -61,7 +72,6 @@ class VisionFeedback(LeafSystem):
     the paper flies by hand). With no new measurement for `timeout_s`, ``target_lost``
     goes to 1 and the velocity is reported as 0: without an EKF nothing knows it, so the
     braking position controller just holds a level hover until vision returns.
-    ``target_lost`` follows `TARGET_LOST`.
     """
 
     def __init__(self, rate_hz: int, velocity_filter_hz: float, timeout_s: float = 0.1):
@@ -70,17 +80,10 @@ class VisionFeedback(LeafSystem):
         self._timeout = timeout_s
         self._measurement = self.DeclareVectorInputPort("measurement", MEASUREMENT.size)
         self._truth = self.DeclareVectorInputPort("truth_state", RELATIVE_STATE_SIZE)
-        initial = np.zeros(RELATIVE_STATE_SIZE)
-        initial[REL_Q_TB.start] = 1.0
-        self._output = self.DeclareDiscreteState(initial)
+        self._output, self._lost = declare_feedback_outputs(self, rate_hz, self._update)
         memory = np.zeros(VELOCITY_FILTER.size)
-        memory[VELOCITY_FILTER.time] = -1.0
+        memory[VELOCITY_FILTER.time] = -1.0  # no measurement taken in yet
         self._memory = self.DeclareDiscreteState(memory)
-        self._lost = self.DeclareDiscreteState(TARGET_LOST.size)
-        self.DeclareStateOutputPort("relative_state", self._output)
-        self.DeclareStateOutputPort("target_lost", self._lost)
-        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
     def _update(self, context, discrete_state) -> None:
         meas = self._measurement.Eval(context)
