@@ -10,14 +10,16 @@ both measured in this one run:
 from __future__ import annotations
 
 import statistics
+import sys
 import timeit
+from pathlib import Path
 
 import numpy as np
 
 from hsvs_drake.config import ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
 from hsvs_drake.control.attitude import AttitudeGains, attitude_control
-from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
-from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
+from hsvs_drake.control.position import PositionGains, position_control_step
+from hsvs_drake.control.rate import RateGains, rate_control_step
 from hsvs_drake.estimation.ekf import (
     EkfNoise,
     ekf_predict,
@@ -32,6 +34,11 @@ from hsvs_drake.estimation.ekf import (
 )
 from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_quat
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' oracles
+from oracles.control import rate_control_reference  # noqa: E402
+
+# s, wall time of one simulated second of the feature-level loop (the issue's figure)
+SIMULATED_SECOND_S = 0.320
 C, V = ControllerConfig(), VehicleConfig()
 PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)
 rng = np.random.default_rng(0)
@@ -60,10 +67,6 @@ def per_call_us(fn, number: int = 2000, repeat: int = 7) -> float:
 
 def main() -> None:
     cases = {
-        "position (250 Hz)": (
-            lambda: position_control_step(*P, PG, 0.004),
-            lambda: position_control_reference(*P, PG, 0.004),
-        ),
         "rate PID (1 kHz)": (
             lambda: rate_control_step(*R, RG, 0.001),
             lambda: rate_control_reference(*R, RG, 0.001),
@@ -90,6 +93,16 @@ def main() -> None:
     a = AttitudeGains.from_config(C)
     print(
         f"{'attitude_control (250 Hz, floats; no numpy twin)':<48} {per_call_us(lambda: attitude_control(q, q_sp, a)):>11.2f}"
+    )
+    print(
+        f"{'position_control_step (250 Hz, numpy; no twin)':<48} {per_call_us(lambda: position_control_step(*P, PG, 0.004)):>11.2f}"
+    )
+    rate_float = per_call_us(lambda: rate_control_step(*R, RG, 0.001))
+    rate_numpy = per_call_us(lambda: rate_control_reference(*R, RG, 0.001))
+    share = (rate_numpy - rate_float) * 1e-6 * 1000.0 / SIMULATED_SECOND_S
+    print(
+        f"rate PID float path saves {100 * share:.1f}% of a simulated second "
+        f"(1000 calls; a float path stays only if >= 3%)"
     )
 
 

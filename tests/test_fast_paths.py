@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles.control import rate_control_reference
 
 from hsvs_drake.config import CameraConfig, ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
-from hsvs_drake.control.position import PositionGains, position_control_reference, position_control_step
-from hsvs_drake.control.rate import RateGains, rate_control_reference, rate_control_step
+from hsvs_drake.control.rate import RateGains, rate_control_step
 from hsvs_drake.estimation.ekf import (
     EkfNoise,
     ekf_predict,
@@ -26,20 +26,11 @@ from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STA
 from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
 
 C, V = ControllerConfig(), VehicleConfig()
-PG, RG = PositionGains.from_config(C, V), RateGains.from_config(C, V)
+RG = RateGains.from_config(C, V)
 
 
 def vec(lo, hi, n=3):
     return st.lists(st.floats(lo, hi), min_size=n, max_size=n).map(np.array)
-
-
-@settings(max_examples=300)
-@given(vec(-2, 2), vec(-3, 3), vec(-2, 2), vec(-5, 5), vec(-3, 3), vec(-20, 20), st.booleans())
-def test_position_float_path_is_the_numpy_reference(p, v, p_sp, integral, v_prev, vdot, brake):
-    fast = position_control_step(p, v, p_sp, integral, v_prev, vdot, PG, 0.004, brake)
-    ref = position_control_reference(p, v, p_sp, integral, v_prev, vdot, PG, 0.004, brake)
-    for a, b in zip(fast, ref):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
 @settings(max_examples=300)
@@ -117,10 +108,10 @@ def test_the_references_are_not_trivially_equal_to_the_input():
     assert not np.allclose(
         propagate_state_reference(x, np.array([0, 0, 9.9]), np.array([0.5, -0.3, 0.2]), 0.004), x
     )
-    thrust, *_ = position_control_reference(
-        np.zeros(3), np.zeros(3), np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), PG, 0.004
+    torque, integral = rate_control_reference(
+        np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), RG, 0.001
     )
-    assert thrust[0] > 0
+    assert np.all(torque > 0) and np.all(integral > 0)
 
 
 @settings(max_examples=300)
