@@ -255,3 +255,44 @@ def test_a_list_of_sections_given_a_number_says_so(tmp_path):
         ConfigError, match=r"camera.occlusions: got 3, expected a list of mappings of fields$"
     ):
         load_scenario(f)
+
+
+def _as_json(s: Scenario) -> str:
+    import dataclasses as dc
+    import json
+
+    return json.dumps(dc.asdict(s), sort_keys=True)  # 1 and 1.0 differ here
+
+
+MIXED_SPELLINGS = (
+    "vehicle: {mass_kg: 1, inertia_kgm2: [0.005, 5e-3, '0.0075']}\n"
+    "camera:\n  rate_hz: 200\n  occlusions:\n    - {led: 2, start_s: 1, end_s: 2}\n    - {led: 3}\n"
+    "link: {delay_s: 4e-3}\n"
+    "controller: {kp_rate: [20, 20.5, 10]}\n"
+)
+
+
+@pytest.mark.parametrize(
+    "path", [*sorted(DIAGRAMS.glob("*.yaml")), "mixed"], ids=lambda p: getattr(p, "name", p)
+)
+def test_the_schema_walk_builds_what_drakes_loader_builds(tmp_path, path):
+    """The file is parsed once and the walk builds the scenario; Drake's `yaml_load_typed`,
+    an independent loader of the same dataclasses, reads every shipped file (and one of
+    ints for floats, YAML 1.2 exponents, quoted numbers, partial list items) to the same
+    values of the same types."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    if path == "mixed":
+        path = tmp_path / "mixed.yaml"
+        path.write_text(MIXED_SPELLINGS)
+    ours = load_scenario(path)
+    drakes = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
+    drakes.name = drakes.name or path.stem
+    assert _as_json(ours) == _as_json(drakes)
+
+
+def test_a_number_too_large_for_a_float_is_one_line(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("vehicle: {mass_kg: " + "9" * 400 + "}\n")
+    with pytest.raises(ConfigError, match=r"vehicle\.mass_kg: 9+… is too large for a number$"):
+        load_scenario(f)

@@ -261,3 +261,34 @@ def test_resume_after_a_scenario_edit_reruns_what_changed(tmp_path):
     rows = sweep(scenario, "vehicle.mass_kg", ["0.8", "0.9"], range(1), out, workers=2, counts=counts)
     assert resume() == {"reused": 0, "ran": 2, "stale": 2}
     assert len(rows) == 2 and all(float(r["sim_time_s"]) == 2.5 for r in rows)
+
+
+def test_wait_all_gives_up_on_a_pool_left_with_no_worker(monkeypatch):
+    """The watchdog asks the pool (`Pool.alive`) while no run finishes: a pool with no
+    worker ends the wait with one line, after yielding what had finished."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    import hsvs_drake.studies.executor as ex
+
+    monkeypatch.setattr(ex, "WORKER_WAIT_S", 0.0)
+    got = []
+    with ThreadPoolExecutor(1) as inner:
+        pool = ex.Pool(inner, lambda: False)
+        runs = [pool.submit(int, "7"), Future()]  # the second never finishes
+        with pytest.raises(ConfigError, match="test: no worker for 0 s, 1 runs left undone"):
+            for fut in ex.wait_all(pool, runs, "test"):
+                got.append(fut.result())
+        assert list(pool.map(abs, [-1, 2, -3])) == [1, 2, 3]  # the inner executor's map
+    assert got == [7]
+
+
+def test_a_table_is_appended_to_and_rewritten_whole(tmp_path):
+    from hsvs_drake.studies.table import append_row, read_table, rewrite_table
+
+    path, columns = tmp_path / "t.csv", ("a", "status")
+    append_row(path, {"a": 1, "status": "ok"}, columns)
+    append_row(path, {"a": None, "status": "failed", "extra": 5}, columns)
+    assert read_table(path) == [{"a": "1", "status": "ok"}, {"a": "", "status": "failed"}]
+    rewrite_table(path, [{"a": 3, "status": "ok"}], columns)
+    assert read_table(path) == [{"a": "3", "status": "ok"}]
+    assert [p.name for p in tmp_path.iterdir()] == ["t.csv"]  # no temporary file left
