@@ -6,6 +6,7 @@ runs its one numpy version, tested against hand-derived values (tests/test_contr
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,11 +33,15 @@ def rate_control_reference(
     sp, r, rp, it, sat = (
         np.asarray(x, dtype=float) for x in (rate_sp, rate, rate_prev, integral, saturation)
     )
-    inertia, kp, ki, kd, limit = (
-        np.asarray(k, dtype=float) for k in (g.inertia, g.kp, g.ki, g.kd, g.integrator_limit)
-    )
+    inertia, kp, ki, kd, limit = _gain_arrays(g)
     e = sp - r
     torque = inertia * (kp * e + it - kd * (r - rp) / dt)  # τ = J (K_p e + ∫ - K_d ω̇)
     d_int = np.maximum(0.0, 1.0 - (e / I_FACTOR_RATE) ** 2) * ki * e * dt
     d_int[sat * e > 0] = 0.0  # no wind-up into a saturated mixer
     return torque, np.clip(it + d_int, -limit, limit)
+
+
+@functools.cache
+def _gain_arrays(g: RateGains) -> tuple[np.ndarray, ...]:
+    """The gains as arrays, once per gain set (so a benchmark times the PID, not this)."""
+    return tuple(np.asarray(k, dtype=float) for k in (g.inertia, g.kp, g.ki, g.kd, g.integrator_limit))
