@@ -80,7 +80,7 @@ def error_propagation(scenario: Scenario) -> dict:
     """Eq 16-17 at the hold pose: predicted position spread for our pixel noise, and the
     pixel noise that would give the paper's Δp."""
     from hsvs_drake.geometry.frames import R_WO_from_yaw
-    from hsvs_drake.sensors.camera import CameraModel, led_positions_C
+    from hsvs_drake.sensors.camera_model import CameraModel, led_positions_C
     from hsvs_drake.vision import predicted_position_std, solve_pnp
 
     cam = scenario.camera

@@ -20,7 +20,8 @@ import numpy as np
 
 from hsvs_drake.config import CameraConfig, VisionConfig
 from hsvs_drake.geometry.frames import R_WO_from_yaw, rot_z
-from hsvs_drake.sensors.camera import CameraModel, led_positions_C
+from hsvs_drake.sensors.camera_model import CameraModel, led_positions_C
+from hsvs_drake.sensors.renderer import render_frame
 from hsvs_drake.vision import detect_leds, moving_average, relative_pose, solve_pnp
 
 
@@ -61,10 +62,10 @@ def main() -> int:
     cam, vision = CameraConfig(), VisionConfig()
     model = CameraModel.from_config(cam)
     scenes = frames(args.frames, cam, model)
-    model.render(scenes[0], cam, seed=0)  # build the noise bank outside the timing
+    render_frame(model, scenes[0], cam, seed=0)  # build the noise bank outside the timing
     seeds = iter(range(10**9))
-    render_times = timed(lambda p: model.render(p, cam, seed=0 if False else 0), scenes)
-    images = [model.render(p, cam, seed=next(seeds) % 4) for p in scenes]
+    render_times = timed(lambda p: render_frame(model, p, cam, seed=0 if False else 0), scenes)
+    images = [render_frame(model, p, cam, seed=next(seeds) % 4) for p in scenes]
     print(
         f"{args.frames} frames of {cam.width_px}×{cam.height_px}, noisy (read {cam.read_noise_dn} DN + shot)"
     )

@@ -9,7 +9,9 @@ from pydrake.systems.analysis import Simulator
 
 from hsvs_drake.config import CameraConfig, VisionConfig
 from hsvs_drake.geometry.frames import R_TO, R_WO_from_yaw, quat_from_matrix
-from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, Blob, Camera, CameraModel, led_positions_C
+from hsvs_drake.sensors.camera import Camera
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate, led_positions_C
+from hsvs_drake.sensors.renderer import Blob, render_frame
 from hsvs_drake.vision import detect_leds, moving_average, predicted_position_std, relative_pose, solve_pnp
 from hsvs_drake.vision.filters import alpha_beta_update, critically_damped_gains
 
@@ -71,21 +73,25 @@ def test_camera_looks_forward():
 
 def test_render_is_seeded_and_blobs_shrink_with_distance():
     R, p = pose()
-    a = MODEL.render(leds_C(R, p), CAM, seed=3)
-    b = MODEL.render(leds_C(R, p), CAM, seed=3)
-    c = MODEL.render(leds_C(R, p), CAM, seed=4)
+    a = render_frame(MODEL, leds_C(R, p), CAM, seed=3)
+    b = render_frame(MODEL, leds_C(R, p), CAM, seed=3)
+    c = render_frame(MODEL, leds_C(R, p), CAM, seed=4)
     np.testing.assert_array_equal(a, b)
     assert np.any(a != c)
-    near = MODEL.render(leds_C(*pose((0.4, 0.1, 0.1))), CAM, seed=3)
-    far = MODEL.render(leds_C(*pose((1.5, 0.1, 0.1))), CAM, seed=3)
+    near = render_frame(MODEL, leds_C(*pose((0.4, 0.1, 0.1))), CAM, seed=3)
+    far = render_frame(MODEL, leds_C(*pose((1.5, 0.1, 0.1))), CAM, seed=3)
     bright = lambda img: int((img > 60).sum())  # noqa: E731
     assert bright(near) > bright(a) > bright(far)
 
 
 def test_motion_blur_smears_along_the_motion():
     cfg = CameraConfig(read_noise_dn=0.0, conversion_gain_e_per_dn=1e12)
-    still = MODEL.render(np.empty((0, 3)), cfg, extra=[Blob((100.0, 100.0), (100.0, 100.0), 1.0, 200.0)])
-    moving = MODEL.render(np.empty((0, 3)), cfg, extra=[Blob((95.0, 100.0), (105.0, 100.0), 1.0, 200.0)])
+    still = render_frame(
+        MODEL, np.empty((0, 3)), cfg, extra=[Blob((100.0, 100.0), (100.0, 100.0), 1.0, 200.0)]
+    )
+    moving = render_frame(
+        MODEL, np.empty((0, 3)), cfg, extra=[Blob((95.0, 100.0), (105.0, 100.0), 1.0, 200.0)]
+    )
     lit = lambda img: np.nonzero(img > 20)  # noqa: E731
     # A 10 px path: the lit span grows by most of it (the spread-out blob is dimmer)
     assert np.ptp(lit(moving)[1]) >= np.ptp(lit(still)[1]) + 5
@@ -110,11 +116,11 @@ def test_noiseless_pnp_is_exact(p_BT, roll, yaw):
 @pytest.mark.parametrize("roll, pitch, yaw", [(0.0, 0.0, 0.0), (0.3, -0.2, 0.1), (-0.25, 0.15, -0.3)])
 def test_estimator_reports_the_tilt_pnp_sees(roll, pitch, yaw):
     """The sample's up_B is T's z axis in B (T = W here): the third row of R_WB."""
-    from hsvs_drake.vision.estimator import EstimatorMemory, estimate_frame
+    from hsvs_drake.vision.estimator import EstimatorMemory, estimator_step
 
     R, p = pose(roll=roll, pitch=pitch, yaw=yaw)
-    (p_est, yaw_est, up_B), _, reason = estimate_frame(
-        MODEL.project(leds_C(R, p)), MODEL, EstimatorMemory(), VISION, P_BC
+    (p_est, yaw_est, up_B), _, reason, _ = estimator_step(
+        MODEL.project(leds_C(R, p)), None, EstimatorMemory(), 0, MODEL, VISION, P_BC
     )
     assert reason == ""
     np.testing.assert_allclose(up_B, R[2, :], atol=1e-9)
@@ -124,7 +130,7 @@ def test_estimator_reports_the_tilt_pnp_sees(roll, pitch, yaw):
 def test_noiseless_rendered_image_pose_error_below_0p1_mm():
     cfg = CameraConfig(read_noise_dn=0.0, conversion_gain_e_per_dn=1e12)
     R, p = pose()
-    img = MODEL.render(leds_C(R, p), cfg, seed=0)
+    img = render_frame(MODEL, leds_C(R, p), cfg, seed=0)
     det = detect_leds(img, None, VISION)
     assert det.valid
     (p_est, _), _ = estimate(det.points)
@@ -154,22 +160,22 @@ def test_led_order_under_roll_and_yaw(roll_deg, yaw_deg):
     p_CL = leds_C(R, p)
     uv = MODEL.project(p_CL)
     assert MODEL.in_view(uv).all()
-    det = detect_leds(MODEL.render(p_CL, CAM, seed=roll_deg + 100 + yaw_deg), None, VISION)
+    det = detect_leds(render_frame(MODEL, p_CL, CAM, seed=roll_deg + 100 + yaw_deg), None, VISION)
     assert det.valid
     np.testing.assert_allclose(det.points, uv, atol=0.1)
 
 
 def test_tracking_follows_and_falls_back_to_full_frame():
     R, p = pose()
-    first = detect_leds(MODEL.render(leds_C(R, p), CAM, seed=1), None, VISION)
+    first = detect_leds(render_frame(MODEL, leds_C(R, p), CAM, seed=1), None, VISION)
     assert first.valid and first.mode == "full"
     R2, p2 = pose((0.6, 0.12, 0.1))  # 2 cm sideways: a few px
-    img2 = MODEL.render(leds_C(R2, p2), CAM, seed=2)
+    img2 = render_frame(MODEL, leds_C(R2, p2), CAM, seed=2)
     tracked = detect_leds(img2, first, VISION)
     assert tracked.valid and tracked.mode == "tracking"
     np.testing.assert_allclose(tracked.points, MODEL.project(leds_C(R2, p2)), atol=0.1)
     R3, p3 = pose((0.6, -0.15, 0.1))  # far outside the tracking windows
-    img3 = MODEL.render(leds_C(R3, p3), CAM, seed=3)
+    img3 = render_frame(MODEL, leds_C(R3, p3), CAM, seed=3)
     refound = detect_leds(img3, tracked, VISION)
     assert refound.valid and refound.mode == "full"
     np.testing.assert_allclose(refound.points, MODEL.project(leds_C(R3, p3)), atol=0.1)
@@ -178,7 +184,7 @@ def test_tracking_follows_and_falls_back_to_full_frame():
 def test_occluded_led_rejects_the_frame():
     R, p = pose()
     det = detect_leds(
-        MODEL.render(leds_C(R, p), CAM, seed=5, visible=np.array([1, 1, 0, 1], bool)), None, VISION
+        render_frame(MODEL, leds_C(R, p), CAM, seed=5, visible=np.array([1, 1, 0, 1], bool)), None, VISION
     )
     assert not det.valid
     assert det.found.sum() <= 3 or not np.all(np.isfinite(det.points))
@@ -193,7 +199,7 @@ def test_spurious_spot_is_rejected_or_harmless():
         R, p = pose()
         p_CL = leds_C(R, p)
         spot = Blob(*(2 * (tuple(rng.uniform([0, 0], [647, 487])),)), rng.uniform(1.0, 2.5), 220.0)
-        img = MODEL.render(p_CL, CAM, seed=seed, extra=[spot])
+        img = render_frame(MODEL, p_CL, CAM, seed=seed, extra=[spot])
         det = detect_leds(img, None, VISION)
         est = estimate(det.points)[0] if det.valid else None
         if est is None:
@@ -236,7 +242,7 @@ def pixel_and_position_spread(n=120):
     uv = MODEL.project(p_CL)
     pix, pos = [], []
     for seed in range(n):
-        det = detect_leds(MODEL.render(p_CL, CAM, seed=1000 + seed), None, VISION)
+        det = detect_leds(render_frame(MODEL, p_CL, CAM, seed=1000 + seed), None, VISION)
         assert det.valid
         pix.append(det.points - uv)
         pos.append(estimate(det.points)[0][0])
@@ -281,9 +287,11 @@ def test_error_propagation_matches_monte_carlo():
 
 
 def test_moving_average_is_eq5():
-    samples = np.arange(8 * 4, dtype=float).reshape(8, 4)
-    np.testing.assert_allclose(moving_average(samples), samples.mean(axis=0))
-    assert moving_average(samples)[0] == pytest.approx(sum(range(0, 32, 4)) / 8)
+    """Eq 5 by hand: the mean of the last N samples, column by column."""
+    samples = np.array(
+        [[1.0, -2.0, 0.5, 0.1], [3.0, 4.0, 1.5, 0.2], [2.0, 1.0, -0.5, 0.3], [6.0, 5.0, 2.5, 0.4]]
+    )
+    np.testing.assert_allclose(moving_average(samples), [3.0, 2.0, 1.0, 0.25], rtol=1e-12)
 
 
 def test_moving_average_yaw_wraps():
@@ -300,5 +308,5 @@ def test_alpha_beta_tracks_a_ramp():
 
 
 def test_led_layout_and_frames():
-    np.testing.assert_array_equal(LED_POSITIONS_O[3], [0.21, 0.15, 0.0])
+    np.testing.assert_array_equal(default_plate()[3], [0.21, 0.15, 0.0])  # the paper's §3.2 plate
     assert np.isclose(np.linalg.det(R_TO), 1.0)

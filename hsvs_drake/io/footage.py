@@ -26,7 +26,7 @@ from tqdm import tqdm
 from hsvs_drake.config import CameraConfig, ConfigError, VisionConfig
 from hsvs_drake.io.files import replace_file
 from hsvs_drake.io.frames import FootageError, FrameSource
-from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate
 from hsvs_drake.vision.detector import detect_leds
 from hsvs_drake.vision.estimator import SAMPLE, EstimatorMemory, estimator_step
 from hsvs_drake.vision.pnp import PnpResult, position_jacobian
@@ -126,7 +126,7 @@ def load_target(path: str | Path | None) -> np.ndarray:
         ``what == "target"``: the file is missing, not YAML, or not a planar plate.
     """
     if path is None:
-        return LED_POSITIONS_O.copy()
+        return default_plate().copy()
     from hsvs_drake.config import read_yaml
 
     path = Path(path)
@@ -238,7 +238,7 @@ def track(
         --camera-pose) and the summary (frames, valid, rejected by reason, fps).
     """
     vision = vision or VisionConfig()
-    leds_O = LED_POSITIONS_O if leds_O is None else leds_O
+    leds_O = default_plate() if leds_O is None else leds_O
     pose = pose or CameraPose.default()
     rate = 1.0 / float(np.median(np.diff(times))) if len(times) > 1 else 1.0
     state = _TrackState(SmoothingFilter(vision, max(1, int(round(rate)))))
@@ -293,7 +293,7 @@ class _TrackState:
 
 def _track_frame(row: dict, image, state: _TrackState, camera, vision, leds_O, pose, on_pose) -> None:
     """Detect, PnP and smooth one frame into `row` (the simulation's steps, in its order)."""
-    detection = detect_leds(image, state.memory.detection, vision)
+    detection = detect_leds(image, state.memory.detection, vision, leds_O)
     points = detection.points if detection.valid else None
     estimate, result, reason, state.memory = estimator_step(
         points, detection, state.memory, row["frame"], camera, vision, pose.p_BC, leds_O, pose.R_BC

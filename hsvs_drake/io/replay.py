@@ -20,7 +20,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from hsvs_drake.config import Scenario
 from hsvs_drake.geometry.frames import R_WO_from_yaw, R_WT_from_R_WO, quat_to_matrix, rot_z
 from hsvs_drake.io.files import replace_file
-from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel
 from hsvs_drake.sim.results import SimulationResult
 from hsvs_drake.world.plant import rotor_positions
 
@@ -71,13 +71,13 @@ def _add_frustum(meshcat: Meshcat, path: str, scenario: Scenario) -> None:
     meshcat.SetTransform(path, RigidTransform(RotationMatrix(R_BC), list(scenario.camera.p_BC_m)))
 
 
-def _add_plate(meshcat: Meshcat, path: str) -> None:
+def _add_plate(meshcat: Meshcat, path: str, leds_O: np.ndarray) -> None:
     """The plate (in O: LEDs in its xy plane, normal O_z towards the camera) and its LEDs."""
-    lo, hi = LED_POSITIONS_O.min(axis=0), LED_POSITIONS_O.max(axis=0)
+    lo, hi = leds_O.min(axis=0), leds_O.max(axis=0)
     size = hi - lo + np.array([0.05, 0.05, 0.0])
     meshcat.SetObject(f"{path}/plate", Box(size[0], size[1], 0.006), _PLATE)
     meshcat.SetTransform(f"{path}/plate", RigidTransform((lo + hi) / 2.0 - np.array([0.0, 0.0, 0.004])))
-    for i, p in enumerate(LED_POSITIONS_O):
+    for i, p in enumerate(leds_O):
         meshcat.SetObject(f"{path}/led{i + 1}", Sphere(0.009), _LED)
         meshcat.SetTransform(f"{path}/led{i + 1}", RigidTransform(p))
 
@@ -133,7 +133,7 @@ def build_replay(result: SimulationResult, meshcat: Meshcat) -> MeshcatAnimation
     meshcat.SetProperty("/Grid", "visible", True)
     _add_quadrotor(meshcat, f"{ROOT}/quadrotor", scenario, _BODY, frustum=True)
     _add_quadrotor(meshcat, f"{ROOT}/setpoint", scenario, _GHOST, frustum=False)
-    _add_plate(meshcat, f"{ROOT}/target")
+    _add_plate(meshcat, f"{ROOT}/target", np.asarray(scenario.target.led_positions_m, float))
     meshcat.SetLine(f"{ROOT}/trail/vehicle", p_WB.T.copy(), 2.0, _TRAIL)
     meshcat.SetLine(f"{ROOT}/trail/target", p_WO.T.copy(), 2.0, _TARGET_TRAIL)
 

@@ -29,7 +29,7 @@ from hsvs_drake.io.files import replace_file
 from hsvs_drake.io.plots import plot_relative_errors, plot_trajectory
 from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_conditions
 from hsvs_drake.seeding import seed_all
-from hsvs_drake.sensors.camera import CameraModel
+from hsvs_drake.sensors.camera_model import CameraModel
 from hsvs_drake.sim.results import SimulationResult, build_log, compute_metrics, logged_data
 from hsvs_drake.studies.identity import scenario_identity
 from hsvs_drake.vision.estimator import frames_summary

@@ -1,6 +1,6 @@
 """The vision-based state estimator (paper §4): detection, PnP, moving average."""
 
-from hsvs_drake.sensors.camera import CameraModel
+from hsvs_drake.sensors.camera_model import CameraModel
 from hsvs_drake.vision.detector import Detection, detect_leds
 from hsvs_drake.vision.filters import moving_average
 from hsvs_drake.vision.pnp import (

@@ -16,7 +16,8 @@ from pydrake.systems.sensors import ImageGrey8U
 
 from hsvs_drake.config import CameraConfig, VisionConfig
 from hsvs_drake.geometry.vectors import VectorLayout
-from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO, R_BC, CameraModel
+from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate
 from hsvs_drake.vision.detector import Detection, detect_leds
 from hsvs_drake.vision.pnp import PnpResult, relative_pose, solve_pnp
 
@@ -54,53 +55,6 @@ class EstimatorMemory:
         return self
 
 
-def estimate_frame(
-    points: np.ndarray,
-    camera: CameraModel,
-    memory: EstimatorMemory,
-    vision: VisionConfig,
-    p_BC: np.ndarray,
-    object_points: np.ndarray | None = None,
-    R_BC_mount: np.ndarray = R_BC,
-) -> tuple[tuple[np.ndarray, float, np.ndarray] | None, PnpResult, str]:
-    """PnP of one frame's points: ((p_BT (m, T), yaw (rad), up_B) or None, PnP result,
-    rejection reason).
-
-    Parameters
-    ----------
-    points : (4, 2) ndarray
-        Image points [u, v] (px) of LEDs 1-4, in order.
-    camera : CameraModel
-        The nominal intrinsics and distortion.
-    memory : EstimatorMemory
-        Its `pnp` (the last accepted solution, if any) starts the iterative solve.
-    vision : VisionConfig
-        The largest accepted reprojection RMS `reprojection_rms_max_px` (px).
-    p_BC : (3,) ndarray
-        The camera C from the body B, expressed in B, m (nominal mount).
-    object_points : (4, 3) ndarray, optional
-        LEDs 1-4 in the plate frame O, m (default: the paper's plate).
-    R_BC_mount : (3, 3) ndarray, optional
-        Orientation of C in B (default: the forward-looking mount).
-
-    Returns
-    -------
-    estimate : ((3,) ndarray, float, (3,) ndarray) or None
-        p_BT (LED 1 from B, expressed in T, m), the relative yaw of B in T (rad) and T's
-        z axis expressed in B (unit vector, the tilt), or None if PnP rejected the frame.
-    result : PnpResult
-        The PnP solution (``ok`` False when rejected).
-    reason : str
-        "" if accepted, else the PnP reason ("too_few_points", "solver", "behind" or
-        "reprojection").
-    """
-    result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px, object_points)
-    if not result.ok:
-        return None, result, result.reason
-    p_BT, yaw, R_TB = relative_pose(result.R_CO, result.tvec, p_BC, R_BC_mount)
-    return (p_BT, yaw, R_TB[2, :].copy()), result, ""
-
-
 def estimator_step(
     points: np.ndarray | None,
     detection: Detection | None,
@@ -112,7 +66,8 @@ def estimator_step(
     object_points: np.ndarray | None = None,
     R_BC_mount: np.ndarray = R_BC,
 ) -> tuple[tuple[np.ndarray, float, np.ndarray] | None, PnpResult | None, str, EstimatorMemory]:
-    """One frame through the estimator after detection: PnP, and what is remembered.
+    """One frame through the estimator after detection: PnP, the relative pose, and what
+    is remembered.
 
     The same step runs in the simulation (`VisionEstimator`) and on recorded footage
     (`hsvs_drake.io.footage`). A rejected frame seeds neither the next PnP nor tracking.
@@ -120,34 +75,46 @@ def estimator_step(
     Parameters
     ----------
     points : (4, 2) ndarray or None
-        The frame's LED points (px, order 1-4), or None if not all four were found.
+        The frame's LED points [u, v] (px, order 1-4), or None if not all four were found.
     detection : Detection or None
         The detector's result for this frame (its memory for the next), if any.
     memory : EstimatorMemory
-        What the estimator carried from the previous frame.
+        What the estimator carried from the previous frame: its `pnp` (the last accepted
+        solution, if any) starts the iterative solve.
     index : int
         This frame's index.
-    camera, vision, p_BC, object_points, R_BC_mount
-        As for `estimate_frame`.
+    camera : CameraModel
+        The nominal intrinsics and distortion.
+    vision : VisionConfig
+        The largest accepted reprojection RMS `reprojection_rms_max_px` (px).
+    p_BC : (3,) ndarray
+        The camera C from the body B, expressed in B, m (nominal mount).
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in the plate frame O, m (default: `default_plate()`).
+    R_BC_mount : (3, 3) ndarray, optional
+        Orientation of C in B (default: the forward-looking mount).
 
     Returns
     -------
-    estimate : tuple or None
-        As `estimate_frame`'s (None if rejected).
+    estimate : ((3,) ndarray, float, (3,) ndarray) or None
+        p_BT (LED 1 from B, expressed in T, m), the relative yaw of B in T (rad) and T's
+        z axis expressed in B (unit vector, the tilt); None if the frame was rejected.
     result : PnpResult or None
-        The PnP solution (None when no points were found).
+        The PnP solution (``ok`` False when rejected; None when no points were found).
     reason : str
-        "" if accepted, "no_detection", or the PnP reason.
+        "" if accepted, "no_detection", or the PnP reason ("too_few_points", "solver",
+        "behind" or "reprojection").
     memory : EstimatorMemory
         What to carry to the next frame.
     """
     if points is None:
         return None, None, "no_detection", EstimatorMemory(detection, memory.pnp, index)
-    estimate, result, reason = estimate_frame(points, camera, memory, vision, p_BC, object_points, R_BC_mount)
-    if estimate is None:
+    result = solve_pnp(points, camera, memory.pnp, vision.reprojection_rms_max_px, object_points)
+    if not result.ok:
         lost = Detection(detection.points, False, detection.centre) if detection is not None else None
-        return None, result, reason, EstimatorMemory(lost, memory.pnp, index)
-    return estimate, result, "", EstimatorMemory(detection, result, index)
+        return None, result, result.reason, EstimatorMemory(lost, memory.pnp, index)
+    p_BT, yaw, R_TB = relative_pose(result.R_CO, result.tvec, p_BC, R_BC_mount)
+    return (p_BT, yaw, R_TB[2, :].copy()), result, "", EstimatorMemory(detection, result, index)
 
 
 class VisionEstimator(LeafSystem):
@@ -170,9 +137,12 @@ class VisionEstimator(LeafSystem):
     ``counters`` follows `COUNTERS`.
     """
 
-    def __init__(self, camera: CameraConfig, vision: VisionConfig):
+    def __init__(self, camera: CameraConfig, vision: VisionConfig, leds_O: np.ndarray | None = None):
+        """`leds_O` (4, 3) m: the plate as designed (the scenario's `target.led_positions_m`;
+        default: `default_plate()`), which the detector's sections and PnP assume."""
         super().__init__()
         self._camera = CameraModel.from_config(camera)
+        self._leds_O = np.array(default_plate() if leds_O is None else leds_O, dtype=float)
         self._vision = vision
         self._p_BC = np.asarray(camera.p_BC_m, dtype=float)
         self._image_mode = camera.mode == "image"
@@ -196,7 +166,7 @@ class VisionEstimator(LeafSystem):
         """This frame's four points (None if not all seen) and the detector's memory."""
         if self._image_mode:
             image = self._image.Eval(context).data[:, :, 0]
-            detection = detect_leds(image, memory.detection, self._vision)
+            detection = detect_leds(image, memory.detection, self._vision, self._leds_O)
             if detection.mode == "tracking":
                 counters[COUNTERS.tracked] += 1
             return (detection.points if detection.valid else None), detection
@@ -219,7 +189,7 @@ class VisionEstimator(LeafSystem):
 
         points, detection = self._points(context, memory, counters)
         estimate, _, reason, memory_next = estimator_step(
-            points, detection, memory, index, self._camera, self._vision, self._p_BC
+            points, detection, memory, index, self._camera, self._vision, self._p_BC, self._leds_O
         )
         memory_out.set_value(memory_next)
         if estimate is None:

@@ -16,9 +16,8 @@ import cv2
 import numpy as np
 
 from hsvs_drake.geometry.frames import R_TO, yaw_of_rotation
-from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate
 
-_OBJECT = np.ascontiguousarray(LED_POSITIONS_O, dtype=np.float64)
 _ZERO = np.zeros(3)
 _ZERO.flags.writeable = False
 # Refinement stops when a step moves the pose less than 1e-6 (rad, m: far below
@@ -41,36 +40,9 @@ class PnpResult:
         return cv2.Rodrigues(self.rvec)[0]
 
 
-def reprojection_rms(
-    points: np.ndarray,
-    rvec: np.ndarray,
-    tvec: np.ndarray,
-    camera: CameraModel,
-    object_points: np.ndarray | None = None,
-) -> float:
-    """RMS distance (px) between the image points and the LEDs projected at the pose X_CO.
-
-    Parameters
-    ----------
-    points : (4, 2) ndarray
-        Image points [u, v] (px) of LEDs 1-4, in order.
-    rvec : (3,) ndarray
-        Rodrigues vector (rad) of R_CO, as OpenCV's solvePnP gives it.
-    tvec : (3,) ndarray
-        p_CO (m): LED 1 (the origin of O) from the camera C, expressed in C.
-    camera : CameraModel
-        Intrinsics and distortion used for the projection.
-    object_points : (4, 3) ndarray, optional
-        LEDs 1-4 in the plate frame O, m (default: the paper's plate).
-
-    Returns
-    -------
-    float
-        Root mean square over the 4 points of the reprojection distance, px.
-    """
-    obj = _OBJECT if object_points is None else object_points
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist_coeffs)
-    return _rms(proj.ravel().tolist(), np.asarray(points, dtype=float).ravel().tolist())
+def _object_points(leds_O: np.ndarray | None) -> np.ndarray:
+    """The plate's LEDs (4, 3) m as OpenCV takes them; None: `default_plate()`."""
+    return np.ascontiguousarray(default_plate() if leds_O is None else leds_O, dtype=np.float64)
 
 
 def _rms(a: list[float], b: list[float]) -> float:
@@ -103,7 +75,7 @@ def solve_pnp(
     max_rms_px : float, optional
         Largest accepted reprojection RMS, px (default: no limit).
     object_points : (4, 3) ndarray, optional
-        LEDs 1-4 in the plate frame O (planar, z = 0), m (default: the paper's plate).
+        LEDs 1-4 in the plate frame O (planar, z = 0), m (default: `default_plate()`).
 
     Returns
     -------
@@ -118,7 +90,7 @@ def solve_pnp(
     if len(flat) != 8 or not all(math.isfinite(v) for v in flat):
         return PnpResult(False, _ZERO, _ZERO, math.inf, "too_few_points")
     K, dist = camera.K, camera.dist_coeffs
-    obj = _OBJECT if object_points is None else np.ascontiguousarray(object_points, dtype=np.float64)
+    obj = _object_points(object_points)
     if guess is not None and guess.ok:
         rvec, tvec = guess.rvec.reshape(3, 1).copy(), guess.tvec.reshape(3, 1).copy()
     else:
@@ -128,7 +100,7 @@ def solve_pnp(
     # Gauss-Newton on the reprojection error (OpenCV's virtual visual servoing) from IPPE
     # or from the last frame's pose: already near the optimum, it converges in a few
     # steps, at a third of the cost of solvePnP's Levenberg-Marquardt with the same
-    # minimum (benchmarks/estimator.py; accuracy in tests/test_pnp.py).
+    # minimum (benchmarks/estimator.py; against OpenCV's solvePnP in tests/test_pnp.py).
     rvec, tvec = cv2.solvePnPRefineVVS(obj, pts, K, dist, rvec, tvec, criteria=_REFINE)
     rvec, tvec = rvec.ravel(), tvec.ravel()
     r, t = rvec.tolist(), tvec.tolist()
@@ -204,7 +176,7 @@ def position_jacobian(
     p_BC : (3,) ndarray
         The camera C from the body B, expressed in B, m.
     object_points : (4, 3) ndarray, optional
-        LEDs 1-4 in O, m (default: the paper's plate).
+        LEDs 1-4 in O, m (default: `default_plate()`).
     R_BC_mount : (3, 3) ndarray, optional
         Orientation of C in B (default: the forward-looking mount).
 
@@ -214,7 +186,7 @@ def position_jacobian(
         ∂p_BT/∂(u1, v1, ..., u4, v4), m/px: rows are p_BT's x, y, z in T, columns the
         image coordinates of LEDs 1-4 in order.
     """
-    obj = _OBJECT if object_points is None else np.ascontiguousarray(object_points, dtype=np.float64)
+    obj = _object_points(object_points)
     _, dproj = cv2.projectPoints(obj, result.rvec, result.tvec, camera.K, camera.dist_coeffs)
     J = dproj[:, 0:6]  # (8, 6): d(u, v)/d(rvec, tvec)
     dtheta_du = np.linalg.solve(J.T @ J, J.T)  # (6, 8)
@@ -230,7 +202,13 @@ def position_jacobian(
     return G @ dtheta_du
 
 
-def predicted_position_std(result: PnpResult, camera: CameraModel, p_BC: np.ndarray, sigma_px: float):
+def predicted_position_std(
+    result: PnpResult,
+    camera: CameraModel,
+    p_BC: np.ndarray,
+    sigma_px: float,
+    object_points: np.ndarray | None = None,
+) -> np.ndarray:
     """Per-axis std (m) of p_BT for independent pixel noise of std sigma_px on every coordinate.
 
     Parameters
@@ -243,13 +221,15 @@ def predicted_position_std(result: PnpResult, camera: CameraModel, p_BC: np.ndar
         The camera C from the body B, expressed in B, m.
     sigma_px : float
         Standard deviation of the noise on each of the 8 image coordinates, px.
+    object_points : (4, 3) ndarray, optional
+        LEDs 1-4 in O, m (default: `default_plate()`).
 
     Returns
     -------
     (3,) ndarray
         Standard deviation of p_BT's x, y, z in T, m.
     """
-    Jp = position_jacobian(result, camera, p_BC)
+    Jp = position_jacobian(result, camera, p_BC, object_points)
     return sigma_px * np.sqrt(np.diag(Jp @ Jp.T))
 
 
@@ -259,6 +239,5 @@ __all__ = [
     "position_jacobian",
     "predicted_position_std",
     "relative_pose",
-    "reprojection_rms",
     "solve_pnp",
 ]

@@ -19,7 +19,7 @@ import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from hsvs_drake.config import CameraConfig, Scenario, UncertaintyConfig, VehicleConfig
-from hsvs_drake.sensors.camera import LED_POSITIONS_O, R_BC, CameraModel
+from hsvs_drake.sensors.camera_model import R_BC, CameraModel
 
 
 @dataclass
@@ -135,7 +135,8 @@ def true_world(scenario: Scenario, seed: int | None = None) -> TrueWorld:
 
     rotation = np.asarray(u.camera_rotation_deg) + u.camera_rotation_sigma_deg * z["camera_rotation"]
     imu_rotation = np.asarray(u.imu_rotation_deg) + u.imu_rotation_sigma_deg * z["imu_rotation"]
-    leds = LED_POSITIONS_O + u.led_position_sigma_mm / 1000.0 * z["led_position"].reshape(4, 3)
+    leds_O = np.asarray(scenario.target.led_positions_m, float)  # the plate as designed
+    leds = leds_O + u.led_position_sigma_mm / 1000.0 * z["led_position"].reshape(4, 3)
     time_offset_ms = u.camera_imu_time_offset_ms + u.camera_imu_time_offset_sigma_ms * float(
         z["time_offset"][0]
     )
