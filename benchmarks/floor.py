@@ -32,7 +32,8 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Ze
 
 from hsvs_drake.config import Scenario, load_scenario
 from hsvs_drake.estimation.ekf import NOMINAL_SIZE
-from hsvs_drake.loop.diagram import add_transport_delay
+from hsvs_drake.loop.link import add_transport_delay
+from hsvs_drake.loop.ports import Wiring
 from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO, SNAPSHOT
 from hsvs_drake.sensors.imu import IMU
 from hsvs_drake.vision.estimator import COUNTERS, SAMPLE
@@ -97,7 +98,7 @@ def build_floor(s: Scenario, python: bool = False):
         link_hold = builder.AddNamedSystem("link_hold", ZeroOrderHold(1.0 / s.link.rate_hz, MEASUREMENT.size))
         builder.Connect(port, link_hold.get_input_port())
         port = link_hold.get_output_port()
-    add_transport_delay(builder, "link_delay", port, s.link.delay_s)
+    add_transport_delay(Wiring(builder), "link_delay", port, s.link.delay_s)
     truth = builder.AddNamedSystem("truth_feedback", ZeroOrderHold(1.0 / s.truth_feedback.rate_hz, 13))
     builder.Connect(
         builder.AddSystem(ConstantVectorSource(np.zeros(13))).get_output_port(), truth.get_input_port()

@@ -32,7 +32,7 @@ def main() -> int:
     sim_s = scenario.simulation.duration_s
     rtf = []
     for _ in range(args.repeats):
-        _, simulator, wall = simulate(scenario)
+        _, simulator, wall, _ = simulate(scenario)
         rtf.append(sim_s / wall)
     steps = simulator.get_num_steps_taken()
     print(f"scenario: {scenario.name}, {sim_s:.1f} s simulated, {steps} integrator steps per run")

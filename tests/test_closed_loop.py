@@ -7,7 +7,7 @@ import pytest
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import load_scenario
-from hsvs_drake.loop.diagram import build_diagram
+from hsvs_drake.loop.diagram import build_diagram, systems_by_name
 from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
@@ -69,7 +69,7 @@ def test_simulation_is_deterministic():
 
 def test_every_system_is_named():
     built = build_diagram(load_scenario(DIAGRAMS / "position_hold_truth.yaml"))
-    names = [s.get_name() for s in built.diagram.GetSystems()]
+    names = list(systems_by_name(built.diagram))
     assert len(names) == len(set(names))
     assert not any(n.startswith("drake/") or n == "" for n in names)
     for required in (

@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, InitializeParams, Simulator, SimulatorConfig
 
 from hsvs_drake.config import (
     CameraConfig,
@@ -113,6 +113,91 @@ def test_a_context_and_its_clone_advanced_side_by_side_agree_with_a_straight_run
     assert np.any(ref != _state(system, system.CreateDefaultContext()))  # the state moved
     np.testing.assert_array_equal(_state(system, first.get_context()), ref)
     np.testing.assert_array_equal(_state(system, second.get_context()), ref)
+
+
+def _full_state(context) -> np.ndarray:
+    """Every discrete and continuous state of the whole diagram (abstract state shows
+    through the discrete states and outputs it drives)."""
+    discrete = [context.get_discrete_state(i).value() for i in range(context.num_discrete_state_groups())]
+    return np.concatenate([context.get_continuous_state_vector().CopyToVector(), *discrete])
+
+
+def _stateful_systems(system) -> list[str]:
+    """Names of every leaf system with state, sub-diagrams walked."""
+    from pydrake.systems.framework import Diagram
+
+    if isinstance(system, Diagram):
+        return [n for s in system.GetSystems() for n in _stateful_systems(s)]
+    ctx = system.CreateDefaultContext()
+    has = ctx.num_discrete_state_groups() + ctx.num_abstract_states() + ctx.num_continuous_states()
+    return [system.get_name()] if has else []
+
+
+WHOLE = {
+    "vision_ekf_features": ("position_hold.yaml", "features"),
+    "vision_ekf_images": ("position_hold.yaml", "image"),
+    "vision": ("position_hold_vision.yaml", "features"),
+    "realistic": ("tracking_fast_realistic.yaml", "features"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(WHOLE))
+def test_the_whole_diagram_and_its_clone_advanced_side_by_side_agree_with_a_straight_run(case):
+    """Every system with state at once (camera, estimator, smoothing, IMU, barometer, EKF,
+    feedback, controllers, wind, plant): state kept on `self` would mix the two runs."""
+    from hsvs_drake.loop.diagram import set_initial_conditions
+    from hsvs_drake.seeding import seed_all
+
+    name, mode = WHOLE[case]
+    s = load_scenario(DIAGRAMS / name)
+    s.camera.mode = mode
+    built = build_diagram(s)
+    stateful = _stateful_systems(built.diagram)
+    for required in (
+        "camera",
+        "vision_estimator",
+        "smoothing_filter",
+        "position_controller",
+        "rate_controller",
+    ):
+        assert required in stateful
+
+    def configured(sim):
+        # The runs' fixed-step integrator: an error-controlled one keeps its step-size
+        # estimate on the integrator, not in the Context, so a clone would step differently.
+        m = s.simulation
+        config = SimulatorConfig(
+            integration_scheme=m.integration_scheme, max_step_size=m.max_step_s, use_error_control=False
+        )
+        ApplySimulatorConfig(config, sim)
+        return sim
+
+    def started():
+        sim = configured(Simulator(built.diagram))
+        seed_all(built.diagram, sim.get_mutable_context(), 3)
+        set_initial_conditions(built, s, sim.get_mutable_context())
+        sim.Initialize()
+        return sim
+
+    # Every run stops at the same times (the plant is integrated: a stop is a step
+    # boundary), between ticks of every rate.
+    stops = np.arange(0.1063, 0.3013 + 1e-9, 0.005)
+    straight = started()
+    straight.AdvanceTo(0.1013)
+    for t in stops:
+        straight.AdvanceTo(t)
+    first = started()
+    first.AdvanceTo(0.1013)
+    # Configured before it takes the clone: ApplySimulatorConfig puts the time back to 0.
+    second = configured(Simulator(built.diagram))
+    second.reset_context(first.get_context().Clone())
+    second.Initialize(InitializeParams(suppress_initialization_events=True))
+    for t in stops:
+        first.AdvanceTo(t)
+        second.AdvanceTo(t)
+    ref = _full_state(straight.get_context())
+    np.testing.assert_array_equal(_full_state(first.get_context()), ref)
+    np.testing.assert_array_equal(_full_state(second.get_context()), ref)
 
 
 def test_ekf_starts_from_the_context_at_initialization():

@@ -4,11 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pydrake.systems.framework import DiagramBuilder
 
 from hsvs_drake.config import TargetConfig
 from hsvs_drake.world.target import (
-    add_target,
     arm_offset,
     leg_state,
     target_kinematics,
@@ -84,17 +82,3 @@ def test_trajectory_source_is_exact():
         k = target_kinematics(t, c)
         np.testing.assert_allclose(pp.value(t).ravel(), k[0:3], atol=1e-12)
         np.testing.assert_allclose(pp.EvalDerivative(t, 1).ravel(), k[3:6], atol=1e-12)
-
-
-def test_target_systems_output_state_and_pose():
-    c = TargetConfig(motion="arm", start_s=0.0)
-    builder = DiagramBuilder()
-    source, pose = add_target(builder, c, 5.0)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    context.SetTime(0.25)
-    state = source.get_output_port().Eval(source.GetMyContextFromRoot(context))
-    np.testing.assert_allclose(state, target_kinematics(0.25, c), atol=1e-12)
-    X_WO = pose.GetOutputPort("X_WO").Eval(pose.GetMyContextFromRoot(context))
-    np.testing.assert_allclose(X_WO.translation(), state[0:3], atol=1e-12)
-    np.testing.assert_allclose(X_WO.rotation().matrix(), pose.R_WO, atol=1e-12)

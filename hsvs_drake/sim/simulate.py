@@ -18,6 +18,7 @@ import sys
 import time
 from collections import OrderedDict
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
@@ -36,9 +37,17 @@ from hsvs_drake.vision.estimator import frames_summary
 from hsvs_drake.world.uncertainty import has_dispersion
 
 
-def simulate(
-    scenario: Scenario, built: BuiltDiagram | None = None, seed: int | None = None
-) -> tuple[BuiltDiagram, Simulator, float]:
+class Simulated(NamedTuple):
+    """A finished simulation: the diagram, the simulator holding the final context, the
+    wall time (s) and why it stopped early (None: it ran to the end)."""
+
+    built: BuiltDiagram
+    simulator: Simulator
+    wall_s: float
+    failure: str | None
+
+
+def simulate(scenario: Scenario, built: BuiltDiagram | None = None, seed: int | None = None) -> Simulated:
     """Advance the diagram to the scenario's duration in a fresh context.
 
     Parameters
@@ -52,8 +61,9 @@ def simulate(
 
     Returns
     -------
-    (BuiltDiagram, Simulator, float)
-        The diagram, the simulator holding the final context, the wall time (s).
+    Simulated
+        The diagram, the simulator holding the final context, the wall time (s), and the
+        simulator's error as one line if it stopped early (None otherwise).
     """
     built = built or build_diagram(scenario)
     simulator = Simulator(built.diagram)
@@ -73,8 +83,8 @@ def simulate(
     set_initial_conditions(built, scenario, context)
     start = time.perf_counter()
     simulator.Initialize()
-    built.failure = _advance(simulator, m.duration_s, scenario.name)
-    return built, simulator, time.perf_counter() - start
+    failure = _advance(simulator, m.duration_s, scenario.name)
+    return Simulated(built, simulator, time.perf_counter() - start, failure)
 
 
 def _advance(simulator: Simulator, duration_s: float, name: str) -> str | None:
@@ -101,15 +111,15 @@ def _advance(simulator: Simulator, duration_s: float, name: str) -> str | None:
     return None
 
 
-def _result(built: BuiltDiagram, simulator: Simulator, scenario: Scenario, wall: float) -> SimulationResult:
-    context = simulator.get_context()
+def _result(run: Simulated, scenario: Scenario) -> SimulationResult:
+    built, context, wall = run.built, run.simulator.get_context(), run.wall_s
     t, data = logged_data(built.loggers, context)
     log = build_log(t, data, built.R_WT, scenario)
     frames = None
     if built.estimator is not None:
         ctx = built.estimator.GetMyContextFromRoot(context)
         frames = frames_summary(built.estimator.GetOutputPort("counters").Eval(ctx))
-    metrics = compute_metrics(log, scenario, wall, frames, built.failure)
+    metrics = compute_metrics(log, scenario, wall, frames, run.failure)
     if built.ekf is not None:
         stats = built.ekf.GetOutputPort("stats").Eval(built.ekf.GetMyContextFromRoot(context))
         metrics["ekf"] = {
@@ -149,10 +159,10 @@ def run(
         (N,) array).
     """
     validate(scenario)
-    built, simulator, wall = simulate(scenario, build_diagram(scenario, video=video) if video else None)
-    result = _result(built, simulator, scenario, wall)
-    if built.video is not None:
-        result.files = built.video.close(CameraModel.from_config(scenario.camera))
+    done = simulate(scenario, build_diagram(scenario, video=video) if video else None)
+    result = _result(done, scenario)
+    if done.built.video is not None:
+        result.files = done.built.video.close(CameraModel.from_config(scenario.camera))
     if out_dir is not None:
         write_outputs(result, out_dir, replay)
     return result
@@ -183,8 +193,7 @@ def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationR
     seeded = _with_seed(scenario, seed)
     if built.world_seed is not None and built.world_seed != seed:
         built = build_diagram(seeded)
-    built, simulator, wall = simulate(scenario, built, seed)
-    return _result(built, simulator, seeded, wall)
+    return _result(simulate(scenario, built, seed), seeded)
 
 
 # Diagrams built in this process, by scenario without its seed (`run_reusing`): a sweep or

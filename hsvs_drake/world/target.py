@@ -1,7 +1,7 @@
 """Target motion: the pose X_WO of the LED plate, static or moved back and forth by the arm.
 
 In the diagram the motion is a C++ `TrajectorySource` (exact piecewise quadratic) named
-``target``, giving [p_WO, v_WO, a_WO]; ``target_pose`` turns it into the RigidTransform.
+``target``, giving [p_WO, v_WO, a_WO]; the plate keeps its orientation (``yaw_deg``).
 The arm profile (paper §6.3) is a trapezoidal velocity profile along a stroke vector:
 accelerate at a_max to v_max, cruise, decelerate; dwell at each end; repeat. When the
 stroke is too short to reach v_max the profile is triangular.
@@ -13,14 +13,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import Value
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from hsvs_drake.config import TargetConfig
-from hsvs_drake.geometry.frames import R_WO_from_yaw
 from hsvs_drake.geometry.vectors import VectorLayout
 
 # Layout of the target_state output: [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
@@ -226,65 +221,3 @@ def target_trajectory(target: TargetConfig, duration: float) -> PiecewisePolynom
     breaks = phase_times(target, duration)
     kin = np.array([target_kinematics(t, target) for t in breaks])
     return PiecewisePolynomial.CubicHermite(breaks, kin[:, TARGET_STATE.p_WO].T, kin[:, TARGET_STATE.v_WO].T)
-
-
-def add_target(
-    builder: DiagramBuilder, target: TargetConfig, duration: float
-) -> tuple[TrajectorySource, TargetPose]:
-    """Add the `target` TrajectorySource (target_state) and the `target_pose` (X_WO).
-
-    Parameters
-    ----------
-    builder : DiagramBuilder
-        Builder the two systems are added to and connected in.
-    target : TargetConfig
-        The plate's start position, heading and motion.
-    duration : float
-        Simulated duration to cover, s.
-
-    Returns
-    -------
-    source : TrajectorySource
-        ``target``, output [p_WO (m), v_WO (m/s), a_WO (m/s²)] in W (9,).
-    pose : TargetPose
-        ``target_pose``, output X_WO.
-    """
-    source = builder.AddNamedSystem(
-        "target", TrajectorySource(target_trajectory(target, duration), output_derivative_order=2)
-    )
-    pose = builder.AddNamedSystem("target_pose", TargetPose(target))
-    builder.Connect(source.get_output_port(), pose.get_input_port())
-    return source, pose
-
-
-class TargetPose(LeafSystem):
-    """The plate's pose X_WO from its position (the plate keeps its orientation).
-
-    .. pydrake_system::
-
-        name: TargetPose
-        input_ports:
-        - target_state
-        output_ports:
-        - X_WO
-
-    ``target_state`` is [p_WO (m), v_WO (m/s), a_WO (m/s²)] in W, as the ``target``
-    TrajectorySource gives it; ``X_WO`` is a RigidTransform with orientation from
-    ``yaw_deg``. Evaluated only when a consumer (the camera) asks.
-    """
-
-    def __init__(self, target: TargetConfig):
-        super().__init__()
-        self._R_WO = RotationMatrix(R_WO_from_yaw(math.radians(target.yaw_deg)))
-        self._target_state = self.DeclareVectorInputPort("target_state", TARGET_STATE_SIZE)
-        self._X_WO = self.DeclareAbstractOutputPort(
-            "X_WO", lambda: Value(RigidTransform()), self._calc_X_WO, {self._target_state.ticket()}
-        )
-
-    @property
-    def R_WO(self) -> np.ndarray:
-        return self._R_WO.matrix()
-
-    def _calc_X_WO(self, context, output) -> None:
-        p = self._target_state.Eval(context)[TARGET_STATE.p_WO]
-        output.set_value(RigidTransform(self._R_WO, p))
