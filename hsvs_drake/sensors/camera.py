@@ -20,7 +20,7 @@ from hsvs_drake.geometry.frames import quat_exp_floats, quat_multiply_floats, ro
 from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.seeding import SeededSystem
 from hsvs_drake.sensors.camera_model import R_BC, CameraModel, PlateGeometry, camera_points, default_plate
-from hsvs_drake.sensors.renderer import Blob, led_blobs, noise_bank, render_blobs
+from hsvs_drake.sensors.renderer import Blob, fresh_noise_around, led_blobs, noise_bank, render_blobs
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
 
@@ -42,6 +42,18 @@ class TrueCamera:
         return TrueCamera(
             CameraModel.from_config(c), np.asarray(c.p_BC_m, float), R_BC, np.asarray(leds_O, float)
         )
+
+
+def frame_render_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of frame `index`'s rendering: the bank's crop (k, dy, dx) first, then
+    the spurious spots and the shot noise."""
+    return np.random.default_rng([seed, index, 2])
+
+
+def frame_noise_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of frame `index`'s fresh read noise around the LEDs (its own stream,
+    so the bank's crop, the spots and the shot noise draw as before)."""
+    return np.random.default_rng([seed, index, 3])
 
 
 # Frame info: [capture time (s), frame index, new frame (1) or dropped (0)].
@@ -178,15 +190,16 @@ class Camera(SeededSystem):
         features = context.get_discrete_state(self._features).value()
         uv, visible = features[FEATURES.uv].reshape(4, 2), features[FEATURES.visible] > 0.5
         seed = self.get_seed(context)
-        rng = np.random.default_rng([seed, int(info[FRAME_INFO.index]), 2])
-        self._render(x, tgt, p_CL, uv, visible, rng, seed, out=image[:, :, 0])
+        index = int(info[FRAME_INFO.index])
+        self._render(x, tgt, p_CL, uv, visible, seed, index, out=image[:, :, 0])
 
     def _render(
-        self, x, tgt, p_CL, uv, visible, rng: np.random.Generator, seed: int, out: np.ndarray | None = None
+        self, x, tgt, p_CL, uv, visible, seed: int, index: int, out: np.ndarray | None = None
     ) -> np.ndarray:
         """The frame from what the shutter saw (the capture's projection is reused),
         drawn into `out` (H, W) if given (the output image: no copy), else a new array."""
         c, m = self._config, self.model
+        rng = frame_render_rng(seed, index)
         uv0 = self._exposure_start_uv(x, tgt) if c.motion_blur and c.exposure_s > 0 else uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)
         if c.spurious_spots_per_frame > 0:
@@ -194,4 +207,7 @@ class Camera(SeededSystem):
                 u, v = rng.uniform(0, m.width - 1), rng.uniform(0, m.height - 1)
                 blobs.append(Blob((u, v), (u, v), rng.uniform(1.0, 2.5), c.spurious_peak_dn))
         bank = noise_bank(c.width_px, c.height_px, c.black_level_dn, c.read_noise_dn, seed)
-        return render_blobs(bank.background(rng, out), blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)
+        background = fresh_noise_around(
+            bank.background(rng, out), blobs, c.black_level_dn, c.read_noise_dn, frame_noise_rng(seed, index)
+        )
+        return render_blobs(background, blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)

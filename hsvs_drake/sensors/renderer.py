@@ -19,6 +19,14 @@ from hsvs_drake.sensors.camera_model import CameraModel
 
 _NOISE_BANK_FRAMES = 8
 _NOISE_PAD = 32
+# Around each blob the background is drawn afresh at every frame: the bank's crops
+# repeat (8 frames × 32 × 32 offsets are 8192 backgrounds, and a 20 s hold at 350 Hz
+# draws 7000), so what the detector reads near an LED would recur. Within this many px
+# of a blob's path lie the windows whose pixels set an LED's point: the Harris window
+# (±6 px of the brightest pixel) and the centroid's (±6 px of the Harris centroid);
+# the tracking search reads ±16 px but only for its brightest pixel, the LED's
+# (tests/test_camera_noise.py).
+FRESH_NOISE_HALF_PX = 12
 
 
 @dataclass(frozen=True)
@@ -113,7 +121,7 @@ class NoiseBank:
     """Pre-drawn background frames (black level + read noise), so a frame costs a copy.
 
     A frame picks one of a few padded noise frames and a random crop offset from its
-    own seeded generator, so neighbouring frames do not share noise.
+    own seeded generator; near the LEDs the noise is drawn afresh (`fresh_noise_around`).
     """
 
     def __init__(self, width: int, height: int, black_dn: float, read_dn: float, seed: int):
@@ -137,6 +145,59 @@ class NoiseBank:
 def noise_bank(width: int, height: int, black_dn: float, read_dn: float, seed: int) -> NoiseBank:
     """The `NoiseBank` of an image size, noise level and seed, built once (LRU of 4)."""
     return NoiseBank(width, height, black_dn, read_dn, seed)
+
+
+def fresh_noise_around(
+    image: np.ndarray,
+    blobs: list[Blob],
+    black_dn: float,
+    read_dn: float,
+    rng: np.random.Generator,
+    half: int = FRESH_NOISE_HALF_PX,
+) -> np.ndarray:
+    """Redraw the background (black level + read noise) within `half` px of each blob's
+    path, in place, from `rng`; returns `image`.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray of uint8
+        The background frame (before the blobs are added), DN; modified in place.
+    blobs : list of Blob
+        The light sources about to be drawn; those with a non-finite pixel are skipped.
+    black_dn : float
+        Black level, DN.
+    read_dn : float
+        Read-noise sigma, DN.
+    rng : numpy.random.Generator
+        Source of the fresh noise (its own stream: the frame's other draws are unchanged).
+    half : int, optional
+        Margin around the path from uv_start to uv_end, px.
+
+    Returns
+    -------
+    (H, W) ndarray of uint8
+        `image` itself: DN = clip(rint(black_dn + read_dn n), 0, 255), n ~ N(0, 1), in
+        each window (clipped to the image).
+    """
+    h, w = image.shape
+    windows = []
+    for b in blobs:
+        (u0, v0), (u1, v1) = b.uv_start, b.uv_end
+        if not all(math.isfinite(x) for x in (u0, v0, u1, v1)):
+            continue
+        x0, x1 = max(int(min(u0, u1)) - half, 0), min(int(max(u0, u1)) + half + 2, w)
+        y0, y1 = max(int(min(v0, v1)) - half, 0), min(int(max(v0, v1)) + half + 2, h)
+        if x0 < x1 and y0 < y1:
+            windows.append((y0, y1, x0, x1))
+    sizes = [(y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in windows]
+    # One draw for all windows, in blob order.
+    noise = black_dn + read_dn * rng.standard_normal(sum(sizes), dtype=np.float32)
+    dn = np.clip(np.rint(noise), 0, 255).astype(np.uint8)
+    start = 0
+    for (y0, y1, x0, x1), n in zip(windows, sizes):
+        image[y0:y1, x0:x1] = dn[start : start + n].reshape(y1 - y0, x1 - x0)
+        start += n
+    return image
 
 
 def render_blobs(
@@ -238,4 +299,11 @@ def render_frame(
         visible = model.in_view(uv) & (p_CL[:, 2] > 0.05)
     blobs = [*extra, *led_blobs(p_CL, uv0, uv, visible, config, model.fx)]
     bank = noise_bank(model.width, model.height, config.black_level_dn, config.read_noise_dn, seed)
-    return render_blobs(bank.background(rng), blobs, rng, config.conversion_gain_e_per_dn, config.motion_blur)
+    background = fresh_noise_around(
+        bank.background(rng),
+        blobs,
+        config.black_level_dn,
+        config.read_noise_dn,
+        np.random.default_rng([seed, 3]),
+    )
+    return render_blobs(background, blobs, rng, config.conversion_gain_e_per_dn, config.motion_blur)
