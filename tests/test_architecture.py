@@ -1,4 +1,5 @@
-"""The package's shape: no import cycles, short functions, no repository paths."""
+"""The package's shape: folders by role with few top-level modules, short files and
+functions, no import cycles, no test oracles in the product, no repository paths."""
 
 import ast
 from pathlib import Path
@@ -7,6 +8,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "hsvs_drake"
 MAX_FUNCTION_LINES = 60
+MAX_FILE_LINES = 450
+MAX_TOP_LEVEL_MODULES = 6  # __init__, cli and a few: the rest lives in folders by role
 
 
 def _modules() -> dict[str, Path]:
@@ -69,15 +72,14 @@ def _long_functions() -> list[str]:
                 )
                 body_start = first.end_lineno + 1 if has_docstring else node.lineno
                 code = node.end_lineno - body_start + 1
-                why = any("long:" in line for line in lines[node.lineno - 1 : node.end_lineno])
-                if code > MAX_FUNCTION_LINES and not why:
+                if code > MAX_FUNCTION_LINES:
                     out.append(
                         f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.name} ({length} lines)"
                     )
     return out
 
 
-def test_no_function_is_longer_than_60_lines_without_saying_why():
+def test_no_function_is_longer_than_60_lines():
     assert _long_functions() == []
 
 
@@ -85,3 +87,27 @@ def test_no_function_is_longer_than_60_lines_without_saying_why():
 def test_the_package_reads_no_repository_path(path):
     text = path.read_text()
     assert "parents[" not in text and '"diagrams"' not in text and "'diagrams'" not in text
+
+
+def test_the_top_level_holds_few_modules():
+    top = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert len(top) <= MAX_TOP_LEVEL_MODULES, top
+
+
+def test_no_file_is_longer_than_450_lines():
+    long = [
+        f"{p.relative_to(PACKAGE.parent)} ({n} lines)"
+        for p in sorted(PACKAGE.rglob("*.py"))
+        if (n := len(p.read_text().splitlines())) > MAX_FILE_LINES
+    ]
+    assert long == []
+
+
+def test_no_test_oracle_lives_in_the_package():
+    """Second implementations kept for testing live in tests/oracles/, not in the product."""
+    found = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name.endswith("_reference"):
+                found.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.name}")
+    assert found == []

@@ -1,2 +1,2 @@
-"""What the vehicle senses: the camera (model, renderer, system), the IMU, the barometer,
-and the truth sampler of `feedback: truth`."""
+"""What the vehicle senses: the camera (its model, the renderer, the system, calibration
+files), the IMU, the barometer, and the truth sampler of `feedback: truth`."""
