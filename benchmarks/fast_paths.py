@@ -16,26 +16,29 @@ from pathlib import Path
 
 import numpy as np
 
-from hsvs_drake.config import ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
+from hsvs_drake.config import ControllerConfig, EkfConfig, ImuConfig, Scenario, VehicleConfig, ekf_horizon_s
 from hsvs_drake.control.attitude import AttitudeGains, attitude_control
 from hsvs_drake.control.position import PositionGains, position_control_step
 from hsvs_drake.control.rate import RateGains, rate_control_step
+from hsvs_drake.estimation.delayed import horizon_samples
 from hsvs_drake.estimation.ekf import (
+    BA_,
+    BG_,
+    G_T,
+    P_,
+    Q_,
+    V_,
     EkfNoise,
     ekf_predict,
-    ekf_predict_reference,
-    ekf_update_position,
-    ekf_update_tilt,
     ekf_update_vision,
-    ekf_update_yaw,
     initial_covariance,
     propagate_state,
-    propagate_state_reference,
 )
-from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_quat
+from hsvs_drake.geometry.frames import quat_exp, quat_multiply, quat_to_matrix, yaw_of_quat
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' oracles
 from oracles.control import rate_control_reference  # noqa: E402
+from oracles.ekf import ekf_update_position, ekf_update_tilt, ekf_update_yaw  # noqa: E402
 
 # s, wall time of one simulated second of the feature-level loop (the issue's figure)
 SIMULATED_SECOND_S = 0.320
@@ -61,6 +64,17 @@ def sequential_vision_update():
     return ekf_update_tilt(x, P, UP, NOISE)
 
 
+def propagate_state_numpy(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float) -> np.ndarray:
+    """`propagate_state` in plain numpy, the form its float path must beat."""
+    out = np.array(x, dtype=float)
+    a = quat_to_matrix(x[Q_]) @ (f_B - x[BA_]) + G_T
+    out[P_] = x[P_] + x[V_] * dt + 0.5 * a * dt * dt
+    out[V_] = x[V_] + a * dt
+    q = quat_multiply(x[Q_], quat_exp((w_B - x[BG_]) * dt))
+    out[Q_] = q / np.linalg.norm(q)
+    return out
+
+
 def per_call_us(fn, number: int = 2000, repeat: int = 7) -> float:
     return 1e6 * statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number
 
@@ -73,13 +87,9 @@ def main() -> None:
         ),
         "EKF propagate_state (×(horizon + 1) at 250 Hz)": (
             lambda: propagate_state(X, F, W, 0.004),
-            lambda: propagate_state_reference(X, F, W, 0.004),
+            lambda: propagate_state_numpy(X, F, W, 0.004),
         ),
-        "EKF predict, state and covariance (250 Hz)": (
-            lambda: ekf_predict(X, COV, F, W, 0.004, NOISE),
-            lambda: ekf_predict_reference(X, COV, F, W, 0.004, NOISE),
-        ),
-        "EKF vision update, stacked vs 3 sequential": (
+        "EKF vision update, stacked vs 3 sequential oracles": (
             lambda: ekf_update_vision(X, COV, P_TB, YAW, UP, NOISE),
             sequential_vision_update,
         ),
@@ -93,6 +103,18 @@ def main() -> None:
     a = AttitudeGains.from_config(C)
     print(
         f"{'attitude_control (250 Hz, floats; no numpy twin)':<48} {per_call_us(lambda: attitude_control(q, q_sp, a)):>11.2f}"
+    )
+    print(
+        f"{'EKF predict, state and covariance (250 Hz, numpy; no twin)':<48} {per_call_us(lambda: ekf_predict(X, COV, F, W, 0.004, NOISE)):>11.2f}"
+    )
+    scenario = Scenario()
+    calls = 250 * (horizon_samples(ekf_horizon_s(scenario), scenario.imu.rate_hz) + 1)
+    saved = per_call_us(lambda: propagate_state_numpy(X, F, W, 0.004)) - per_call_us(
+        lambda: propagate_state(X, F, W, 0.004)
+    )
+    print(
+        f"EKF propagate_state float path saves {100 * saved * 1e-6 * calls / SIMULATED_SECOND_S:.1f}% of a simulated "
+        f"second ({calls} calls at the default horizon; a float path stays only if >= 3%)"
     )
     print(
         f"{'position_control_step (250 Hz, numpy; no twin)':<48} {per_call_us(lambda: position_control_step(*P, PG, 0.004)):>11.2f}"

@@ -1,4 +1,5 @@
-"""The barometer and the height / vertical-velocity complementary filter."""
+"""The barometer and the height / vertical-velocity complementary filter
+(hsvs_drake/estimation/world_velocity.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import numpy as np
 import pytest
 
 from hsvs_drake.config import BaroConfig
-from hsvs_drake.sensors.baro import Barometer, complementary_height_step
+from hsvs_drake.estimation.world_velocity import baro_aided_velocity_step, complementary_height_step
+from hsvs_drake.sensors.baro import Barometer
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
 
 
@@ -72,3 +74,27 @@ def test_baro_config_refuses_a_bad_rate(tmp_path):
     f.write_text("baro: {rate_hz: -5}\n")
     with pytest.raises(ConfigError, match="baro.rate_hz"):
         load_scenario(f)
+
+
+@pytest.mark.parametrize("bandwidth", [0.5, 1.0, 3.0])
+def test_complementary_filter_has_a_triple_pole_at_minus_bandwidth(bandwidth):
+    """The step is x' = x + A x dt on the errors (height, velocity, bias) with no input:
+    A's characteristic polynomial is (s + ω)³ = s³ + 3ω s² + 3ω² s + ω³."""
+    dt = 1e-3
+    A = np.column_stack(
+        [(np.array(complementary_height_step(*e, 0.0, 0.0, bandwidth, dt)) - e) / dt for e in np.eye(3)]
+    )
+    w = bandwidth
+    np.testing.assert_allclose(np.poly(A), [1.0, 3 * w, 3 * w**2, w**3], rtol=1e-9)
+
+
+def test_baro_aided_velocity_primes_at_the_barometer_then_integrates():
+    """Unprimed, the height starts at the barometer's (no error: the vertical velocity
+    moves by the IMU alone); horizontally the acceleration integrates: v + a dt."""
+    dt = 0.004
+    v, h = baro_aided_velocity_step((0.1, -0.2, 0.3), (0.0, 0.0, 0.0), (1.0, 2.0, -0.5), 12.0, 1.0, dt)
+    assert h[0] == pytest.approx(12.0 + 0.3 * dt) and h[1] == 0.0 and h[2] == 1.0
+    assert v == pytest.approx((0.1 + 1.0 * dt, -0.2 + 2.0 * dt, 0.3 - 0.5 * dt))
+    # Primed: the barometer 1 m above the estimate pulls height, velocity and bias up.
+    v2, h2 = baro_aided_velocity_step(v, (h[0] - 1.0, 0.0, 1.0), (0.0, 0.0, 0.0), h[0], 1.0, dt)
+    assert h2[0] > h[0] - 1.0 + v[2] * dt and v2[2] > v[2] and h2[1] < 0.0

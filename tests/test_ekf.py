@@ -7,28 +7,21 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import quaternions as drake_q
+from oracles.ekf import ekf_update_position, ekf_update_tilt, ekf_update_yaw, tilt_basis, yaw_jacobian
 
 from hsvs_drake.config import EkfConfig, ImuConfig
+from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample
 from hsvs_drake.estimation.ekf import (
     G_T,
-    DelayedEkf,
     EkfNoise,
-    VisionSample,
     ekf_predict,
-    ekf_update_position,
-    ekf_update_tilt,
     ekf_update_vision,
-    ekf_update_yaw,
     initial_covariance,
     inject,
     propagate_state,
-    quat_exp,
-    quat_mul,
-    quat_R,
     skew,
-    tilt_basis,
-    yaw_jacobian,
-    yaw_of_quat,
+    transition_matrix,
 )
 from hsvs_drake.sensors.imu import imu_noise_sequences
 from hsvs_drake.studies.consistency import nees_bounds, simulate_run
@@ -46,7 +39,7 @@ def hover_state(yaw=0.0):
 
 def test_hover_propagation_is_stationary():
     x = hover_state(0.3)
-    f = quat_R(x[6:10]).T @ -G_T  # the accelerometer at rest reads +g up
+    f = drake_q.rotation(x[6:10]).T @ -G_T  # the accelerometer at rest reads +g up
     x1 = propagate_state(x, f, np.zeros(3), DT)
     np.testing.assert_allclose(x1, x, atol=1e-15)
 
@@ -109,13 +102,11 @@ def test_gate_rejects_an_outlier():
 
 @given(st.floats(-3.0, 3.0), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5))
 def test_yaw_jacobian_matches_finite_differences(yaw, roll, pitch):
-    q = quat_mul(
-        np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]), quat_exp(np.array([roll, pitch, 0.0]))
-    )
+    q = drake_q.times_exp(drake_q.exp([0.0, 0.0, yaw]), [roll, pitch, 0.0])
     J = yaw_jacobian(q)
     h = 1e-6
     num = [
-        (yaw_of_quat(quat_mul(q, quat_exp(h * e))) - yaw_of_quat(quat_mul(q, quat_exp(-h * e)))) / (2 * h)
+        (drake_q.yaw(drake_q.times_exp(q, h * e)) - drake_q.yaw(drake_q.times_exp(q, -h * e))) / (2 * h)
         for e in np.eye(3)
     ]
     np.testing.assert_allclose(J, num, atol=1e-6)
@@ -125,21 +116,22 @@ def test_yaw_update_moves_yaw():
     x = hover_state(0.0)
     P = initial_covariance(EkfConfig())
     x2, _, _, ok = ekf_update_yaw(x, P, 0.01, NOISE)
-    assert ok and 0.0 < yaw_of_quat(x2[6:10]) <= 0.01
+    assert ok and 0.0 < drake_q.yaw(x2[6:10]) <= 0.01
 
 
 @given(st.floats(-3.0, 3.0), st.floats(-0.6, 0.6), st.floats(-0.6, 0.6))
 def test_tilt_model_matches_finite_differences(yaw, roll, pitch):
     """up = R(q)ᵀ e_z moves by [up]× δθ for a body-side error δθ, and the two tilt
     directions are orthonormal and orthogonal to up."""
-    q = quat_mul(
-        np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]), quat_exp(np.array([roll, pitch, 0.0]))
-    )
-    up = quat_R(q)[2, :]
+    q = drake_q.times_exp(drake_q.exp([0.0, 0.0, yaw]), [roll, pitch, 0.0])
+    up = drake_q.rotation(q)[2, :]
     h = 1e-6
     num = np.column_stack(
         [
-            (quat_R(quat_mul(q, quat_exp(h * e)))[2, :] - quat_R(quat_mul(q, quat_exp(-h * e)))[2, :])
+            (
+                drake_q.rotation(drake_q.times_exp(q, h * e))[2, :]
+                - drake_q.rotation(drake_q.times_exp(q, -h * e))[2, :]
+            )
             / (2 * h)
             for e in np.eye(3)
         ]
@@ -156,13 +148,13 @@ def test_tilt_update_corrects_roll_but_not_yaw():
     leaves yaw alone (a rotation about up does not change up)."""
     x = hover_state(0.4)
     truth = x[6:10].copy()
-    x[6:10] = quat_mul(truth, quat_exp(np.array([math.radians(1.0), 0.0, 0.0])))
+    x[6:10] = drake_q.times_exp(truth, [math.radians(1.0), 0.0, 0.0])
     P = initial_covariance(EkfConfig())
-    x2, _, _, ok = ekf_update_tilt(x, P, quat_R(truth)[2, :], NOISE)
+    x2, _, _, ok = ekf_update_tilt(x, P, drake_q.rotation(truth)[2, :], NOISE)
     assert ok
-    R_err = quat_R(truth).T @ quat_R(x2[6:10])
+    R_err = drake_q.rotation(truth).T @ drake_q.rotation(x2[6:10])
     assert math.acos(min(1.0, (np.trace(R_err) - 1) / 2)) < math.radians(0.1)
-    assert yaw_of_quat(x2[6:10]) == pytest.approx(0.4, abs=1e-6)
+    assert drake_q.yaw(x2[6:10]) == pytest.approx(0.4, abs=1e-6)
 
 
 def test_accel_bias_is_not_learned_while_the_vehicle_accelerates():
@@ -185,7 +177,7 @@ def test_inject_composes_attitude_on_the_body_side():
     x = hover_state(0.5)
     dx = np.zeros(15)
     dx[6:9] = [0.0, 0.0, 0.1]
-    assert yaw_of_quat(inject(x, dx)[6:10]) == pytest.approx(0.6)
+    assert drake_q.yaw(inject(x, dx)[6:10]) == pytest.approx(0.6)
 
 
 def test_delayed_filter_fuses_at_capture_time():
@@ -279,8 +271,8 @@ def tilted_case(learn=True):
     A = rng.normal(size=(15, 15)) * 0.003
     P = initial_covariance(EkfConfig()) * 0.01 + A @ A.T
     p = x[0:3] + [0.002, -0.001, 0.0015]
-    up = quat_R(x[6:10])[2] + [0.004, -0.003, 0.0]
-    return x, P, p, yaw_of_quat(x[6:10]) + 0.005, up / np.linalg.norm(up)
+    up = drake_q.rotation(x[6:10])[2] + [0.004, -0.003, 0.0]
+    return x, P, p, drake_q.yaw(x[6:10]) + 0.005, up / np.linalg.norm(up)
 
 
 @pytest.mark.parametrize("learn", [True, False])
@@ -309,11 +301,11 @@ def test_stacked_vision_update_gates_each_part_on_its_own():
     # A position 1 m off is gated out; yaw and tilt still fuse.
     xb, Pb, d2, ok = ekf_update_vision(x, P, p + 1.0, yaw, up, TILT_NOISE)
     assert not ok and d2 > 25 * 3
-    assert abs(yaw_of_quat(xb[6:10]) - yaw) < abs(yaw_of_quat(x[6:10]) - yaw)
+    assert abs(drake_q.yaw(xb[6:10]) - yaw) < abs(drake_q.yaw(x[6:10]) - yaw)
     # A yaw 90° off is gated out: the attitude moves only through the tilt, little in yaw.
     xy, _, _, ok = ekf_update_vision(x, P, p, yaw + 1.5, up, TILT_NOISE)
     assert ok
-    assert abs(yaw_of_quat(xy[6:10]) - yaw_of_quat(x[6:10])) < 0.01
+    assert abs(drake_q.yaw(xy[6:10]) - drake_q.yaw(x[6:10])) < 0.01
     # Everything off: the prior comes back unchanged.
     sideways = tilt_basis(up)[0]  # 90° from up
     x0, P0, _, ok = ekf_update_vision(x, P, p + 1.0, yaw + 1.5, sideways, TILT_NOISE)
@@ -348,4 +340,79 @@ def test_samples_without_a_position_fuse_attitude_and_never_reset():
         filt.push_vision(VisionSample(k * DT, None, 0.25, np.array([0.0, 0.0, 1.0])))
     assert filt.resets == 0 and filt.accepted == 0 and filt.rejected == 0
     np.testing.assert_array_equal(filt.x[0:3], hover_state()[0:3])
-    assert yaw_of_quat(filt.x[6:10]) == pytest.approx(0.25, abs=0.01)
+    assert drake_q.yaw(filt.x[6:10]) == pytest.approx(0.25, abs=0.01)
+
+
+def _error_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """b ⊖ a in the error state: differences, and δθ = Log(q_a⁻¹ ⊗ q_b) (Drake)."""
+    d = np.concatenate([b[0:6] - a[0:6], np.zeros(3), b[10:16] - a[10:16]])
+    d[6:9] = drake_q.log(drake_q.multiply(a[6:10] * [1, -1, -1, -1], b[6:10]))
+    return d
+
+
+@settings(max_examples=40)
+@given(
+    st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1),
+    st.lists(st.floats(-20, 20), min_size=3, max_size=3),
+    st.lists(st.floats(-6, 6), min_size=3, max_size=3),
+    st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6),
+)
+def test_transition_matrix_is_the_jacobian_of_the_propagation(q, f, w, biases):
+    """F against central differences of the nominal propagation through injected errors
+    (the error difference taken with Drake's rotations): equal to the first order in dt
+    that F keeps (its neglected terms are ½ R [f]× dt², ½ R dt², ½ [ω]× dt²)."""
+    dt = 1e-3
+    x = np.concatenate([[0.1, -0.2, 0.3, 0.5, 0.0, -0.4], np.array(q) / np.linalg.norm(q), biases])
+    f, w = np.array(f), np.array(w)
+    F = transition_matrix(x, f, w, dt)
+    h = 1e-6
+    x1 = propagate_state(x, f, w, dt)
+    J = np.column_stack(
+        [
+            (
+                _error_between(x1, propagate_state(inject(x, h * e), f, w, dt))
+                - _error_between(x1, propagate_state(inject(x, -h * e), f, w, dt))
+            )
+            / (2 * h)
+            for e in np.eye(15)
+        ]
+    )
+    scale = 1.0 + np.linalg.norm(f - x[10:13]) + np.linalg.norm(w - x[13:16])
+    np.testing.assert_allclose(F, J, atol=scale * dt**2 + 1e-7)
+    assert np.abs(F - np.eye(15)).max() >= dt  # F is not the identity: the check means something
+
+
+def test_delayed_ekf_copy_is_complete_and_independent():
+    """Every field of the copy equals the original's (set to non-defaults first, so a
+    field the copy forgot would come back as its default), and mutating the copy's
+    arrays and buffers leaves the original alone."""
+    import dataclasses
+
+    filt = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=3)
+    for k in range(1, 8):
+        filt.push_vision(
+            VisionSample((k - 2.5) * DT, hover_state()[0:3] + 1e-3, 0.2, np.array([0.0, 0.0, 1.0]))
+        )
+        filt.push_imu(k * DT, -G_T + [0.1, 0.0, 0.0], np.array([0.0, 0.0, 0.1]), DT)
+    filt.current(DT)
+    filt.rejected, filt.resets, filt.rejected_in_a_row = 2, 1, 1
+    defaults = DelayedEkf(hover_state(), np.eye(15), TILT_NOISE, horizon=3)
+    copy = filt.copy()
+    for fld in dataclasses.fields(DelayedEkf):
+        mine, theirs = getattr(filt, fld.name), getattr(copy, fld.name)
+        if fld.name in ("imu", "pending"):
+            assert len(mine) > 0 and list(theirs) == list(mine)
+        else:
+            np.testing.assert_array_equal(theirs, mine)
+            if fld.name not in ("noise", "horizon"):
+                assert not np.array_equal(mine, getattr(defaults, fld.name)), fld.name
+        if isinstance(mine, (np.ndarray, list)) or fld.name == "imu":
+            assert theirs is not mine, fld.name
+    before = (filt.x.copy(), filt.P.copy(), len(filt.imu), len(filt.pending))
+    copy.x[0] += 1.0
+    copy.P[0, 0] += 1.0
+    copy.push_imu(8 * DT, -G_T, np.zeros(3), DT)
+    copy.push_vision(VisionSample(8 * DT, hover_state()[0:3], 0.2))
+    np.testing.assert_array_equal(filt.x, before[0])
+    np.testing.assert_array_equal(filt.P, before[1])
+    assert (len(filt.imu), len(filt.pending)) == before[2:]

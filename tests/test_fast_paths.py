@@ -5,19 +5,11 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from oracles.control import rate_control_reference
+from oracles.ekf import inject_reference, propagate_state_reference
 
-from hsvs_drake.config import ControllerConfig, EkfConfig, ImuConfig, VehicleConfig
+from hsvs_drake.config import ControllerConfig, VehicleConfig
 from hsvs_drake.control.rate import RateGains, rate_control_step
-from hsvs_drake.estimation.ekf import (
-    EkfNoise,
-    ekf_predict,
-    ekf_predict_reference,
-    initial_covariance,
-    inject,
-    inject_fast,
-    propagate_state,
-    propagate_state_reference,
-)
+from hsvs_drake.estimation.ekf import inject, propagate_state
 
 C, V = ControllerConfig(), VehicleConfig()
 RG = RateGains.from_config(C, V)
@@ -53,7 +45,7 @@ def test_rate_float_path_is_the_numpy_reference(sp, rate, rate_prev, integral, s
     vec(-0.05, 0.05),
     st.floats(1e-4, 0.01),
 )
-def test_ekf_propagation_float_path_is_the_numpy_reference(q, p, v, f, w, b_a, b_g, dt):
+def test_ekf_propagation_float_path_is_drakes_rotation_and_product(q, p, v, f, w, b_a, b_g, dt):
     if np.linalg.norm(q) < 0.1:
         q = np.array([1.0, 0.0, 0.0, 0.0])
     x = np.concatenate([p, v, q / np.linalg.norm(q), b_a, b_g])
@@ -63,37 +55,12 @@ def test_ekf_propagation_float_path_is_the_numpy_reference(q, p, v, f, w, b_a, b
 
 
 @settings(max_examples=200)
-@given(
-    vec(-1, 1, 4),
-    vec(-20, 20),
-    vec(-6, 6),
-    vec(-0.5, 0.5),
-    vec(-0.05, 0.05),
-    st.floats(1e-4, 0.01),
-    st.integers(0, 2**32 - 1),
-)
-def test_ekf_prediction_fast_path_is_the_numpy_reference(q, f, w, b_a, b_g, dt, seed):
-    if np.linalg.norm(q) < 0.1:
-        q = np.array([1.0, 0.0, 0.0, 0.0])
-    x = np.concatenate([np.zeros(6), q / np.linalg.norm(q), b_a, b_g])
-    A = np.random.default_rng(seed).normal(size=(15, 15)) * 0.1
-    P = A @ A.T + initial_covariance(EkfConfig())
-    noise = EkfNoise.from_config(ImuConfig(), EkfConfig())
-    xf, Pf = ekf_predict(x, P, f, w, dt, noise)
-    xr, Pr = ekf_predict_reference(x, P, f, w, dt, noise)
-    np.testing.assert_allclose(xf, xr, rtol=1e-12, atol=1e-12)
-    # Entries of P are up to ~1; rounding of the two orders of summation is ~1e-16.
-    np.testing.assert_allclose(Pf, Pr, rtol=1e-12, atol=1e-14)
-    np.testing.assert_array_equal(Pf, Pf.T)
-
-
-@settings(max_examples=200)
 @given(vec(-1, 1, 4), vec(-1, 1, 15))
-def test_ekf_injection_fast_path_is_the_numpy_reference(q, dx):
+def test_ekf_injection_float_path_is_drakes_quaternion_product(q, dx):
     if np.linalg.norm(q) < 0.1:
         q = np.array([1.0, 0.0, 0.0, 0.0])
     x = np.concatenate([np.arange(6.0), q / np.linalg.norm(q), np.arange(6.0)])
-    np.testing.assert_allclose(inject_fast(x, dx), inject(x, dx), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(inject(x, dx), inject_reference(x, dx), rtol=1e-12, atol=1e-15)
 
 
 def test_the_references_are_not_trivially_equal_to_the_input():

@@ -3,19 +3,23 @@
 import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from pydrake.common.eigen_geometry import Quaternion
+from pydrake.common.eigen_geometry import AngleAxis, Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from hsvs_drake.geometry.frames import (
     R_OT,
     R_WO_from_yaw,
     R_WT_from_R_WO,
+    quat_exp,
+    quat_exp_floats,
     quat_from_matrix,
     quat_from_two_vectors,
     quat_multiply,
+    quat_times_exp_floats,
     quat_to_matrix,
     relative_state,
     rot_z,
+    rotation_floats,
 )
 from hsvs_drake.sensors.truth import truth_feedback_matrix
 
@@ -58,6 +62,54 @@ def test_quat_multiply_composes_rotations(a, b, c, d, e, f):
     np.testing.assert_allclose(quat_to_matrix(q), Ra @ Rb, atol=1e-12)
     expected = (Quaternion(quat_from_matrix(Ra)).multiply(Quaternion(quat_from_matrix(Rb)))).wxyz()
     np.testing.assert_allclose(q, expected, atol=1e-12)
+
+
+rotation_vectors = (
+    st.tuples(*[st.floats(-3.0, 3.0)] * 3).map(np.array).filter(lambda t: np.linalg.norm(t) < np.pi)
+)
+
+
+@given(rotation_vectors)
+def test_quat_exp_is_drakes_angle_axis(theta):
+    angle = np.linalg.norm(theta)
+    q = quat_exp(theta)
+    np.testing.assert_allclose(np.linalg.norm(q), 1.0, atol=1e-15)
+    if angle > 1e-12:
+        np.testing.assert_allclose(q, AngleAxis(angle, theta / angle).quaternion().wxyz(), atol=1e-15)
+    else:  # below 1e-12 rad: [1, θ/2], Drake's identity to 1e-12
+        np.testing.assert_allclose(q, [1.0, *(0.5 * theta)], atol=0)
+        np.testing.assert_allclose(q, [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(q, quat_exp_floats(*theta))
+
+
+def test_quat_exp_small_angles_meet_drake_at_the_branch():
+    for angle in (1e-13, 1e-12, 1e-11, 1e-6):
+        axis = np.array([0.6, -0.8, 0.0])
+        np.testing.assert_allclose(
+            quat_exp(angle * axis), AngleAxis(angle, axis).quaternion().wxyz(), atol=1e-16
+        )
+
+
+@given(angles, st.floats(-1.4, 1.4), angles, rotation_vectors)
+def test_quat_times_exp_rotates_in_the_body_frame_as_drake(r, p, y, theta):
+    """q ⊗ Exp(θ) is R(q) R(θ): θ turns the frame about its own axes."""
+    q = RotationMatrix(RollPitchYaw(r, p, y)).ToQuaternion()
+    angle = np.linalg.norm(theta)
+    turn = AngleAxis(angle, theta / angle if angle > 0 else np.array([1.0, 0.0, 0.0]))
+    expected = q.multiply(turn.quaternion()).wxyz()
+    got = np.array(quat_times_exp_floats(q.wxyz().tolist(), *theta))
+    np.testing.assert_allclose(got, expected, atol=1e-15)
+    R_expected = RotationMatrix(RollPitchYaw(r, p, y)).matrix() @ RotationMatrix(turn).matrix()
+    np.testing.assert_allclose(np.reshape(rotation_floats(got), (3, 3)), R_expected, atol=1e-14)
+
+
+@given(st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1))
+def test_rotation_floats_is_drakes_rotation_matrix(q):
+    """Any nonzero norm: normalised first, as RotationMatrix(Quaternion) of the unit q."""
+    q = np.array(q)
+    expected = RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
+    np.testing.assert_allclose(np.reshape(rotation_floats(q), (3, 3)), expected, atol=1e-15)
+    np.testing.assert_allclose(quat_to_matrix(q), expected, atol=1e-15)
 
 
 @given(vec3, vec3)

@@ -13,7 +13,6 @@ the single-frame variance keeps the filter consistent at any vision rate.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,22 +20,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import BaroConfig, EkfConfig, ImuConfig
-from hsvs_drake.estimation.ekf import (
-    BA_,
-    NOMINAL_SIZE,
-    Q_,
-    DelayedEkf,
-    EkfNoise,
-    VisionSample,
-    initial_covariance,
-    structured_copy,
-)
-from hsvs_drake.geometry.frames import (
-    GRAVITY,
-    rotation_floats,
-)
+from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample, horizon_samples
+from hsvs_drake.estimation.ekf import BA_, NOMINAL_SIZE, Q_, EkfNoise, acceleration_T, initial_covariance
+from hsvs_drake.estimation.world_velocity import baro_aided_velocity_step, integrate_velocity
 from hsvs_drake.geometry.vectors import VectorLayout
-from hsvs_drake.sensors.baro import complementary_height_step
 from hsvs_drake.sensors.imu import IMU
 from hsvs_drake.vision.smoothing import MEASUREMENT
 
@@ -46,14 +33,14 @@ EKF_STATS = VectorLayout("ekf_stats", fused=1, gated=1, last_d2=1, delayed_time_
 @dataclass
 class FilterState:
     """The EKF's abstract state in the Context: the filter and the last vision sequence
-    number it has seen. Copied structurally (arrays and buffers, not their immutable
-    items) by `structured_copy`, which Drake's context copies call."""
+    number it has seen. Drake's context copies deep-copy it: the filter by its own
+    `DelayedEkf.copy` (arrays and buffers copied, their immutable items shared)."""
 
     filt: DelayedEkf | None = None
     last_seq: float = 0.0
 
-    def __deepcopy__(self, memo):
-        return structured_copy(self)
+    def __deepcopy__(self, memo) -> FilterState:
+        return FilterState(None if self.filt is None else self.filt.copy(), self.last_seq)
 
 
 class EkfSystem(LeafSystem):
@@ -65,6 +52,7 @@ class EkfSystem(LeafSystem):
         input_ports:
         - imu
         - vision
+        - baro (optional)
         output_ports:
         - estimate
         - covariance_diagonal
@@ -76,7 +64,9 @@ class EkfSystem(LeafSystem):
     b_g] (predicted through the horizon); ``covariance_diagonal`` the 15 error variances
     of the delayed filter; ``stats`` follows `EKF_STATS`; ``velocity_W`` is the vehicle's
     own velocity (m/s, in T's axes), the IMU integrated from rest, for the target-lost
-    failsafe (the relative velocity keeps the target's last velocity). The filter starts, at the
+    failsafe (the relative velocity keeps the target's last velocity; `world_velocity`),
+    its vertical part corrected by ``baro`` (the barometer's height, m), which exists only
+    when a `BaroConfig` with a positive rate is given. The filter starts, at the
     simulator's initialization, from the ``estimate`` state the context holds then
     (`set_initial_state` sets it; the default is at rest at T's origin).
     """
@@ -86,13 +76,13 @@ class EkfSystem(LeafSystem):
     ):
         """`horizon_s` overrides `ekf.delay_horizon_s` (the diagram passes the resolved
         automatic value). With `baro` (rate > 0) a ``baro`` input port (height, m) corrects
-        the vertical component of ``velocity_W`` (`complementary_height_step`)."""
+        the vertical component of ``velocity_W`` (`world_velocity.baro_aided_velocity_step`)."""
         super().__init__()
         self._dt = 1.0 / imu.rate_hz
         self._noise = EkfNoise.from_config(imu, ekf)
         self._P0 = initial_covariance(ekf)
         h = ekf.delay_horizon_s if horizon_s is None else horizon_s
-        self._horizon = int(math.ceil(max(h, 0.0) * imu.rate_hz - 1e-9))
+        self._horizon = horizon_samples(h, imu.rate_hz)
         self._imu = self.DeclareVectorInputPort("imu", IMU.size)
         self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
         self._filter = self.DeclareAbstractState(AbstractValue.Make(FilterState()))
@@ -151,32 +141,16 @@ class EkfSystem(LeafSystem):
         filt.push_imu(t, f_B, imu[IMU.w_B].copy(), self._dt)
         current = filt.current(self._dt)
         state.get_mutable_discrete_state(self._estimate).SetFromVector(current)
-        # Inertial velocity: the bias-corrected specific force, rotated by the estimated
-        # attitude, plus gravity. T is levelled and does not rotate, so this is the world
-        # velocity in T's axes. It is kept outside the filter: in the filter it would be
-        # tied to the relative velocity, and the target's unseen acceleration would leak in.
-        r = rotation_floats(current[Q_])
-        fx, fy, fz = (f - b for f, b in zip(f_B.tolist(), current[BA_].tolist()))
-        a_T = (
-            r[0] * fx + r[1] * fy + r[2] * fz,
-            r[3] * fx + r[4] * fy + r[5] * fz,
-            r[6] * fx + r[7] * fy + r[8] * fz - GRAVITY,
-        )
+        # The vehicle's own velocity in T's axes (T is levelled and does not rotate).
+        a_T = acceleration_T(current[Q_], f_B, current[BA_].tolist())
         v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
-        dt = self._dt
         if self._baro is None:
-            v_W += (a_T[0] * dt, a_T[1] * dt, a_T[2] * dt)
+            v_W[:] = integrate_velocity(v_W.tolist(), a_T, self._dt)
         else:
-            # Vertically, the barometer bounds the IMU integral's drift (the turn-on bias
-            # the filter cannot learn while the target accelerates): T's z is W's.
-            v_W[0:2] += (a_T[0] * dt, a_T[1] * dt)
             h = state.get_mutable_discrete_state(self._height).get_mutable_value()
             baro = float(self._baro.Eval(context)[0])
-            if h[2] == 0.0:
-                h[:] = (baro, 0.0, 1.0)
-            h[0], v_W[2], h[1] = complementary_height_step(
-                float(h[0]), float(v_W[2]), float(h[1]), a_T[2], baro, self._bandwidth, dt
-            )
+            v, hs = baro_aided_velocity_step(v_W.tolist(), h.tolist(), a_T, baro, self._bandwidth, self._dt)
+            v_W[:], h[:] = v, hs
         state.get_mutable_discrete_state(self._cov).SetFromVector(filt.P.diagonal())
         state.get_mutable_discrete_state(self._stats).SetFromVector(
             [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]

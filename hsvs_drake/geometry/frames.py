@@ -185,6 +185,42 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(quat_multiply_floats(a, b))
 
 
+def quat_exp_floats(tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+    """Unit quaternion Exp(θ) = [cos(|θ|/2), sin(|θ|/2) θ/|θ|] of a rotation vector θ =
+    (tx, ty, tz) (axis times angle, rad), as 4 floats [w, x, y, z]; below |θ| = 1e-12 rad
+    the first-order [1, θ/2] (its norm differs from 1 by ~1e-25)."""
+    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle < 1e-12:
+        return (1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz)
+    k = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), k * tx, k * ty, k * tz)
+
+
+def quat_exp(theta: np.ndarray) -> np.ndarray:
+    """Unit quaternion Exp(θ) of a rotation vector (numpy; `quat_exp_floats`).
+
+    Parameters
+    ----------
+    theta : (3,) array_like
+        Rotation vector (axis times angle), rad.
+
+    Returns
+    -------
+    (4,) ndarray
+        Quaternion [w, x, y, z] of the rotation.
+    """
+    return np.array(quat_exp_floats(float(theta[0]), float(theta[1]), float(theta[2])))
+
+
+def quat_times_exp_floats(q, tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+    """(q ⊗ Exp(θ)) / |q ⊗ Exp(θ)| as 4 floats [w, x, y, z]: q_TB rotated by a rotation
+    vector θ = (tx, ty, tz) (rad) expressed in its own frame B, the attitude step of the
+    EKF's propagation and error injection."""
+    nw, nx, ny, nz = quat_multiply_floats(q, quat_exp_floats(tx, ty, tz))
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return nw / n, nx / n, ny / n, nz / n
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a quaternion [w, x, y, z] (normalised first).
 
@@ -208,12 +244,14 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def rotation_floats(q) -> tuple[float, ...]:
-    """R(q) of a quaternion [w, x, y, z] (normalised first) as 9 floats, row by row:
-    `quat_to_matrix` without the array, for the per-tick paths."""
+def rotation_floats(q, normalise: bool = True) -> tuple[float, ...]:
+    """R(q) of a quaternion [w, x, y, z] as 9 floats, row by row: `quat_to_matrix`
+    without the array, for the per-tick paths. `normalise` False: q is taken as unit
+    (a state that is kept normalised), and R(q) is not divided by |q|²."""
     w, x, y, z = (float(c) for c in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
+    if normalise:
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
     return (
         1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),

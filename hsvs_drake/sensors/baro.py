@@ -1,5 +1,5 @@
-"""The barometric altimeter and the height / vertical-velocity complementary filter that
-fuses it with the IMU: the world reference the target-lost failsafe brakes against."""
+"""The barometric altimeter: the height the target-lost failsafe's world velocity is
+bounded by (the filter that fuses it with the IMU is `estimation.world_velocity`)."""
 
 from __future__ import annotations
 
@@ -10,47 +10,6 @@ from hsvs_drake.seeding import SeededSystem
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
 
 _STREAM = 0xBA20  # the barometer's own random stream, beside the camera's and the IMU's
-
-
-def complementary_height_step(
-    height: float, v_up: float, bias_up: float, a_up: float, baro: float, bandwidth: float, dt: float
-) -> tuple[float, float, float]:
-    """One step of the third-order complementary filter of height, vertical velocity and
-    vertical accelerometer bias.
-
-    The IMU's vertical acceleration drives the velocity; the barometer's height error e
-    corrects height, velocity and bias with gains 3ω, 3ω², ω³ (a triple pole at -ω). The
-    bias state makes a constant accelerometer bias leave neither a velocity nor a height
-    error in steady state; a second-order filter would keep a velocity error of 2b/ω.
-
-    Parameters
-    ----------
-    height : float
-        Height estimate, m (world z, up).
-    v_up : float
-        Vertical velocity estimate, m/s (world z, up).
-    bias_up : float
-        Estimate of the vertical acceleration's bias, m/s².
-    a_up : float
-        Vertical acceleration from the IMU (gravity removed), m/s².
-    baro : float
-        The barometer's height, m.
-    bandwidth : float
-        ω, rad/s.
-    dt : float
-        Time step, s.
-
-    Returns
-    -------
-    (height, v_up, bias_up) : tuple of float
-        The new estimates, m, m/s and m/s².
-    """
-    w = bandwidth
-    e = baro - height
-    height += (v_up + 3.0 * w * e) * dt
-    v_up += (a_up - bias_up + 3.0 * w * w * e) * dt
-    bias_up -= w * w * w * e * dt
-    return height, v_up, bias_up
 
 
 class Barometer(SeededSystem):

@@ -1,9 +1,12 @@
 """EKF consistency on synthetic data: NEES of position and velocity over seeded runs.
 
-The truth is integrated with the filter's own discrete model from a smooth hover-like
-input, the IMU adds white noise, turn-on biases and bias random walks, and vision
-measures position and yaw at its own rate, with noise and a latency. So a correctly
-built filter must be consistent: its run-averaged NEES lies in the chi-square bounds.
+The truth is a hover-like motion whose own acceleration and body rate are constant over
+each IMU interval (what an ideal sample-and-hold IMU reports), integrated in closed form
+independently of the filter's code: translation by sums of the constant-acceleration
+steps, attitude by Drake's quaternions. The IMU adds white noise, turn-on biases and
+bias random walks, and vision measures position and yaw at its own rate, with noise and
+a latency. So a correctly built filter must be consistent: its run-averaged NEES lies in
+the chi-square bounds.
 """
 
 from __future__ import annotations
@@ -12,9 +15,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+from pydrake.math import RollPitchYaw, RotationMatrix
 from scipy.stats import chi2
 
 from hsvs_drake.config import EkfConfig, ImuConfig
+from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample, horizon_samples
 from hsvs_drake.estimation.ekf import (
     BA_,
     BG_,
@@ -25,23 +31,16 @@ from hsvs_drake.estimation.ekf import (
     DTH,
     DV,
     ERROR_SIZE,
-    G_T,
     NOMINAL_SIZE,
     P_,
     PV_,
     Q_,
     V_,
-    DelayedEkf,
     EkfNoise,
-    VisionSample,
     initial_covariance,
     nees,
-    propagate_state,
-    quat_exp,
-    quat_mul,
-    quat_R,
 )
-from hsvs_drake.geometry.frames import wrap_angle, yaw_of_quat
+from hsvs_drake.geometry.frames import GRAVITY, quat_times_exp_floats, wrap_angle
 
 
 @dataclass
@@ -52,29 +51,62 @@ class ConsistencyRun:
     current_position_error: np.ndarray  # (N, 3) m, of the state predicted to now (what the controller uses)
 
 
-def _truth(rng, n: int, dt: float, ekf: EkfConfig) -> tuple[np.ndarray, list]:
-    """Hover-like motion integrated with the filter's own model, (n + 1, 16) states and the
-    n ideal IMU inputs; the target's acceleration (unseen by the IMU) is white noise of
-    the density the filter assumes."""
-    x = np.zeros(NOMINAL_SIZE)
-    x[P_] = [-0.6, -0.1, -0.1]
-    x[Q_.start] = 1.0
-    truth = np.empty((n + 1, NOMINAL_SIZE))
-    truth[0] = x
+def _rotate(q: Quaternion, w: np.ndarray, tau: float) -> Quaternion:
+    """q ⊗ Exp(w τ) by Drake: the attitude after a constant body rate w (rad/s) for τ s."""
+    angle = float(np.linalg.norm(w)) * tau
+    if angle == 0.0:
+        return q
+    return q.multiply(AngleAxis(angle, w / np.linalg.norm(w)).quaternion())
+
+
+@dataclass
+class _Truth:
+    """The true relative motion: states at the IMU times k dt, and the constant
+    relative acceleration a_rel (m/s², in T) and body rate w (rad/s, in B) of each
+    interval [k dt, (k + 1) dt]; `at` gives the state at any time in between."""
+
+    states: np.ndarray  # (n + 1, 16), biases zero
+    a_rel: np.ndarray  # (n, 3)
+    w: np.ndarray  # (n, 3)
+    q: list  # n + 1 Drake quaternions q_TB
+    dt: float
+
+    def at(self, t: float) -> np.ndarray:
+        i = min(int(t / self.dt), len(self.w) - 1)
+        tau = t - i * self.dt
+        x = self.states[i].copy()
+        # p(t) = p_i + v_i τ + ½ a τ², v(t) = v_i + a τ, q(t) = q_i ⊗ Exp(w τ)
+        x[P_] += x[V_] * tau + 0.5 * self.a_rel[i] * tau * tau
+        x[V_] += self.a_rel[i] * tau
+        x[Q_] = _rotate(self.q[i], self.w[i], tau).wxyz()
+        return x
+
+
+def _truth(rng, n: int, dt: float, ekf: EkfConfig) -> tuple[_Truth, list]:
+    """Hover-like motion in closed form, and the n ideal IMU inputs (f_B, w_B) of its
+    intervals. The vehicle's own acceleration and body rate are smooth functions sampled
+    at the end of each interval and held over it; the target's acceleration (unseen by
+    the IMU) is white noise of the density the filter assumes, held the same way."""
     phase = rng.uniform(0, 2 * math.pi, 6)
-    inputs = []
+    t = dt * np.arange(1, n + 1)
+    acc = 0.3 * np.sin(np.outer(t, [0.7, 0.9, 1.1]) + phase[0:3])  # own, in T
+    w = 0.2 * np.sin(np.outer(t, [1.3, 0.8, 0.5]) + phase[3:6])  # in B
+    a_rel = acc - ekf.target_accel_noise / math.sqrt(dt) * rng.standard_normal((n, 3))
+    # Constant acceleration per interval: v_k = v_0 + dt Σ_{j<k} a_j,
+    # p_k = p_0 + Σ_{j<k} (v_j dt + ½ a_j dt²).
+    v = np.vstack([np.zeros(3), dt * np.cumsum(a_rel, axis=0)])
+    steps = v[:-1] * dt + 0.5 * a_rel * dt * dt
+    p = np.array([-0.6, -0.1, -0.1]) + np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
+    q = [Quaternion()]
     for k in range(n):
-        t = (k + 1) * dt
-        acc = 0.3 * np.sin(np.array([0.7, 0.9, 1.1]) * t + phase[0:3])
-        w = 0.2 * np.sin(np.array([1.3, 0.8, 0.5]) * t + phase[3:6])
-        f = quat_R(x[Q_]).T @ (acc - G_T)
-        inputs.append((f, w))
-        x = propagate_state(x, f, w, dt)
-        a_target = ekf.target_accel_noise / math.sqrt(dt) * rng.standard_normal(3)
-        x[P_] -= 0.5 * a_target * dt * dt  # relative motion: the target accelerates away
-        x[V_] -= a_target * dt
-        truth[k + 1] = x
-    return truth, inputs
+        q.append(_rotate(q[k], w[k], dt))
+    states = np.zeros((n + 1, NOMINAL_SIZE))
+    states[:, P_], states[:, V_] = p, v
+    states[:, Q_] = [qk.wxyz() for qk in q]
+    # The accelerometer reads the specific force f_B = R_TBᵀ (a − g), g = [0, 0, −GRAVITY].
+    g = np.array([0.0, 0.0, -GRAVITY])
+    inputs = [(RotationMatrix(q[k]).inverse().multiply(acc[k] - g), w[k]) for k in range(n)]
+    return _Truth(states, a_rel, w, q, dt), inputs
 
 
 def _perturbed_start(rng, truth0: np.ndarray, P0: np.ndarray, b_a, b_g) -> np.ndarray:
@@ -83,20 +115,10 @@ def _perturbed_start(rng, truth0: np.ndarray, P0: np.ndarray, b_a, b_g) -> np.nd
     e0 = np.sqrt(np.diag(P0)) * rng.standard_normal(ERROR_SIZE)
     x0[P_] += e0[DP]
     x0[V_] += e0[DV]
-    q = quat_mul(x0[Q_], quat_exp(e0[DTH]))
-    x0[Q_] = q / np.linalg.norm(q)
+    x0[Q_] = quat_times_exp_floats(x0[Q_].tolist(), *e0[DTH].tolist())
     x0[BA_] = b_a + e0[DBA]
     x0[BG_] = b_g + e0[DBG]
     return x0
-
-
-def _truth_at(truth: np.ndarray, inputs: list, tc: float, dt: float) -> np.ndarray:
-    """The truth at a capture time between IMU samples, with the model's own step."""
-    n = len(inputs)
-    i = min(int(tc / dt), n - 1)
-    x_c = propagate_state(truth[i], *inputs[i], tc - i * dt)
-    x_c[P_] += (tc - i * dt) / dt * (truth[i + 1, P_] - propagate_state(truth[i], *inputs[i], dt)[P_])
-    return x_c
 
 
 def simulate_run(
@@ -133,7 +155,8 @@ def simulate_run(
     rng = np.random.default_rng([seed, 77])
     dt = 1.0 / imu.rate_hz
     n = int(round(duration_s * imu.rate_hz))
-    truth, inputs = _truth(rng, n, dt, ekf)
+    motion, inputs = _truth(rng, n, dt, ekf)
+    truth = motion.states
 
     # IMU: turn-on bias, random walk, white noise (per-sample sigma = density · sqrt(rate)).
     b_a = imu.accel_turn_on_bias * rng.standard_normal(3)
@@ -143,7 +166,7 @@ def simulate_run(
     x0 = _perturbed_start(rng, truth[0], P0, b_a, b_g)
     # Automatic horizon (negative): the latency plus one IMU period, as the diagram does.
     horizon_s = ekf.delay_horizon_s if ekf.delay_horizon_s >= 0 else latency_s + dt
-    horizon = int(math.ceil(horizon_s * imu.rate_hz - 1e-9)) if compensate_delay else 0
+    horizon = horizon_samples(horizon_s, imu.rate_hz) if compensate_delay else 0
     filt = DelayedEkf(x0, P0, EkfNoise.from_config(imu, ekf), horizon)
 
     # Vision: capture times on its own clock, delivered `latency_s` later.
@@ -158,8 +181,8 @@ def simulate_run(
         b_a = b_a + imu.accel_bias_random_walk * sq * rng.standard_normal(3)
         b_g = b_g + imu.gyro_bias_random_walk * sq * rng.standard_normal(3)
         while j < len(captures) and arrivals[j] <= (k + 1) * dt + 1e-12:
-            x_c = _truth_at(truth, inputs, captures[j], dt)
-            p, yaw = x_c[P_], yaw_of_quat(x_c[Q_])
+            x_c = motion.at(captures[j])
+            p, yaw = x_c[P_], RollPitchYaw(Quaternion(x_c[Q_])).yaw_angle()
             filt.push_vision(
                 VisionSample(
                     float(captures[j]),
