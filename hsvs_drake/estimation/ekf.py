@@ -186,14 +186,8 @@ def transition_matrix(x: np.ndarray, f_B: np.ndarray, w_B: np.ndarray, dt: float
 
     Parameters
     ----------
-    x : (16,) ndarray
-        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
-    f_B : (3,) ndarray
-        Specific force measured by the accelerometer, in B, m/s².
-    w_B : (3,) ndarray
-        Body rate measured by the gyro, in B, rad/s.
-    dt : float
-        Time step, s.
+    x, f_B, w_B, dt
+        Nominal state, specific force, body rate and time step, as in `propagate_state`.
 
     Returns
     -------
@@ -223,16 +217,10 @@ def ekf_predict(
 
     Parameters
     ----------
-    x : (16,) ndarray
-        Nominal state [p_TB (m), v_TB (m/s), q_TB ([w, x, y, z]), b_a (m/s²), b_g (rad/s)].
+    x, f_B, w_B, dt
+        Nominal state, specific force, body rate and time step, as in `propagate_state`.
     P : (15, 15) ndarray
         Error-state covariance, over [δp (m), δv (m/s), δθ (rad), δb_a (m/s²), δb_g (rad/s)].
-    f_B : (3,) ndarray
-        Specific force measured by the accelerometer, in B, m/s².
-    w_B : (3,) ndarray
-        Body rate measured by the gyro, in B, rad/s.
-    dt : float
-        Time step, s.
     noise : EkfNoise
         Continuous-time noise densities (process noise added over dt).
 
