@@ -1,5 +1,5 @@
-"""The smoothing filter (eq 5): numpy functions, the Drake system against them, and the
-margins model following the filter choice."""
+"""The smoothing filter (eq 5): the Drake system against numpy.convolve, scipy's lfilter
+and hand-computed values, and the margins model following the filter choice."""
 
 import math
 
@@ -13,7 +13,7 @@ from hsvs_drake.config import Scenario, VisionConfig
 from hsvs_drake.geometry.frames import wrap_angle
 from hsvs_drake.studies.margins import low_pass_response, margins, smoothing_response
 from hsvs_drake.vision.estimator import SAMPLE
-from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step, moving_average
+from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 
 RATE = 350
@@ -56,13 +56,22 @@ def run_filter(vision: VisionConfig, frames: np.ndarray, accepted=None) -> list[
     return outputs
 
 
+def circular_mean(yaw: np.ndarray) -> float:
+    """The angle of the mean unit phasor, as complex numbers: not the package's formula."""
+    return float(np.angle(np.exp(1j * yaw).sum()))
+
+
 def test_moving_average_system_is_eq5_of_the_accepted_frames():
+    """Eq 5 against numpy.convolve (a box of m + 1 = 8 taps; before 8 frames, the mean of
+    those there are) and the complex-phasor mean of the yaw."""
     frames = samples(20)
     out = run_filter(VisionConfig(smoothing="moving_average", moving_average_order=7), frames)
+    box = np.column_stack([np.convolve(frames[:, i], np.ones(8) / 8, mode="full")[:20] for i in range(3)])
+    filled = np.minimum(np.arange(1, 21), 8)[:, None]
+    expected = box * 8 / filled  # the first frames: sum over the frames there are / their count
     for k, y in enumerate(out):
-        window = frames[max(0, k - 7) : k + 1]
-        np.testing.assert_allclose(y[MEASUREMENT.p_BT], window[:, 0:3].mean(axis=0), atol=1e-15)
-        expected_yaw = moving_average(window, 3)[3]
+        np.testing.assert_allclose(y[MEASUREMENT.p_BT], expected[k], rtol=1e-14)
+        expected_yaw = circular_mean(frames[max(0, k - 7) : k + 1, 3])
         assert abs(wrap_angle(y[MEASUREMENT.yaw] - expected_yaw)) < 1e-12
         np.testing.assert_array_equal(y[MEASUREMENT.p_BT_raw], frames[k, 0:3])  # the EKF's sample
 
@@ -79,16 +88,22 @@ def test_rejected_frames_leave_the_window_alone():
     np.testing.assert_allclose(out[6][MEASUREMENT.p_BT], out[4][MEASUREMENT.p_BT], atol=0)
 
 
-def test_low_pass_system_follows_the_numpy_step():
+def test_low_pass_system_is_the_first_order_recursion():
+    """y_k = (1 - a) y_(k-1) + a x_k from y_0 = x_0, a = 1 - exp(-2π f_c T), against
+    scipy.signal.lfilter (yaw unwrapped first, then wrapped back)."""
+    from scipy.signal import lfilter
+
     frames = samples(15, seed=2)
-    vision = VisionConfig(smoothing="low_pass", low_pass_cutoff_hz=15.0)
-    out = run_filter(vision, frames)
-    y = frames[0].copy()
-    alpha = low_pass_alpha(15.0, PERIOD)
+    out = run_filter(VisionConfig(smoothing="low_pass", low_pass_cutoff_hz=15.0), frames)
+    a = 1.0 - math.exp(-2.0 * math.pi * 15.0 * PERIOD)
+    cols = frames.copy()
+    cols[:, 3] = np.unwrap(cols[:, 3])
+    expected = np.column_stack(
+        [lfilter([a], [1.0, -(1.0 - a)], cols[:, i], zi=[(1.0 - a) * cols[0, i]])[0] for i in range(4)]
+    )
     for k in range(1, 15):
-        y = low_pass_step(y, frames[k], alpha, 3)
-        np.testing.assert_allclose(out[k][MEASUREMENT.p_BT], y[0:3], atol=1e-14)
-        assert abs(wrap_angle(out[k][MEASUREMENT.yaw] - y[3])) < 1e-12
+        np.testing.assert_allclose(out[k][MEASUREMENT.p_BT], expected[k, 0:3], rtol=1e-13)
+        assert abs(wrap_angle(out[k][MEASUREMENT.yaw] - expected[k, 3])) < 1e-12
 
 
 def test_none_passes_each_frame_through():
@@ -140,12 +155,13 @@ def test_margins_follow_the_filter_choice():
 
 def test_diagram_has_the_vision_estimator_and_smoothing_filter():
     from hsvs_drake.config import load_scenario
-    from hsvs_drake.loop.diagram import build_diagram, diagram_dot
+    from hsvs_drake.io.dot import diagram_dot
+    from hsvs_drake.loop.diagram import build_diagram, systems_by_name
 
     from conftest import DIAGRAMS
 
     built = build_diagram(load_scenario(DIAGRAMS / "position_hold.yaml"))
-    names = [s.get_name() for s in built.diagram.GetSystems()]
+    names = list(systems_by_name(built.diagram))
     assert "vision_estimator" in names and "smoothing_filter" in names
     dot = diagram_dot(built.diagram)
     assert "smoothing_filter|SmoothingFilter" in dot and "vision_estimator|VisionEstimator" in dot

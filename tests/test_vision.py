@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
@@ -310,3 +312,55 @@ def test_alpha_beta_tracks_a_ramp():
 def test_led_layout_and_frames():
     np.testing.assert_array_equal(default_plate()[3], [0.21, 0.15, 0.0])  # the paper's §3.2 plate
     assert np.isclose(np.linalg.det(R_TO), 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 39),
+            st.floats(-8.0, 8.0),
+            st.floats(-8.0, 8.0),
+            st.floats(0.8, 2.5),
+            st.floats(60.0, 250.0),
+        ),
+        min_size=1,
+        max_size=6,
+        unique_by=lambda b: b[0],
+    ),
+    st.integers(0, 2**31 - 1),
+    st.floats(-2.0, 2.0),
+)
+def test_locate_batch_is_locate_for_each_seed(blobs, seed, jitter):
+    """The mosaic path (one OpenCV call for all candidates) gives what `locate` gives one
+    candidate at a time, for LED-like blobs of any size and brightness, windows near the border
+    (done one by one), from the blob's brightest pixel (the detector's seeds) or up to 2 px
+    off it: to 0.01 px, half the image noise. They are not bit-equal: where the Harris
+    response reaches a tile's 2-px rim the mosaic ignores it and `locate` reads it (a
+    broad dim blob differs by ~2e-4 px, a seed 2 px off by ~5e-3 px)."""
+    from hsvs_drake.vision.moments import locate, locate_batch
+
+    # One blob per 40 px cell of the 320 × 220 image, up to 8 px off its centre: at least
+    # 24 px apart (as LEDs are), down to 12 px from the border.
+    blobs = [(40 * (c % 8) + 20 + du, 40 * (c // 8) + 20 + dv, s, peak) for c, du, dv, s, peak in blobs]
+    image = render_frame(
+        CameraModel(320, 220, 200.0, 200.0, 160.0, 110.0),
+        np.empty((0, 3)),
+        CAM,
+        seed=seed % 1000,
+        extra=[Blob((u, v), (u, v), s, peak) for u, v, s, peak in blobs],
+    )
+    peaks = []
+    for u, v, _, _ in blobs:
+        x0, y0 = max(int(u) - 2, 0), max(int(v) - 2, 0)
+        win = image[y0 : int(v) + 3, x0 : int(u) + 3]
+        dy, dx = np.unravel_index(np.argmax(win), win.shape)
+        peaks.append((x0 + dx, y0 + dy))
+    for seeds in (np.array(peaks, float), np.array(peaks, float) + [jitter, -jitter]):
+        batch = locate_batch(image, seeds, VISION)
+        for (u, v), got in zip(seeds.tolist(), batch):
+            one = locate(image, u, v, VISION)
+            if one is None:
+                assert np.isnan(got).all()
+            else:
+                np.testing.assert_allclose(got, one, atol=0.01)

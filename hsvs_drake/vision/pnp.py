@@ -98,9 +98,10 @@ def solve_pnp(
         if not ok:
             return PnpResult(False, _ZERO, _ZERO, math.inf, "solver")
     # Gauss-Newton on the reprojection error (OpenCV's virtual visual servoing) from IPPE
-    # or from the last frame's pose: already near the optimum, it converges in a few
-    # steps, at a third of the cost of solvePnP's Levenberg-Marquardt with the same
-    # minimum (benchmarks/estimator.py; against OpenCV's solvePnP in tests/test_pnp.py).
+    # or from the last frame's pose: near the optimum, it converges in a few steps, at a
+    # third of the cost of solvePnP's Levenberg-Marquardt (benchmarks/estimator.py). It
+    # stops short of LM's minimum (the 10-step, 1e-6 limit): within half of eq 17's
+    # spread in position, its RMS up to ~10% above LM's (tests/test_pnp.py).
     rvec, tvec = cv2.solvePnPRefineVVS(obj, pts, K, dist, rvec, tvec, criteria=_REFINE)
     rvec, tvec = rvec.ravel(), tvec.ravel()
     r, t = rvec.tolist(), tvec.tolist()
