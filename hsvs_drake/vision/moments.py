@@ -68,11 +68,12 @@ def harris_features(image: np.ndarray, u: float, v: float, half: int, config: Vi
     Parameters
     ----------
     image : (H, W) ndarray
-        Grey image, DN.
+        The frame, grey levels in DN.
     u, v : float
-        Window centre (px): column and row, rounded to the nearest pixel.
+        The candidate pixel's column and row (px), rounded: the window's centre.
     half : int
-        Window half-size, px (padded for the Harris filters' support, clipped to the image).
+        Half-size of the window (px), padded for the Harris filters' support and clipped
+        to the image.
     config : VisionConfig
         Harris block size, aperture, k and relative threshold.
 
