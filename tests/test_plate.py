@@ -102,10 +102,12 @@ def test_plate_rule(bad):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(PLATES))
 def test_other_plates_in_the_loop(name):
-    """Image-mode hold with the plate as the scenario's field: every frame detected and
-    accepted, and the vision estimate within 2 mm of the truth."""
+    """Image-mode hold with the plate as the scenario's field, from a 5 cm offset (the
+    shipped 20 cm one swings a large plate's LEDs out of the image at the start): every
+    frame detected and accepted, and the vision estimate within 2 mm of the truth."""
     s = load_scenario(DIAGRAMS / "position_hold.yaml")
     s.target.led_positions_m = PLATES[name].tolist()
+    s.simulation.initial_offset_m = [0.05, -0.05, 0.02]
     s.simulation.duration_s, s.evaluation.start_s = 4.0, 2.0
     m = run(s).metrics
     assert m["frames"] == pytest.approx(4.0 * 350, abs=2)
