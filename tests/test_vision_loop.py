@@ -105,14 +105,14 @@ def test_transport_delay_delivers_each_sample_late_by_the_delay():
     comes out of the transport delay 5 ms later (to the 1 ms tick), not before."""
     from pydrake.systems.analysis import Simulator
 
-    from hsvs_drake.loop.diagram import set_initial_conditions
+    from hsvs_drake.loop.diagram import set_initial_conditions, systems_by_name
     from hsvs_drake.seeding import seed_all
     from hsvs_drake.vision.smoothing import MEASUREMENT
 
     s = shortened(DIAGRAMS / "position_hold_vision.yaml", duration=2.0, mode="features")
     s.vision.transport_delay_s = 0.005
     built = build_diagram(s)
-    delay = built.diagram.GetSubsystemByName("transport_delay")
+    delay = systems_by_name(built.diagram)["transport_delay"]
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
     seed_all(built.diagram, ctx, 0)
