@@ -43,7 +43,9 @@ class TargetConfig:
         leds = self.led_positions_m
         name = f"{where}led_positions_m"
         if any(p[2] != 0.0 for p in leds):
-            raise ConfigError(f"{name}: {leds!r} is not allowed; every z must be 0 (the plate is O's xy plane)")
+            raise ConfigError(
+                f"{name}: {leds!r} is not allowed; every z must be 0 (the plate is O's xy plane)"
+            )
         span = max(math.dist(a, b) for a, b in itertools.combinations(leds, 2))
         if not PLATE_MIN_M <= span <= PLATE_MAX_M:
             raise ConfigError(
