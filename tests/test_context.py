@@ -228,6 +228,88 @@ def test_ekf_set_initial_state_is_where_it_starts():
     np.testing.assert_allclose(est[0:3], [-0.6, -0.1, -0.1], atol=1e-6)
 
 
+def _ekf_at_a_tick():
+    """An EKF run to 0.1013 s (one vision sample fused early, the horizon buffer full),
+    its context moved to its next tick, 0.104 s, and the simulator that ran it."""
+    ekf = EkfSystem(ImuConfig(), EkfConfig(), 0.02)
+    vision = _measurement()
+    vision[MEASUREMENT.p_BT_raw] = [0.03, 0.0, 0.0]
+    inputs = {"imu": [0.05, -0.02, GRAVITY + 0.1, 0.01, 0.0, 0.02], "vision": vision}
+    sim = _simulator(ekf, ekf.CreateDefaultContext(), inputs)
+    sim.Initialize()
+    sim.AdvanceTo(0.1013)
+    at_tick = sim.get_context().Clone()
+    at_tick.SetTime(26 * (1 / 250))  # as the simulator times the tick: n · period
+    return ekf, sim, at_tick
+
+
+def _next(system, context):
+    """The system's discrete state after its tick from `context` (forced update)."""
+    xd = system.AllocateDiscreteVariables()
+    system.CalcForcedDiscreteVariableUpdate(context, xd)
+    return xd
+
+
+def test_ekf_state_is_only_discrete_and_round_trips_through_a_context():
+    """No abstract state: the EKF's vectors copied into a fresh context carry the whole
+    filter, which then runs on bit for bit as the original."""
+    ekf, sim, _ = _ekf_at_a_tick()
+    ctx = sim.get_context()
+    assert ctx.num_abstract_states() == 0
+    assert ctx.get_discrete_state(ekf.group("counters"))[0] > 0  # the delayed filter has run
+    fresh = ekf.CreateDefaultContext()
+    fresh.SetTime(ctx.get_time())
+    for i in range(ctx.num_discrete_state_groups()):
+        fresh.SetDiscreteState(i, ctx.get_discrete_state(i).value().copy())
+    for port in ("imu", "vision"):
+        ekf.GetInputPort(port).FixValue(fresh, ekf.GetInputPort(port).Eval(ctx))
+    other = Simulator(ekf, fresh)
+    other.Initialize(InitializeParams(suppress_initialization_events=True))
+    sim.AdvanceTo(0.3013)
+    other.AdvanceTo(0.3013)
+    np.testing.assert_array_equal(_state(ekf, fresh), _state(ekf, sim.get_context()))
+
+
+def test_ekf_tick_is_a_forced_discrete_update_through_its_context():
+    """`CalcForcedDiscreteVariableUpdate` is the simulator's tick, and perturbing the
+    nominal velocity in the discrete state moves the next estimate by it: the filter's
+    memory is in the Context, so it can be linearized numerically there."""
+    from hsvs_drake.estimation.ekf import V_
+
+    ekf, sim, at_tick = _ekf_at_a_tick()
+    est = ekf.group("estimate")
+    nxt = _next(ekf, at_tick)
+    sim.AdvanceTo(0.1053)  # the tick at 0.104 s
+    for i in range(at_tick.num_discrete_state_groups()):
+        np.testing.assert_array_equal(
+            nxt.get_vector(i).value(), sim.get_context().get_discrete_state(i).value()
+        )
+    h = 1e-4
+    for group in ("estimate", "delayed_x"):
+        columns = []
+        for axis in range(3):
+            moved = at_tick.Clone()
+            moved.get_mutable_discrete_state(ekf.group(group)).get_mutable_value()[V_.start + axis] += h
+            after = _next(ekf, moved).get_vector(ekf.group(group)).value()
+            columns.append((after[V_] - nxt.get_vector(ekf.group(group)).value()[V_]) / h)
+        # v' = v + a dt with a independent of v: ∂v'/∂v = I
+        np.testing.assert_allclose(np.column_stack(columns), np.eye(3), atol=1e-8)
+    moved = at_tick.Clone()
+    moved.get_mutable_discrete_state(est).get_mutable_value()[V_.start] += h
+    _next(ekf, moved)  # leaves the context alone...
+    assert (
+        moved.get_discrete_state(est).value()[V_.start]
+        == at_tick.get_discrete_state(est).value()[V_.start] + h
+    )
+    sim2 = Simulator(ekf, moved)  # ...and a simulator from it ticks to the moved estimate
+    sim2.Initialize(InitializeParams(suppress_initialization_events=True))
+    sim2.AdvanceTo(0.1053)
+    out = ekf.GetOutputPort("estimate").Eval(sim2.get_context())
+    ref = ekf.GetOutputPort("estimate").Eval(sim.get_context())
+    assert out[V_.start] - ref[V_.start] == pytest.approx(h, rel=1e-6)
+    assert out[0] - ref[0] == pytest.approx(h * 0.004, rel=1e-6)  # and the position by h dt
+
+
 def _short(name="position_hold.yaml", mode="features", duration=2.0):
     s = load_scenario(DIAGRAMS / name)
     s.camera.mode = mode

@@ -7,11 +7,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from oracles import quaternions as drake_q
-from oracles.ekf import ekf_update_position, ekf_update_tilt, ekf_update_yaw, tilt_basis, yaw_jacobian
 
 from hsvs_drake.config import EkfConfig, ImuConfig
-from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample
+from hsvs_drake.estimation.delayed import COUNTERS, IMU_ROW, VISION_ROW, DelayedEkf, VisionSample
 from hsvs_drake.estimation.ekf import (
     G_T,
     EkfNoise,
@@ -25,6 +23,9 @@ from hsvs_drake.estimation.ekf import (
 )
 from hsvs_drake.sensors.imu import imu_noise_sequences
 from hsvs_drake.studies.consistency import nees_bounds, simulate_run
+
+from oracles import quaternions as drake_q
+from oracles.ekf import ekf_update_position, ekf_update_tilt, ekf_update_yaw, tilt_basis, yaw_jacobian
 
 NOISE = EkfNoise.from_config(ImuConfig(), EkfConfig())
 DT = 1 / 250
@@ -326,8 +327,8 @@ def test_output_predictor_kept_by_steps_is_the_full_repropagation():
         filt.push_imu(k * DT, -G_T + rng.normal(0, 0.05, 3), rng.normal(0, 0.02, 3), DT)
         kept = filt.current(DT).copy()
         afresh = filt.x
-        for _, f_k, w_k in filt.imu:
-            afresh = propagate_state(afresh, f_k, w_k, DT)
+        for row in filt.imu[: int(filt.counters[COUNTERS.imu_count])]:
+            afresh = propagate_state(afresh, row[IMU_ROW.f_B], row[IMU_ROW.w_B], DT)
         np.testing.assert_allclose(kept, afresh, rtol=0, atol=1e-12)
     assert filt.accepted > 60  # of 66: fusions did happen between the checks
 
@@ -382,37 +383,52 @@ def test_transition_matrix_is_the_jacobian_of_the_propagation(q, f, w, biases):
     assert np.abs(F - np.eye(15)).max() >= dt  # F is not the identity: the check means something
 
 
-def test_delayed_ekf_copy_is_complete_and_independent():
-    """Every field of the copy equals the original's (set to non-defaults first, so a
-    field the copy forgot would come back as its default), and mutating the copy's
-    arrays and buffers leaves the original alone."""
-    import dataclasses
+def _feed(filt: DelayedEkf, k: int, rng: np.random.Generator) -> None:
+    """One IMU tick of a delayed filter, with a vision sample (some without a position)
+    captured within the horizon every other tick."""
+    if k % 2 == 0:
+        p = None if k % 6 == 0 else hover_state()[0:3] + rng.normal(0, 0.003, 3)
+        filt.push_vision(VisionSample((k - 2.5) * DT, p, 0.2, np.array([0.0, 0.0, 1.0])))
+    filt.push_imu(k * DT, -G_T + rng.normal(0, 0.05, 3), rng.normal(0, 0.02, 3), DT)
 
-    filt = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=3)
-    for k in range(1, 8):
-        filt.push_vision(
-            VisionSample((k - 2.5) * DT, hover_state()[0:3] + 1e-3, 0.2, np.array([0.0, 0.0, 1.0]))
-        )
-        filt.push_imu(k * DT, -G_T + [0.1, 0.0, 0.0], np.array([0.0, 0.0, 0.1]), DT)
-    filt.current(DT)
-    filt.rejected, filt.resets, filt.rejected_in_a_row = 2, 1, 1
-    defaults = DelayedEkf(hover_state(), np.eye(15), TILT_NOISE, horizon=3)
-    copy = filt.copy()
-    for fld in dataclasses.fields(DelayedEkf):
-        mine, theirs = getattr(filt, fld.name), getattr(copy, fld.name)
-        if fld.name in ("imu", "pending"):
-            assert len(mine) > 0 and list(theirs) == list(mine)
-        else:
+
+def test_delayed_ekf_memory_is_all_in_its_arrays():
+    """A filter rebuilt every tick from a copy of its arrays (what `EkfSystem` does with
+    its Context) runs bit for bit as one kept alive; `over` works in place, on views."""
+    kept = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=3)
+    rebuilt = DelayedEkf(hover_state(0.2), initial_covariance(EkfConfig()), TILT_NOISE, horizon=3)
+    r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
+    queued = 0
+    for k in range(1, 80):
+        _feed(kept, k, r1)
+        rebuilt = DelayedEkf.over([m.copy() for m in rebuilt.memory()], TILT_NOISE, 3)
+        _feed(rebuilt, k, r2)
+        np.testing.assert_array_equal(rebuilt.current(DT), kept.current(DT))
+        for mine, theirs in zip(kept.memory(), rebuilt.memory(), strict=True):
             np.testing.assert_array_equal(theirs, mine)
-            if fld.name not in ("noise", "horizon"):
-                assert not np.array_equal(mine, getattr(defaults, fld.name)), fld.name
-        if isinstance(mine, (np.ndarray, list)) or fld.name == "imu":
-            assert theirs is not mine, fld.name
-    before = (filt.x.copy(), filt.P.copy(), len(filt.imu), len(filt.pending))
-    copy.x[0] += 1.0
-    copy.P[0, 0] += 1.0
-    copy.push_imu(8 * DT, -G_T, np.zeros(3), DT)
-    copy.push_vision(VisionSample(8 * DT, hover_state()[0:3], 0.2))
-    np.testing.assert_array_equal(filt.x, before[0])
-    np.testing.assert_array_equal(filt.P, before[1])
-    assert (len(filt.imu), len(filt.pending)) == before[2:]
+        queued = max(queued, kept.counters[COUNTERS.pending_count])
+    assert kept.accepted > 20 and queued > 0  # there were fusions, and a queue
+    memory = kept.memory()
+    view = DelayedEkf.over(memory, TILT_NOISE, 3)
+    view.push_imu(80 * DT, -G_T, np.zeros(3), DT)
+    assert memory[0] is kept.x and kept.time == pytest.approx(77 * DT)  # moved kept's arrays
+
+
+def test_vision_queue_keeps_capture_order_and_refuses_to_overflow():
+    """Samples queue by capture time, a later push after an earlier one of the same time;
+    None fields come back None; a full queue is an error, not a lost sample."""
+    filt = DelayedEkf(
+        hover_state(), initial_covariance(EkfConfig()), TILT_NOISE, horizon=2, pending_capacity=4
+    )
+    up = np.array([0.0, 0.0, 1.0])
+    for time, yaw in ((0.004, 0.1), (0.002, 0.2), (0.004, 0.3), (0.001, 0.4)):
+        filt.push_vision(VisionSample(time, None if yaw == 0.2 else hover_state()[0:3], yaw, up))
+    rows = filt.pending[:4]
+    np.testing.assert_array_equal(rows[:, VISION_ROW.yaw], [0.4, 0.2, 0.1, 0.3])
+    second = filt._pop_vision()
+    assert second.time == 0.001 and second.p_TB is not None and second.up_B is not None
+    assert filt._pop_vision().p_TB is None
+    filt.push_vision(VisionSample(0.003, None, 0.5))
+    filt.push_vision(VisionSample(0.003, None, 0.6, None))
+    with pytest.raises(RuntimeError, match="full"):
+        filt.push_vision(VisionSample(0.003, None, 0.7))

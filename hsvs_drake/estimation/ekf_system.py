@@ -1,4 +1,4 @@
-"""The EKF as a Drake system (the math is in `ekf`).
+"""The EKF as a Drake system (the math is in `ekf`, its delayed fusion in `delayed`).
 
 `EkfSystem` predicts at the IMU rate and fuses vision position and yaw by capture time
 on a delayed horizon. Its vision measurement noise is that of one *unsmoothed* frame:
@@ -9,18 +9,18 @@ make the filter overconfident — the inconsistency the paper met above the IMU 
 The per-frame PnP estimates are independent from frame to frame, so fusing them with
 the single-frame variance keeps the filter consistent at any vision rate.
 
+All of its memory is discrete state (`EKF_GROUPS`): the filter's arrays
+(`delayed.MEMORY`), the last vision sequence number, and the outputs. A tick runs a
+`DelayedEkf` over views of those groups; nothing is kept on the system or as an object.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import BaroConfig, EkfConfig, ImuConfig
-from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample, horizon_samples
+from hsvs_drake.estimation.delayed import COUNTERS, MEMORY, DelayedEkf, VisionSample, horizon_samples
 from hsvs_drake.estimation.ekf import BA_, NOMINAL_SIZE, Q_, EkfNoise, acceleration_T, initial_covariance
 from hsvs_drake.estimation.world_velocity import baro_aided_velocity_step, integrate_velocity
 from hsvs_drake.geometry.vectors import VectorLayout
@@ -28,19 +28,21 @@ from hsvs_drake.sensors.imu import IMU
 from hsvs_drake.vision.smoothing import MEASUREMENT
 
 EKF_STATS = VectorLayout("ekf_stats", fused=1, gated=1, last_d2=1, delayed_time_s=1, resets=1)
-
-
-@dataclass
-class FilterState:
-    """The EKF's abstract state in the Context: the filter and the last vision sequence
-    number it has seen. Drake's context copies deep-copy it: the filter by its own
-    `DelayedEkf.copy` (arrays and buffers copied, their immutable items shared)."""
-
-    filt: DelayedEkf | None = None
-    last_seq: float = 0.0
-
-    def __deepcopy__(self, memo) -> FilterState:
-        return FilterState(None if self.filt is None else self.filt.copy(), self.last_seq)
+# The discrete-state groups, by index (``height`` only with a barometer). ``estimate`` is
+# the filter's current state (`DelayedEkf.out`); the filter's other arrays follow `MEMORY`.
+EKF_GROUPS = (
+    "estimate",
+    "covariance_diagonal",
+    "stats",
+    "velocity_W",
+    "delayed_x",
+    "delayed_P",
+    "imu_buffer",
+    "vision_queue",
+    "counters",
+    "last_seq",
+    "height",
+)
 
 
 class EkfSystem(LeafSystem):
@@ -69,6 +71,13 @@ class EkfSystem(LeafSystem):
     when a `BaroConfig` with a positive rate is given. The filter starts, at the
     simulator's initialization, from the ``estimate`` state the context holds then
     (`set_initial_state` sets it; the default is at rest at T's origin).
+
+    The state is the discrete groups of `EKF_GROUPS` (`group` gives an index). The tick
+    is a periodic *unrestricted* update that writes only those groups: it runs before
+    the discrete updates of the same instant, so the feedback system ticking with it
+    reads this tick's estimate. The same tick is also a forced discrete update, so
+    ``CalcForcedDiscreteVariableUpdate(context)`` gives the next discrete state from
+    any context (a numerical linearization perturbs the groups and the inputs).
     """
 
     def __init__(
@@ -85,14 +94,20 @@ class EkfSystem(LeafSystem):
         self._horizon = horizon_samples(h, imu.rate_hz)
         self._imu = self.DeclareVectorInputPort("imu", IMU.size)
         self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
-        self._filter = self.DeclareAbstractState(AbstractValue.Make(FilterState()))
         x0 = np.zeros(NOMINAL_SIZE)
         x0[Q_.start] = 1.0
+        blank = DelayedEkf(x0, self._P0, self._noise, self._horizon).memory()
         self._estimate = self.DeclareDiscreteState(x0)
         self._cov = self.DeclareDiscreteState(np.diag(self._P0).copy())
         self._stats = self.DeclareDiscreteState(EKF_STATS.size)
         # The vehicle's own (inertial) velocity, T's axes: the IMU integrated from rest.
         self._velocity_W = self.DeclareDiscreteState(3)
+        # The filter's arrays in `MEMORY` order, its `out` being the estimate itself.
+        self._memory = [self._estimate if name == "out" else None for name in MEMORY]
+        for i, name in enumerate(MEMORY):
+            if name != "out":
+                self._memory[i] = self.DeclareDiscreteState(blank[i])
+        self._last_seq = self.DeclareDiscreteState(1)
         self._baro = None
         if baro is not None and baro.rate_hz > 0:
             self._bandwidth = baro.bandwidth_rad_s
@@ -103,8 +118,26 @@ class EkfSystem(LeafSystem):
         self.DeclareStateOutputPort("covariance_diagonal", self._cov)
         self.DeclareStateOutputPort("stats", self._stats)
         self.DeclareStateOutputPort("velocity_W", self._velocity_W)
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._start)
+        self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._tick)
+
+    def group(self, name: str) -> int:
+        """The index of the discrete-state group `name` (one of `EKF_GROUPS`).
+
+        Parameters
+        ----------
+        name : str
+            A group's name, e.g. ``"estimate"`` or ``"delayed_x"``.
+
+        Returns
+        -------
+        int
+            Its index in this system's discrete state.
+        """
+        if name == "height" and self._baro is None:
+            raise KeyError("EkfSystem: no height group without a barometer")
+        return EKF_GROUPS.index(name)
 
     def set_initial_state(self, context, x0: np.ndarray) -> None:
         """Start the filter at x0 (the hand-over state) with the configured covariance;
@@ -112,21 +145,26 @@ class EkfSystem(LeafSystem):
         mine = self.GetMyMutableContextFromRoot(context)
         mine.get_mutable_discrete_state(self._estimate).SetFromVector(x0)
 
-    def _start(self, context, state) -> None:
-        x0 = context.get_discrete_state(self._estimate).value().copy()
-        filt = DelayedEkf(x0, self._P0.copy(), self._noise, self._horizon)
-        state.get_mutable_abstract_state(int(self._filter)).set_value(FilterState(filt))
+    def _start(self, context, discrete_state) -> None:
+        # A filter at the estimate with the configured covariance, nothing buffered.
+        x0 = discrete_state.get_value(self._estimate)
+        blank = DelayedEkf(x0, self._P0, self._noise, self._horizon).memory()
+        for group, value in zip(self._memory, blank, strict=True):
+            discrete_state.get_mutable_vector(group).SetFromVector(value)
+        discrete_state.get_mutable_vector(self._last_seq).SetAtIndex(0, 0.0)
 
     def _update(self, context, state) -> None:
-        # `state` already holds Drake's copy of the filter (via FilterState.__deepcopy__):
-        # update that one in place.
-        box: FilterState = state.get_mutable_abstract_state(int(self._filter)).get_value()
-        filt = box.filt
+        self._tick(context, state.get_mutable_discrete_state())
+
+    def _tick(self, context, xd) -> None:
+        # `xd` holds a copy of the context's discrete state: the filter runs on views of it.
+        filt = DelayedEkf.over([xd.get_mutable_value(i) for i in self._memory], self._noise, self._horizon)
+        last_seq = xd.get_mutable_value(self._last_seq)
         t = context.get_time()
         meas = self._vision.Eval(context)
         # A new sequence number is a newly accepted frame, whose estimate the measurement
         # carries even when a later frame (caught by the link's hold) was rejected.
-        if meas[MEASUREMENT.seq] != box.last_seq and meas[MEASUREMENT.seq] >= 1:
+        if meas[MEASUREMENT.seq] != last_seq[0] and meas[MEASUREMENT.seq] >= 1:
             filt.push_vision(
                 VisionSample(
                     float(meas[MEASUREMENT.time]),
@@ -135,23 +173,27 @@ class EkfSystem(LeafSystem):
                     meas[MEASUREMENT.up_B_raw].copy(),
                 )
             )
-        box.last_seq = float(meas[MEASUREMENT.seq])
+        last_seq[0] = meas[MEASUREMENT.seq]
         imu = self._imu.Eval(context)
         f_B = imu[IMU.f_B].copy()
         filt.push_imu(t, f_B, imu[IMU.w_B].copy(), self._dt)
-        current = filt.current(self._dt)
-        state.get_mutable_discrete_state(self._estimate).SetFromVector(current)
+        current = filt.current(self._dt)  # the estimate group itself
         # The vehicle's own velocity in T's axes (T is levelled and does not rotate).
         a_T = acceleration_T(current[Q_], f_B, current[BA_].tolist())
-        v_W = state.get_mutable_discrete_state(self._velocity_W).get_mutable_value()
+        v_W = xd.get_mutable_value(self._velocity_W)
         if self._baro is None:
             v_W[:] = integrate_velocity(v_W.tolist(), a_T, self._dt)
         else:
-            h = state.get_mutable_discrete_state(self._height).get_mutable_value()
+            h = xd.get_mutable_value(self._height)
             baro = float(self._baro.Eval(context)[0])
             v, hs = baro_aided_velocity_step(v_W.tolist(), h.tolist(), a_T, baro, self._bandwidth, self._dt)
             v_W[:], h[:] = v, hs
-        state.get_mutable_discrete_state(self._cov).SetFromVector(filt.P.diagonal())
-        state.get_mutable_discrete_state(self._stats).SetFromVector(
-            [filt.accepted, filt.rejected, filt.last_d2, filt.time, filt.resets]
-        )
+        xd.get_mutable_value(self._cov)[:] = filt.P.diagonal()
+        c = filt.counters
+        xd.get_mutable_value(self._stats)[:] = [
+            c[COUNTERS.accepted],
+            c[COUNTERS.rejected],
+            c[COUNTERS.last_d2],
+            c[COUNTERS.time],
+            c[COUNTERS.resets],
+        ]
