@@ -20,7 +20,7 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from scipy.stats import chi2
 
 from hsvs_drake.config import EkfConfig, ImuConfig
-from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample, horizon_samples
+from hsvs_drake.estimation.delayed import DelayedEkf, VisionSample, horizon_samples, queue_capacity
 from hsvs_drake.estimation.ekf import (
     BA_,
     BG_,
@@ -167,7 +167,8 @@ def simulate_run(
     # Automatic horizon (negative): the latency plus one IMU period, as the diagram does.
     horizon_s = ekf.delay_horizon_s if ekf.delay_horizon_s >= 0 else latency_s + dt
     horizon = horizon_samples(horizon_s, imu.rate_hz) if compensate_delay else 0
-    filt = DelayedEkf(x0, P0, EkfNoise.from_config(imu, ekf), horizon)
+    per_imu = math.ceil(vision_rate_hz / imu.rate_hz)  # vision samples pushed between IMU samples, at most
+    filt = DelayedEkf(x0, P0, EkfNoise.from_config(imu, ekf), horizon, queue_capacity(horizon, per_imu))
 
     # Vision: capture times on its own clock, delivered `latency_s` later.
     captures = np.arange(1.0 / vision_rate_hz, duration_s, 1.0 / vision_rate_hz)
