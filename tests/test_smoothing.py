@@ -11,10 +11,12 @@ from pydrake.systems.analysis import Simulator
 
 from hsvs_drake.config import Scenario, VisionConfig
 from hsvs_drake.geometry.frames import wrap_angle
-from hsvs_drake.studies.margins import low_pass_response, margins, smoothing_response
+from hsvs_drake.studies.margins import margins
 from hsvs_drake.vision.estimator import SAMPLE
 from hsvs_drake.vision.filters import low_pass_alpha, low_pass_step
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
+
+from oracles.hand_margins import low_pass_response, smoothing_response
 
 RATE = 350
 PERIOD = 1.0 / RATE

@@ -12,19 +12,13 @@ from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.config.overrides import apply_value, parse_param
 from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
-from hsvs_drake.studies.margins import (
-    GRAVITY,
-    delay,
-    linear_plant,
-    loop_margins,
-    margins,
-    moving_average_response,
-    zoh,
-)
+from hsvs_drake.studies.loop_model import zoh
+from hsvs_drake.studies.margins import loop_margins, margins
 from hsvs_drake.studies.sweep import RESULTS_FILE, sweep
 from hsvs_drake.studies.table import read_table
 
 from conftest import DIAGRAMS
+from oracles.hand_margins import GRAVITY, delay, linear_plant, moving_average_response
 
 OMEGA = np.logspace(-3, 3, 20000)
 
@@ -292,3 +286,186 @@ def test_a_table_is_appended_to_and_rewritten_whole(tmp_path):
     rewrite_table(path, [{"a": 3, "status": "ok"}], columns)
     assert read_table(path) == [{"a": "3", "status": "ok"}]
     assert [p.name for p in tmp_path.iterdir()] == ["t.csv"]  # no temporary file left
+
+
+# --- the margins derived from the diagram's own blocks (issue 18) ------------------------
+
+
+def _chain_response(blocks, w: float) -> tuple[complex, complex]:
+    """(simulated, modelled) fundamental response of a chain of holds/delays driven by
+    sin(ωt): the simulation's output Fourier coefficient over whole periods after 0.5 s,
+    and `LoopModel.response` injected at the chain's first input."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, Sine
+
+    from hsvs_drake.studies.linearize import OperatingPoint, flatten, linearize_loop
+    from hsvs_drake.studies.loop_model import LoopModel
+
+    builder = DiagramBuilder()
+    port = builder.AddNamedSystem("sine", Sine(1.0, w, 0.0, 1)).get_output_port(0)
+    added = []
+    for i, block in enumerate(blocks):
+        added.append(builder.AddNamedSystem(f"b{i}", block))
+        builder.Connect(port, added[-1].get_input_port())
+        port = added[-1].get_output_port()
+    log = LogVectorOutput(port, builder, 1e-5)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(2.0)
+    data = log.FindLog(sim.get_context())
+    t, y = data.sample_times(), data.data()[0]
+    end = 0.5 + math.floor(1.5 * w / (2 * math.pi)) * 2 * math.pi / w
+    k = (t >= 0.5) & (t < end)
+    simulated = 2 * np.mean(y[k] * np.exp(-1j * w * t[k])) / -1j  # sin(ωt) has amplitude -j
+    op_sim = Simulator(diagram)
+    op_sim.AdvanceTo(0.5)
+    flat = flatten(diagram)
+    model = LoopModel(linearize_loop(OperatingPoint(None, op_sim, flat)), flat.sources)
+    first, last = added[0].GetSystemPathname(), added[-1].GetSystemPathname()
+    return simulated, model.response(np.array([w]), [((first, 0), 0)], model.entry((last, 0), 0))[0]
+
+
+@pytest.mark.parametrize(
+    "periods, delay_steps, hz, exact",
+    [
+        ((1 / 250, 1 / 250), 0, 7.3, True),  # two holds at one rate: read a tick late
+        ((1 / 250, 1 / 1000), 0, 7.3, True),  # a 1 kHz hold reads a 250 Hz staircase exactly
+        ((1 / 350, 1 / 120), 0, 3.1, False),  # 350 Hz -> 120 Hz: the sampled input ≈ U/T
+        ((1 / 350,), 4, 7.3, False),  # a 4 ms DiscreteTimeDelay after a 350 Hz staircase
+    ],
+)
+def test_the_timing_rules_match_a_simulation(periods, delay_steps, hz, exact):
+    from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+
+    blocks = [ZeroOrderHold(T, 1) for T in periods]
+    if delay_steps:
+        blocks.append(DiscreteTimeDelay(0.001, delay_steps, 1))
+    simulated, modelled = _chain_response(blocks, 2 * math.pi * hz)
+    ratio = modelled / simulated
+    # Same-rate or whole-multiple chains are exact (to the fit's 1e-4); the others are
+    # the mean over the beat between the rates.
+    assert abs(20 * math.log10(abs(ratio))) < (0.002 if exact else 0.01)
+    assert abs(math.degrees(np.angle(ratio))) < (0.01 if exact else 0.3)
+
+
+def _hand_and_derived(scenario, blocks=None):
+    from hsvs_drake.studies.margins import AXES, default_omega, loop_response
+
+    from oracles.hand_margins import linear_plant, position_loop
+
+    omega = default_omega()
+    plant = linear_plant(scenario)
+    out = []
+    for axis in AXES:
+        hand = position_loop(scenario, axis, omega, plant)
+        derived = loop_response(scenario, axis, omega, blocks)
+        out.append((axis, omega, np.asarray(hand.frdata).ravel(), derived))
+    return out
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "position_hold_truth",
+        pytest.param(
+            "position_hold_vision",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the derived loop has the alpha-beta velocity filter (a camera-rate "
+                "filter inside the 250 Hz feedback, linearized at one tick); the hand model "
+                "assumes ideal velocity: +3.6 dB at crossover, for a measured response to settle",
+            ),
+        ),
+        pytest.param(
+            "position_hold",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the derived loop has the EKF's velocity (discrete-state EKF): within "
+                "0.8 dB / 3.6 deg of the hand model, which assumes ideal velocity",
+            ),
+        ),
+    ],
+)
+def test_the_derived_loop_agrees_with_the_hand_model(name):
+    """Within 0.5 dB and 3° from 0.3 ω_c to 3 ω_c, margins within 3° and crossovers 5%."""
+    import control
+
+    s = load_scenario(DIAGRAMS / f"{name}.yaml")
+    for axis, omega, hand, derived in _hand_and_derived(s):
+        mh = loop_margins(control.frd(hand, omega))
+        md = loop_margins(control.frd(derived, omega))
+        band = (omega > 0.3 * mh.crossover_rad_s) & (omega < 3 * mh.crossover_rad_s)
+        ratio = derived[band] / hand[band]
+        assert np.abs(20 * np.log10(np.abs(ratio))).max() < 0.5, axis
+        assert np.abs(np.degrees(np.angle(ratio))).max() < 3.0, axis
+        assert abs(md.phase_margin_deg - mh.phase_margin_deg) < 3.0, axis
+        assert md.crossover_rad_s == pytest.approx(mh.crossover_rad_s, rel=0.05), axis
+
+
+def _slow_derivative(scenario, stock):
+    """A position controller whose D-term filter has a 0.5 Hz cutoff (a subclass)."""
+    import copy
+
+    from hsvs_drake.control import PositionController
+
+    class SlowDerivative(PositionController):
+        def __init__(self, controller, vehicle):
+            c = copy.deepcopy(controller)
+            c.velocity_derivative_cutoff_hz = 0.5
+            super().__init__(c, vehicle)
+
+    return SlowDerivative(scenario.controller, scenario.vehicle)
+
+
+def test_a_replaced_d_term_filter_changes_the_margins():
+    """margins.py untouched: the subclass's own filter sets the loop; the change follows
+    the hand model with that cutoff."""
+    s = load_scenario(DIAGRAMS / "position_hold_truth.yaml")
+    stock = margins(s)
+    replaced = margins(s, blocks={"position_controller": _slow_derivative})
+    from oracles.hand_margins import linear_plant, position_loop
+
+    s2 = load_scenario(DIAGRAMS / "position_hold_truth.yaml")
+    s2.controller.velocity_derivative_cutoff_hz = 0.5
+    omega = np.logspace(-2, 3, 2000)
+    plant = linear_plant(s2)
+    for a, b, axis in zip(stock, replaced, "xyz"):
+        hand = loop_margins(position_loop(s2, axis, omega, plant))
+        assert b.phase_margin_deg == pytest.approx(hand.phase_margin_deg, abs=3.0), axis
+        if s.controller.kd_velocity["xyz".index(axis)] == 0:  # no D term: nothing to change
+            assert b.phase_margin_deg == pytest.approx(a.phase_margin_deg, abs=1e-6), axis
+        else:
+            assert abs(b.phase_margin_deg - a.phase_margin_deg) > 1.0, axis
+
+
+def _delayed_position_controller(scenario, stock):
+    """The stock position controller behind a 20 ms DiscreteTimeDelay on the position
+    entries p_BT of its relative_state (the rest passes straight through), a Diagram
+    exporting the stock's port names."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay, Multiplexer
+
+    b = DiagramBuilder()
+    pc = b.AddNamedSystem("stock", stock)
+    split = b.AddNamedSystem("split", Demultiplexer([3, 10]))
+    join = b.AddNamedSystem("join", Multiplexer([3, 10]))
+    delay_ = b.AddNamedSystem("position_delay", DiscreteTimeDelay(0.001, 20, 3))
+    b.Connect(split.get_output_port(0), delay_.get_input_port())
+    b.Connect(delay_.get_output_port(), join.get_input_port(0))
+    b.Connect(split.get_output_port(1), join.get_input_port(1))
+    b.Connect(join.get_output_port(), pc.GetInputPort("relative_state"))
+    b.ExportInput(split.get_input_port(), "relative_state")
+    for name in ("setpoint", "target_lost"):
+        b.ExportInput(pc.GetInputPort(name), name)
+    for name in ("attitude_setpoint", "thrust_T"):
+        b.ExportOutput(pc.GetOutputPort(name), name)
+    return b.Build()
+
+
+def test_a_20_ms_delay_in_front_of_the_position_controller_lowers_the_delay_margins():
+    s = load_scenario(DIAGRAMS / "position_hold_truth.yaml")
+    stock = margins(s)
+    delayed = margins(s, blocks={"position_controller": _delayed_position_controller})
+    for a, b in zip(stock, delayed):
+        assert a.delay_margin_s - b.delay_margin_s == pytest.approx(0.020, abs=0.003), a.axis

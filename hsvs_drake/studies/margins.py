@@ -1,286 +1,125 @@
-"""Stability margins of the position loop, per axis, from Drake's linearized plant.
+"""Stability margins of the position loop, per axis, from the built diagram's own blocks.
 
-The plant (rigid body, propellers, motor lag) is linearized at hover with Drake's
-`Linearize`; the cascade is closed around it in the frequency domain, with every
-stage's zero-order hold, its rate, the hop between stages that update at the same tick,
-the smoothing filter (the moving average's FIR response, or the low-pass's first-order
-one) and the latencies as exact e^{-jωτ} factors (python-control has no pure delay, so
-the loop is an `frd`). The loop is broken at the
-position measurement; `stability_margins` gives gain and phase margins, the delay
-margin is PM/ω_c.
+The loop is the scenario's diagram as `build_diagram` builds it (a user's own blocks
+included): each block's linear model comes from its own system at the operating point
+(`linearize`), and the loop's frequency response is assembled from them with each
+block's rate and hold (`loop_model`). The loop is broken at the position measurement,
+entry p_BT[axis] of the cascade's ``relative_state`` input, and L(jω) = -(what returns
+there) / (what leaves). `stability_margins` (python-control, on an `frd`) gives gain and
+phase margins; the delay margin is PM/ω_c. Nothing here restates a controller, filter
+or hold.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import control
 import numpy as np
 from matplotlib.patches import Circle
-from pydrake.math import RigidTransform
-from pydrake.systems.primitives import Linearize
 
 from hsvs_drake.config import Scenario
-from hsvs_drake.geometry.frames import GRAVITY
+from hsvs_drake.geometry.frames import REL_P_BT
 from hsvs_drake.io.plots import new_figure, save_figure
-from hsvs_drake.world.plant import (
-    STATE_P_WB,
-    STATE_Q_WB,
-    WRENCH,
-    allocation_matrix,
-    make_plant_diagram,
-    set_hover_context,
-)
+from hsvs_drake.studies.identity import scenario_identity
+from hsvs_drake.studies.linearize import exported_input_sinks, linearize_loop, operating_point
+from hsvs_drake.studies.loop_model import LoopModel
 
 AXES = ("x", "y", "z")
-_X, _Z = 0, 2  # entries of a position
-_QY = 2  # entry y of a quaternion [w, x, y, z]
-
-
-def zoh(s: np.ndarray, period: float) -> np.ndarray:
-    """Zero-order hold (1 - e^{-sT})/(sT): the hold's averaging, half a period of lag.
-
-    Parameters
-    ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s; nonzero).
-    period : float
-        Hold period T, s.
-
-    Returns
-    -------
-    (K,) ndarray of complex
-        The hold's response at `s`, dimensionless.
-    """
-    return (1.0 - np.exp(-s * period)) / (s * period)
-
-
-def delay(s: np.ndarray, seconds: float) -> np.ndarray:
-    """Pure delay e^{-sτ}.
-
-    Parameters
-    ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s).
-    seconds : float
-        The delay τ, s.
-
-    Returns
-    -------
-    (K,) ndarray of complex
-        e^{-sτ} at `s`, dimensionless.
-    """
-    return np.exp(-s * seconds)
-
-
-def moving_average_response(s: np.ndarray, order: int, period: float) -> np.ndarray:
-    """Eq 5 as an FIR filter at the camera rate: mean of e^{-sjT}, j = 0..m.
-
-    Parameters
-    ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s).
-    order : int
-        m of eq 5 (the mean is over m + 1 samples).
-    period : float
-        Camera period T, s.
-
-    Returns
-    -------
-    (K,) ndarray of complex
-        The filter's response at `s`, dimensionless.
-    """
-    return np.mean([np.exp(-s * j * period) for j in range(order + 1)], axis=0)
-
-
-def low_pass_response(s: np.ndarray, cutoff_hz: float, period: float) -> np.ndarray:
-    """The smoothing filter's first-order low-pass at the camera rate, as the system runs
-    it: y_k = y_{k-1} + a (x_k - y_{k-1}), a = 1 - e^{-2π f_c T}, so a / (1 - (1 - a) z⁻¹).
-
-    Parameters
-    ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s).
-    cutoff_hz : float
-        Cutoff frequency f_c, Hz.
-    period : float
-        Camera period T, s.
-
-    Returns
-    -------
-    (K,) ndarray of complex
-        The filter's response at `s`, dimensionless.
-    """
-    a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period)
-    return a / (1.0 - (1.0 - a) * np.exp(-s * period))
-
-
-def smoothing_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """The frequency response of the scenario's `vision.smoothing` at the camera rate.
-
-    Parameters
-    ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s).
-    scenario : Scenario
-        Its `vision` smoothing settings and `camera.rate_hz` (Hz).
-
-    Returns
-    -------
-    (K,) ndarray of complex
-        The response at `s`, dimensionless (ones for "none").
-    """
-    vi, T_cam = scenario.vision, 1.0 / scenario.camera.rate_hz
-    if vi.smoothing == "moving_average":
-        return moving_average_response(s, vi.moving_average_order, T_cam)
-    if vi.smoothing == "low_pass":
-        return low_pass_response(s, vi.low_pass_cutoff_hz, T_cam)
-    return np.ones_like(s)
+# The break: the cascade's input that carries the position measurement.
+BREAK_SYSTEM, BREAK_PORT = "cascade", "relative_state"
 
 
 @dataclass
-class LinearPlant:
-    """Frequency responses of the hovering plant from Drake's linearization."""
+class DerivedLoop:
+    """The loop's linear model and where it is broken (sinks of the break's input)."""
 
-    pitch_from_torque: control.StateSpace  # τ_y → θ (rad per N·m)
-    x_from_torque: control.StateSpace  # τ_y → p_x
-    z_from_thrust: control.StateSpace  # collective thrust → p_z
+    model: LoopModel
+    sinks: list[tuple[str, int]]  # leaf input ports the cascade's relative_state feeds
+    source: tuple[str, int]  # the leaf output port that feeds them
 
 
-def linear_plant(scenario: Scenario) -> LinearPlant:
-    """Linearize the plant (Drake) at hover and pick the SISO channels the loops use.
+_CACHE: dict[tuple, DerivedLoop] = {}
+
+
+def derived_loop(scenario: Scenario, blocks: Mapping | None = None) -> DerivedLoop:
+    """The scenario's loop, linearized block by block (cached per scenario identity and
+    blocks).
 
     Parameters
     ----------
     scenario : Scenario
-        Only its `vehicle` section is used.
+        The scenario.
+    blocks : mapping of str to callable, optional
+        The user's own blocks (`hsvs_drake.loop.blocks`).
 
     Returns
     -------
-    LinearPlant
-        State-space channels: τ_y (N·m) → pitch θ (rad), τ_y (N·m) → p_x (m), and
-        collective thrust (N) → p_z (m).
+    DerivedLoop
+        The loop model and its break.
     """
-    v = scenario.vehicle
-    diagram, quad = make_plant_diagram(v)
-    context = diagram.CreateDefaultContext()
-    set_hover_context(quad, v, context, RigidTransform([0.0, 0.0, 1.5]))
-    diagram.get_input_port().FixValue(context, np.full(4, v.hover_thrust_per_rotor_n()))
-    lin = Linearize(diagram, context)
-    A_inv = np.linalg.inv(allocation_matrix(v.arm_length_m, v.yaw_moment_ratio_m))
-    A, B = lin.A(), lin.B()
-    n = A.shape[0]
-    # Output rows over the diagram's continuous state, which starts with the plant's
-    # (the motor lag's follows): pitch ≈ 2 q_y about identity, p_x, p_z.
-    C_pitch = np.zeros((1, n))
-    C_pitch[0, STATE_Q_WB.start + _QY] = 2.0
-    C_x = np.zeros((1, n))
-    C_x[0, STATE_P_WB.start + _X] = 1.0
-    C_z = np.zeros((1, n))
-    C_z[0, STATE_P_WB.start + _Z] = 1.0
-    b_tau_y = B @ A_inv[:, [WRENCH.tau_y]]
-    b_thrust = B @ A_inv[:, [WRENCH.thrust]]
-    return LinearPlant(
-        control.ss(A, b_tau_y, C_pitch, 0),
-        control.ss(A, b_tau_y, C_x, 0),
-        control.ss(A, b_thrust, C_z, 0),
-    )
+    key = (scenario_identity(scenario, None), tuple(sorted((k, id(v)) for k, v in (blocks or {}).items())))
+    if key not in _CACHE:
+        op = operating_point(scenario, blocks)
+        sinks = exported_input_sinks(op.built.diagram, BREAK_SYSTEM, BREAK_PORT)
+        source = op.flat.sources[sinks[0]]
+        model = LoopModel(linearize_loop(op), op.flat.sources)
+        _CACHE[key] = DerivedLoop(model, sinks, source)
+    return _CACHE[key]
 
 
-def _response(sys: control.StateSpace, omega: np.ndarray) -> np.ndarray:
-    return np.asarray(sys(1j * omega)).reshape(-1)
-
-
-def loop_latency_response(s: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """What sits between the UAV's true position and the position the controller uses:
-    the camera's hold, the smoothing filter, the processing, transport and link delays,
-    the link's hold (`vision_ekf` only) and the controller-side feedback sampler.
+def loop_response(
+    scenario: Scenario, axis: str, omega: np.ndarray, blocks: Mapping | None = None
+) -> np.ndarray:
+    """L(jω) of one position loop: -(p_BT[axis] returning) / (p_BT[axis] leaving).
 
     Parameters
     ----------
-    s : (K,) ndarray of complex
-        Laplace variable, 1/s (s = jω with ω in rad/s; nonzero).
     scenario : Scenario
-        Camera, vision, link, controller rates (Hz) and delays (s), and the feedback mode.
+        The scenario.
+    axis : str
+        "x", "y" or "z" (of T).
+    omega : (K,) ndarray
+        Frequencies, rad/s.
+    blocks : mapping of str to callable, optional
+        The user's own blocks.
 
     Returns
     -------
     (K,) ndarray of complex
-        The product of those holds, filters and delays at `s`, dimensionless (m per m).
+        L(jω), dimensionless (m per m).
     """
-    T_cam = 1.0 / scenario.camera.rate_hz
-    vi, link = scenario.vision, scenario.link
-    through_link = scenario.feedback == "vision_ekf"
-    m = zoh(s, T_cam) * smoothing_response(s, scenario)
-    m = m * delay(s, vi.processing_delay_s + vi.transport_delay_s + (link.delay_s if through_link else 0.0))
-    if through_link and link.rate_hz > 0:
-        m = m * zoh(s, 1.0 / link.rate_hz)
-    # The feedback sampler holds for a position period, read a tick later.
-    T_fb = 1.0 / scenario.controller.position_rate_hz
-    return m * zoh(s, T_fb) * delay(s, T_fb)
+    loop = derived_loop(scenario, blocks)
+    k = REL_P_BT.start + AXES.index(axis)
+    inject = [(sink, k) for sink in loop.sinks]
+    return -loop.model.response(np.asarray(omega, float), inject, loop.model.entry(loop.source, k))
 
 
-def position_loop(scenario: Scenario, axis: str, omega: np.ndarray, plant: LinearPlant | None = None):
+def position_loop(
+    scenario: Scenario, axis: str, omega: np.ndarray, blocks: Mapping | None = None
+) -> control.FrequencyResponseData:
     """The open position loop L(jω) of one axis (x, y or z) as a python-control FRD.
 
     Parameters
     ----------
     scenario : Scenario
-        Controller gains and rates, vehicle, vision and link latencies.
+        The scenario.
     axis : str
         "x", "y" or "z" (of T).
     omega : (K,) ndarray
         Frequencies, rad/s.
-    plant : LinearPlant, optional
-        The linearized plant (from `linear_plant(scenario)` if not given).
+    blocks : mapping of str to callable, optional
+        The user's own blocks.
 
     Returns
     -------
     control.FrequencyResponseData
         L(jω) at `omega`, dimensionless (m per m), broken at the position measurement.
     """
-    plant = plant or linear_plant(scenario)
-    k, v = scenario.controller, scenario.vehicle
-    s = 1j * omega
-    i = AXES.index(axis)
-    T_pos, T_att, T_rate = 1 / k.position_rate_hz, 1 / k.attitude_rate_hz, 1 / k.rate_rate_hz
-    D_pos = zoh(s, T_pos)
-    wc = 2 * math.pi * k.velocity_derivative_cutoff_hz
-    F_d = 1.0 / (1.0 + s / wc)
-    if axis == "z":
-        # Collective thrust: position controller → (a tick later) attitude → rate → motors.
-        hop = delay(s, T_pos) * zoh(s, T_att) * delay(s, T_rate) * zoh(s, T_rate)
-        G_acc = v.mass_kg * _response(plant.z_from_thrust, omega) * s**2 * hop  # a_z / a_sp
-    else:
-        # Tilt: rate loop (1 kHz), attitude loop (250 Hz), then a = g θ.
-        J = v.inertia_kgm2[1 if axis == "x" else 0]
-        G_th = _response(plant.pitch_from_torque, omega) * (v.inertia_kgm2[1] / J)
-        G_w = s * G_th
-        D_rate = zoh(s, T_rate) * delay(s, T_rate)  # the rate loop reads the gyro each tick
-        kp_r, ki_r, kd_r = (
-            (k.kp_rate[1], k.ki_rate[1], k.kd_rate[1])
-            if axis == "x"
-            else (k.kp_rate[0], k.ki_rate[0], k.kd_rate[0])
-        )
-        L_pi = J * D_rate * G_w * (kp_r + ki_r / s)
-        T_r = L_pi / (1 + J * D_rate * G_w * (kp_r + ki_r / s + kd_r * s))
-        kp_a = k.kp_attitude[1] if axis == "x" else k.kp_attitude[0]
-        # The attitude estimate (EKF, 250 Hz) is read a tick late; the setpoint a tick
-        # after the position controller wrote it.
-        D_att = zoh(s, T_att) * delay(s, T_att)
-        T_a = kp_a * D_att * T_r / s / (1 + kp_a * D_att * T_r / s)
-        # a_x = g θ and θ_sp = a_sp / g (the linearized attitude_from_thrust), so a / a_sp
-        # is T_a; Drake's x/θ (which is g/s²) stands in for the g.
-        x_per_theta = _response(plant.x_from_torque, omega) / G_th
-        G_acc = T_a * delay(s, T_pos) * x_per_theta * s**2 / GRAVITY
-    kv, ki, kd = k.kp_velocity[i], k.ki_velocity[i], k.kd_velocity[i]
-    G_vel = D_pos * G_acc / s  # v / a_sp, with the position controller's hold
-    T_v = G_vel * (kv + ki / s) / (1 + G_vel * (kv + ki / s + kd * s * F_d))
-    latency = loop_latency_response(s, scenario)
-    L = k.kp_position[i] * T_v / s * latency
-    return control.frd(L, omega)
+    return control.frd(loop_response(scenario, axis, omega, blocks), omega)
 
 
 @dataclass
@@ -320,7 +159,14 @@ def loop_margins(L: control.FrequencyResponseData, axis: str = "") -> AxisMargin
     )
 
 
-def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMargins]:
+def default_omega() -> np.ndarray:
+    """The frequencies the margins are read on: 2000 log-spaced from 1e-2 to 1e3 rad/s."""
+    return np.logspace(-2, 3, 2000)
+
+
+def margins(
+    scenario: Scenario, omega: np.ndarray | None = None, blocks: Mapping | None = None
+) -> list[AxisMargins]:
     """Margins of the x, y and z position loops of a scenario.
 
     Parameters
@@ -328,19 +174,22 @@ def margins(scenario: Scenario, omega: np.ndarray | None = None) -> list[AxisMar
     scenario : Scenario
         The scenario whose loops are analysed.
     omega : (K,) ndarray, optional
-        Frequencies, rad/s (default: 4000 log-spaced from 1e-2 to 1e3).
+        Frequencies, rad/s (default: `default_omega`).
+    blocks : mapping of str to callable, optional
+        The user's own blocks.
 
     Returns
     -------
     list of AxisMargins
         One per axis, in the order x, y, z.
     """
-    omega = omega if omega is not None else np.logspace(-2, 3, 4000)
-    plant = linear_plant(scenario)
-    return [loop_margins(position_loop(scenario, axis, omega, plant), axis) for axis in AXES]
+    omega = omega if omega is not None else default_omega()
+    return [loop_margins(position_loop(scenario, axis, omega, blocks), axis) for axis in AXES]
 
 
-def margins_against(scenario: Scenario, field: str, values: list) -> list[float]:
+def margins_against(
+    scenario: Scenario, field: str, values: list, blocks: Mapping | None = None
+) -> list[float]:
     """Smallest phase margin over the axes (deg) for each value of a `section.name` field.
 
     Parameters
@@ -351,6 +200,8 @@ def margins_against(scenario: Scenario, field: str, values: list) -> list[float]
         Any scalar field a sweep takes (e.g. "camera.rate_hz", "controller.kp_position[2]").
     values : list
         Values of the field as text or numbers (a whole float is taken as an integer).
+    blocks : mapping of str to callable, optional
+        The user's own blocks.
 
     Returns
     -------
@@ -367,15 +218,14 @@ def margins_against(scenario: Scenario, field: str, values: list) -> list[float]
     out = []
     for v in values:
         text = str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
-        out.append(min(m.phase_margin_deg for m in margins(apply_value(scenario, field, text))))
+        varied = apply_value(scenario, field, text)
+        out.append(min(m.phase_margin_deg for m in margins(varied, blocks=blocks)))
     return out
 
 
-def _loop_points(L) -> np.ndarray:
-    return L.frdata.reshape(-1) if hasattr(L, "frdata") else L.fresp.reshape(-1)
-
-
-def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | None = None) -> list[Path]:
+def plot_margins(
+    scenario: Scenario, out_dir: str | Path, omega: np.ndarray | None = None, blocks: Mapping | None = None
+) -> list[Path]:
     """Bode and Nyquist plots of the three position loops; returns the paths.
 
     Parameters
@@ -385,7 +235,9 @@ def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | No
     out_dir : str or Path
         Output directory (created if missing).
     omega : (K,) ndarray, optional
-        Frequencies, rad/s (default: 4000 log-spaced from 1e-2 to 1e3).
+        Frequencies, rad/s (default: `default_omega`).
+    blocks : mapping of str to callable, optional
+        The user's own blocks.
 
     Returns
     -------
@@ -394,9 +246,8 @@ def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | No
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    omega = omega if omega is not None else np.logspace(-2, 3, 4000)
-    plant = linear_plant(scenario)
-    loops = {a: _loop_points(position_loop(scenario, a, omega, plant)) for a in AXES}
+    omega = omega if omega is not None else default_omega()
+    loops = {a: loop_response(scenario, a, omega, blocks) for a in AXES}
     fig = new_figure(figsize=(8, 7))
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     for a, r in loops.items():
@@ -408,7 +259,7 @@ def plot_margins(scenario: Scenario, out_dir: str | Path, omega: np.ndarray | No
     ax_p.set_ylabel("phase [deg]")
     ax_p.set_xlabel("ω [rad/s]")
     ax_m.legend()
-    ax_m.set_title(f"{scenario.name}: position loop (exact delays, ZOHs, {scenario.vision.smoothing})")
+    ax_m.set_title(f"{scenario.name}: position loop (from the diagram's blocks, {scenario.vision.smoothing})")
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
     bode = save_figure(fig, out / "bode.png")

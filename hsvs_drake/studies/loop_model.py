@@ -1,0 +1,273 @@
+"""The loop's frequency response assembled from its blocks' linear models (`linearize`).
+
+Every signal is taken as the continuous-time signal it is in the simulation (a discrete
+block's output a staircase), and only its component at ω is kept (no aliases):
+
+- a continuous block: Y = (C (jωI - A)⁻¹ B + D) U;
+- a discrete block of period T reads its input at its ticks and holds its state, so its
+  state is the staircase X = T ZOH_T(jω) z (zI - A)⁻¹ B U_d, z = e^{jωT},
+  ZOH_T(jω) = (1 - e^{-jωT}) / (jωT), and Y = C X + D U. U_d is the sampled input:
+  U(jω)/T for an input that is continuous, faster, or held at a period that is not a
+  whole multiple of T; an input held at a whole multiple of T is read exactly, δ after
+  its step: U_d = e^{-jωδ} U(jω) / (T ZOH_T(jω)), δ ∈ [0, T]. For a step at the reader's
+  own tick, Drake's order decides: a source updated in the same phase (both discrete)
+  is read as it was (δ = T), an unrestricted update is handled first and read at once
+  (δ = 0);
+- a feedthrough block: Y = D U.
+
+The interconnection is solved as one complex linear system per ω, the chosen input
+entries (the break) driven by the excitation instead of their source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from hsvs_drake.studies.linearize import LeafModel, Port
+
+_CHUNK = 256  # frequencies per batched solve
+_GRID_TOL = 1e-6  # relative tolerance of "the same period", "a whole multiple"
+
+
+def zoh(s: np.ndarray, period: float) -> np.ndarray:
+    """Zero-order hold (1 - e^{-sT})/(sT): a staircase of period T against its samples.
+
+    Parameters
+    ----------
+    s : (K,) ndarray of complex
+        Laplace variable jω, 1/s (nonzero).
+    period : float
+        T, s.
+
+    Returns
+    -------
+    (K,) ndarray of complex
+        ZOH_T(s), dimensionless.
+    """
+    return (1.0 - np.exp(-s * period)) / (s * period)
+
+
+@dataclass
+class _Block:
+    model: LeafModel
+    rows: np.ndarray  # global signal index of each output entry
+    cols: np.ndarray  # global signal index feeding each input entry (-1: none)
+    depends: np.ndarray  # (ny, nu) bool: output entry depends on input entry
+    reach: np.ndarray  # (nx, nx) bool: state i depends on state j (`_closure` of A)
+
+
+def _closure(a: np.ndarray) -> np.ndarray:
+    """Boolean reachability I + A + A² + … of a structural matrix."""
+    r = np.eye(len(a), dtype=bool) | a
+    while True:
+        nxt = r | ((r.astype(np.int64) @ r.astype(np.int64)) > 0)
+        if (nxt == r).all():
+            return r
+        r = nxt
+
+
+def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(K, ny, nu) C (w_k I - A)⁻¹ B for every w_k, through A's complex Schur form
+    A = Z T Zᴴ (T upper triangular): (wI - T) Y = Zᴴ B by back substitution, all w at once."""
+    T, Z = scipy.linalg.schur(A.astype(complex), output="complex")
+    R, CZ = Z.conj().T @ B, C @ Z
+    n = len(A)
+    Y = np.zeros((len(w), n, B.shape[1]), dtype=complex)
+    for i in range(n - 1, -1, -1):
+        rest = np.einsum("j,kjm->km", T[i, i + 1 :], Y[:, i + 1 :, :]) if i + 1 < n else 0.0
+        Y[:, i, :] = (R[i] + rest) / (w - T[i, i])[:, None]  # row i of (wI - T) Y = R
+    return CZ @ Y
+
+
+def _depends(m: LeafModel, reach: np.ndarray) -> np.ndarray:
+    d = m.D != 0
+    if m.A.size:
+        d = d | ((((m.C != 0).astype(np.int64) @ reach.astype(np.int64)) @ (m.B != 0).astype(np.int64)) > 0)
+    return d
+
+
+class LoopModel:
+    """The blocks' linear models joined as the diagram joins them.
+
+    Parameters
+    ----------
+    models : list of LeafModel
+        The blocks (`linearize.linearize_loop`).
+    sources : dict
+        For each leaf input port, the leaf output port feeding it (`FlatDiagram.sources`).
+    """
+
+    def __init__(self, models: list[LeafModel], sources: dict[Port, Port]):
+        self.index: dict[Port, int] = {}  # output port -> first global signal index
+        n = 0
+        for m in models:
+            for port, size in m.outputs:
+                self.index[port] = n
+                n += size
+        self.size = n
+        self.blocks = []
+        for m in models:
+            rows = np.concatenate([np.arange(self.index[p], self.index[p] + k) for p, k in m.outputs] or [[]])
+            cols = []
+            for port, size in m.inputs:
+                src = sources.get(port)
+                start = self.index.get(src, -1) if src is not None else -1
+                cols.extend(range(start, start + size) if start >= 0 else [-1] * size)
+            reach = _closure(m.A != 0)
+            self.blocks.append(
+                _Block(m, rows.astype(int), np.array(cols, dtype=int), _depends(m, reach), reach)
+            )
+        self.grid = self._grids()
+
+    def entry(self, port: Port, k: int) -> int:
+        """Global signal index of entry `k` of output `port`."""
+        return self.index[port] + k
+
+    def _grids(self) -> list:
+        """Each signal's staircase grid (period, offset), or None (continuous or mixed)."""
+        grid: list = [None] * self.size
+        for _ in range(len(self.blocks) + 1):
+            changed = False
+            for b in self.blocks:
+                m = b.model
+                for r, row in enumerate(b.rows):
+                    feeds = {grid[c] if c >= 0 else None for c in b.cols[m.D[r] != 0]}
+                    own = (m.period, m.offset, m.order) if m.kind == "discrete" else None
+                    g = (
+                        (own if feeds <= {own} else None)
+                        if own
+                        else (feeds.pop() if len(feeds) == 1 else None)
+                    )
+                    if grid[row] != g:
+                        grid[row], changed = g, True
+            if not changed:
+                return grid
+        return grid
+
+    def _sampling(self, b: _Block, s: np.ndarray) -> np.ndarray:
+        """(K, nu) U_d / U for each input entry of discrete block `b` (module docstring)."""
+        T, offset = b.model.period, b.model.offset
+        out = np.full((len(s), len(b.cols)), 1.0 / T, dtype=complex)
+        for j, c in enumerate(b.cols):
+            g = self.grid[c] if c >= 0 else None
+            if g is None:
+                continue
+            ratio = g[0] / T
+            if round(ratio) < 1 or abs(ratio - round(ratio)) > _GRID_TOL * ratio:
+                continue
+            delta = (offset - g[1]) % T
+            if delta < _GRID_TOL * T or delta > T * (1 - _GRID_TOL):
+                # A step at the tick itself: read at once if Drake handles the source's
+                # update first (unrestricted before discrete), else a tick later.
+                delta = 0.0 if g[2] < b.model.order else T
+            out[:, j] = np.exp(-s * delta) / (T * zoh(s, T))
+        return out
+
+    def _transfer(self, b: _Block, rows: np.ndarray, cols: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(K, len(rows), len(cols)) of block `b`'s output entries `rows` per input `cols`."""
+        m = b.model
+        D = m.D[np.ix_(rows, cols)].astype(complex)
+        if m.kind == "feedthrough" or not m.A.size:
+            return np.broadcast_to(D, (len(s), *D.shape))
+        keep = b.reach
+        states = (keep[:, (m.B[:, cols] != 0).any(axis=1)].any(axis=1)) & (
+            (keep.T[:, (m.C[rows] != 0).any(axis=0)]).any(axis=1)
+        )
+        A, B, C = m.A[np.ix_(states, states)], m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
+        if m.kind == "continuous":
+            w, scale = s, np.ones(len(s))
+        else:
+            T = m.period
+            w = np.exp(s * T)  # z
+            scale = T * zoh(s, T) * w  # T ZOH_T z
+        G = scale[:, None, None] * _resolvent(A, B, C, w)
+        if m.kind == "discrete":
+            G = G * self._sampling(b, s)[:, cols][:, None, :]
+        return G + D
+
+    def response(self, omega: np.ndarray, inject: list[tuple[Port, int]], measure: int) -> np.ndarray:
+        """Y_measure / excitation at each ω, the input entries `inject` driven by the
+        excitation instead of their sources.
+
+        Parameters
+        ----------
+        omega : (K,) ndarray
+            Frequencies, rad/s (positive).
+        inject : list of ((str, int), int)
+            (leaf input port, entry) of every input entry the excitation drives.
+        measure : int
+            Global index of the measured signal (`entry`).
+
+        Returns
+        -------
+        (K,) ndarray of complex
+            The response at `omega`.
+        """
+        injected = self._injected(inject)
+        keep = self._relevant(injected, measure)
+        pos = {g: i for i, g in enumerate(keep)}
+        out = np.zeros(len(omega), dtype=complex)
+        for start in range(0, len(omega), _CHUNK):
+            s = 1j * np.asarray(omega[start : start + _CHUNK], dtype=float)
+            M = np.broadcast_to(np.eye(len(keep), dtype=complex), (len(s), len(keep), len(keep))).copy()
+            rhs = np.zeros((len(s), len(keep)), dtype=complex)
+            for bi, b in enumerate(self.blocks):
+                rows = np.array([r for r, g in enumerate(b.rows) if g in pos], dtype=int)
+                fed = [(j, c) for j, c in enumerate(b.cols) if (bi, j) in injected or c in pos]
+                if not len(rows) or not fed:
+                    continue
+                cols = np.array([j for j, _ in fed], dtype=int)
+                G = self._transfer(b, rows, cols, s)
+                ri = np.array([pos[b.rows[r]] for r in rows])
+                for k, (j, c) in enumerate(fed):
+                    if (bi, j) in injected:
+                        rhs[:, ri] += G[:, :, k]
+                    else:
+                        M[:, ri, pos[c]] -= G[:, :, k]
+            out[start : start + len(s)] = np.linalg.solve(M, rhs[..., None])[:, pos[measure], 0]
+        return out
+
+    def _injected(self, inject: list[tuple[Port, int]]) -> set[tuple[int, int]]:
+        """(block number, input entry) of each injected entry."""
+        out = set()
+        for bi, b in enumerate(self.blocks):
+            k = 0
+            for port, size in b.model.inputs:
+                out |= {(bi, k + e) for p, e in inject if p == port}
+                k += size
+        return out
+
+    def _relevant(self, injected: set[tuple[int, int]], measure: int) -> list[int]:
+        """The signals the excitation reaches and the measured signal depends on."""
+        succ: dict[int, set[int]] = {}
+        start: set[int] = set()
+        for bi, b in enumerate(self.blocks):
+            for j, c in enumerate(b.cols):
+                targets = {int(b.rows[r]) for r in np.flatnonzero(b.depends[:, j])}
+                if (bi, j) in injected:
+                    start |= targets
+                elif c >= 0:
+                    succ.setdefault(int(c), set()).update(targets)
+        pred: dict[int, set[int]] = {}
+        for a, targets in succ.items():
+            for t in targets:
+                pred.setdefault(t, set()).add(a)
+        forward = _walk(start, succ)
+        backward = _walk({measure}, pred)
+        keep = sorted(forward & backward)
+        if measure not in keep:
+            raise ValueError("the excitation does not reach the measured signal: the loop is open")
+        return keep
+
+
+def _walk(start: set[int], edges: dict[int, set[int]]) -> set[int]:
+    seen, todo = set(start), list(start)
+    while todo:
+        for t in edges.get(todo.pop(), ()):
+            if t not in seen:
+                seen.add(t)
+                todo.append(t)
+    return seen
