@@ -9,7 +9,8 @@ from pydrake.systems.analysis import Simulator
 
 from hsvs_drake.config import CameraConfig, VisionConfig
 from hsvs_drake.geometry.frames import R_WO_from_yaw
-from hsvs_drake.sensors.camera import Camera, frame_render_rng
+from hsvs_drake.seeding import stream
+from hsvs_drake.sensors.camera import Camera
 from hsvs_drake.sensors.renderer import FRESH_NOISE_HALF_PX
 from hsvs_drake.vision.detector import detect_leds
 from hsvs_drake.vision.moments import HARRIS_HALF_PX
@@ -31,6 +32,7 @@ def hold():
     of its background ring; the bank's crop offsets drawn."""
     cfg, vision = CameraConfig(rate_hz=RATE_HZ, mode="image"), VisionConfig()
     camera = Camera(cfg, R_WO_from_yaw(0.0), seed=SEED)
+    camera.set_name("camera")
     ctx = camera.CreateDefaultContext()
     x = np.zeros(PLANT_STATE_SIZE)
     x[STATE_Q_WB], x[STATE_P_WB] = [1.0, 0.0, 0.0, 0.0], [-0.6, -0.1, 1.4]
@@ -52,7 +54,9 @@ def hold():
         window = image[v - hi : v + hi + 1, u - hi : u + hi + 1].astype(np.int16)
         window[hi - lo : hi + lo + 1, hi - lo : hi + lo + 1] = -1  # the blob: shot noise, not background
         rings.append(hashlib.sha1(window.tobytes()).hexdigest())
-    offsets = [tuple(frame_render_rng(SEED, k).integers(0, (8, 32, 32)).tolist()) for k in range(N_FRAMES)]
+    offsets = [
+        tuple(stream(SEED, "camera/render", k).integers(0, (8, 32, 32)).tolist()) for k in range(N_FRAMES)
+    ]
     return np.array(errors), rings, offsets
 
 

@@ -58,7 +58,10 @@ def make_block(
     """
     if not blocks or name not in blocks:
         return stock
-    system = blocks[name](scenario, stock)
+    try:
+        system = blocks[name](scenario, stock)
+    except Exception as e:  # the user's factory: its failure is one line naming the block
+        raise ConfigError(f"blocks.{name}: the factory raised {type(e).__name__}: {e}") from e
     if not isinstance(system, System):
         raise ConfigError(f"blocks.{name}: the factory returned {type(system).__name__}, not a Drake System")
     for kind in ("input", "output"):
@@ -78,8 +81,30 @@ def make_block(
     return system
 
 
-def check_block_names(blocks: Mapping[str, BlockFactory] | None) -> None:
-    """ConfigError for a block name the loop does not have."""
-    for name in blocks or {}:
+# The blocks each feedback mode builds (the rest of BLOCK_NAMES is absent in that mode).
+BLOCKS_IN_MODE = {
+    "truth": ("position_controller", "attitude_controller", "rate_controller"),
+    "vision": (
+        "camera",
+        "vision_estimator",
+        "smoothing_filter",
+        "position_controller",
+        "attitude_controller",
+        "rate_controller",
+    ),
+    "vision_ekf": BLOCK_NAMES,
+}
+
+
+def check_block_names(blocks: Mapping[str, BlockFactory] | None, feedback: str) -> None:
+    """ConfigError for a block name the loop does not have, one this feedback mode does not
+    build (a replacement that would be silently ignored), or a factory that is not callable."""
+    for name, factory in (blocks or {}).items():
         if name not in BLOCK_NAMES:
             raise ConfigError(f"blocks: no block named {name!r}; the blocks are {', '.join(BLOCK_NAMES)}")
+        if name not in BLOCKS_IN_MODE[feedback]:
+            raise ConfigError(
+                f"blocks.{name}: feedback: {feedback} has no {name}; its blocks are {', '.join(BLOCKS_IN_MODE[feedback])}"
+            )
+        if not callable(factory):
+            raise ConfigError(f"blocks.{name}: {type(factory).__name__} is not a factory(scenario, stock)")

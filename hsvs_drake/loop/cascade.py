@@ -57,14 +57,15 @@ class Cascade(Diagram):
         self.position = built["position_controller"]
         self.attitude = built["attitude_controller"]
         self.rate = built["rate_controller"]
-        w.connect(setpoint.get_output_port(), self.position.GetInputPort("setpoint"))
+        w.connect(w.declare(setpoint.get_output_port(), "setpoint"), self.position.GetInputPort("setpoint"))
         w.connect(
             self.position.GetOutputPort("attitude_setpoint"), self.attitude.GetInputPort("attitude_setpoint")
         )
         w.connect(self.attitude.GetOutputPort("rate_setpoint"), self.rate.GetInputPort("rate_setpoint"))
         # One exported input feeds both controllers that read the relative state.
-        w.export_input(self.position.GetInputPort("relative_state"))
-        w.builder.ConnectInput("relative_state", self.attitude.GetInputPort("relative_state"))
+        w.export_input(
+            self.position.GetInputPort("relative_state"), also=(self.attitude.GetInputPort("relative_state"),)
+        )
         w.export_input(self.position.GetInputPort("target_lost"))
         w.export_input(self.rate.GetInputPort("body_rates"))
         w.export_output(self.rate.GetOutputPort("rotor_thrust_cmd"))

@@ -63,6 +63,7 @@ class BuiltDiagram:
     wind: WindField | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
     video: VideoRecorder | None = None  # with `build_diagram(..., video=PATH)`
+    blocks: Mapping[str, BlockFactory] | None = None  # the user's blocks it was built with
 
     @property
     def camera(self) -> System | None:
@@ -86,6 +87,7 @@ def build_diagram(
     seed: int | None = None,
     video: str | Path | None = None,
     blocks: Mapping[str, BlockFactory] | None = None,
+    loop_break: System | None = None,
 ) -> BuiltDiagram:
     """The closed loop of `scenario` (the paper's Figure 7): plant, target, the vision
     chain, the serial link and the state estimator (with vision feedback; the truth
@@ -102,13 +104,17 @@ def build_diagram(
         Record every camera frame to this .avi (MJPG) or .mp4 file (`camera.mode: image`).
     blocks : mapping of str to callable, optional
         The user's own blocks by name (`hsvs_drake.loop.blocks`).
+    loop_break : System, optional
+        A system with a ``relative_state`` input and output (`loop.loop_break.LoopBreak`),
+        added as ``loop_break`` between the feedback and the cascade: the loop broken at
+        the position measurement (the ``feedback`` log stays the feedback's own output).
 
     Returns
     -------
     BuiltDiagram
         The diagram and its handles.
     """
-    check_block_names(blocks)
+    check_block_names(blocks, scenario.feedback)
     w = Wiring()
     seed = scenario.simulation.seed if seed is None else seed
     world = true_world(scenario, seed)
@@ -122,6 +128,7 @@ def build_diagram(
             target_trajectory(scenario.target, scenario.simulation.duration_s), output_derivative_order=2
         ),
     )
+    w.declare(target.get_output_port(), "target_state")
     plant_state = quad.plant.get_state_output_port()
     truth = add_truth_feedback(
         w.builder,
@@ -131,15 +138,21 @@ def build_diagram(
         R_WT,
         scenario.truth_feedback.rate_hz,
     )
+    w.declare(truth.output, "relative_state")  # the truth sampler's hold: [p_BT, v_TB, q_TB, w_B]
     built = BuiltDiagram(None, quad, target, truth, R_WT, {}, wind=wind)
     built.world_seed = seed if has_dispersion(scenario.uncertainty) else None
+    built.blocks = dict(blocks) if blocks else None
     feedback, target_lost = truth.output, None
     if scenario.feedback in ("vision", "vision_ekf"):
         feedback, target_lost = _add_vision(w, scenario, built, R_WO, world, blocks)
     if scenario.feedback == "vision" and scenario.controller.rate_gyro == "imu":
         built.imu = _add_imu(w, scenario, quad, world)
     built.cascade = cascade = w.add("cascade", Cascade(scenario, blocks))
-    w.connect(feedback, cascade.GetInputPort("relative_state"))
+    into_cascade = feedback
+    if loop_break is not None:
+        w.connect(feedback, w.add("loop_break", loop_break).GetInputPort("relative_state"))
+        into_cascade = loop_break.GetOutputPort("relative_state")
+    w.connect(into_cascade, cascade.GetInputPort("relative_state"))
     if target_lost is not None:
         w.connect(target_lost, cascade.GetInputPort("target_lost"))
     gyro = quad.gyro.get_measurement_output_port()
@@ -150,7 +163,7 @@ def build_diagram(
     if video is not None:
         built.video = w.add("video_recorder", VideoRecorder(scenario.camera, R_WT, video))
         for port in ("image", "frame_info", "snapshot"):
-            w.builder.Connect(built.vision.GetOutputPort(port), built.video.GetInputPort(port))
+            w.connect(built.vision.GetOutputPort(port), built.video.GetInputPort(port))
     built.loggers = _add_loggers(w, scenario, built, feedback, target_lost)
     built.diagram = w.builder.Build()
     built.diagram.set_name(scenario.name or "hsvs")
@@ -204,7 +217,7 @@ def _add_drag_and_wind(w: Wiring, scenario: Scenario, quad: Quadrotor, world: Tr
 def _add_imu(w: Wiring, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> ImuSampler:
     """The IMU (truly mounted): C++ accelerometer and gyroscope, and the noisy sampler."""
     sim = scenario.simulation
-    return add_imu(w.builder, quad, scenario.imu, sim.duration_s, sim.seed, world.R_BS_imu)
+    return add_imu(w.builder, quad, scenario.imu, sim.duration_s, sim.seed, world.R_BS_imu, connect=w.connect)
 
 
 def _add_vision(w: Wiring, scenario: Scenario, built: BuiltDiagram, R_WO, world: TrueWorld, blocks):

@@ -70,10 +70,8 @@ class StateEstimator(Diagram):
             w.connect(self.ekf.GetOutputPort("estimate"), feedback.GetInputPort("estimate"))
             w.connect(self.ekf.GetOutputPort("velocity_W"), feedback.GetInputPort("velocity_W"))
             # One exported input feeds both systems that read it.
-            w.builder.ExportInput(self.ekf.GetInputPort("vision"), "vision")
-            w.builder.ConnectInput("vision", feedback.GetInputPort("vision"))
-            w.builder.ExportInput(self.ekf.GetInputPort("imu"), "imu")
-            w.builder.ConnectInput("imu", feedback.GetInputPort("imu"))
+            for name in ("vision", "imu"):
+                w.export_input(self.ekf.GetInputPort(name), also=(feedback.GetInputPort(name),))
             if self.ekf.HasInputPort("baro"):
                 w.export_input(self.ekf.GetInputPort("baro"))
             for name in ("estimate", "velocity_W", "stats"):

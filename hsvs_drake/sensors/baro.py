@@ -3,13 +3,9 @@ bounded by (the filter that fuses it with the IMU is `estimation.world_velocity`
 
 from __future__ import annotations
 
-import numpy as np
-
 from hsvs_drake.config import BaroConfig
 from hsvs_drake.seeding import SeededSystem
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB
-
-_STREAM = 0xBA20  # the barometer's own random stream, beside the camera's and the IMU's
 
 
 class Barometer(SeededSystem):
@@ -41,7 +37,6 @@ class Barometer(SeededSystem):
 
     def _sample(self, context, discrete_state) -> None:
         k = int(round(context.get_time() * self._rate))
-        seed = self.get_seed(context)
-        noise = self._noise * np.random.default_rng([seed, _STREAM, k]).standard_normal()
+        noise = self._noise * self.rng(context, "noise", k).standard_normal()
         z = self._plant_state.Eval(context)[STATE_P_WB][2]
         discrete_state.get_mutable_vector(int(self._height)).SetAtIndex(0, z + noise)

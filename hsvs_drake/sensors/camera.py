@@ -18,7 +18,7 @@ from pydrake.systems.sensors import ImageGrey8U
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.geometry.frames import quat_exp_floats, quat_multiply_floats, rotation_floats
 from hsvs_drake.geometry.vectors import VectorLayout
-from hsvs_drake.seeding import SeededSystem
+from hsvs_drake.seeding import SeededSystem, stream
 from hsvs_drake.sensors.camera_model import R_BC, CameraModel, PlateGeometry, camera_points, default_plate
 from hsvs_drake.sensors.renderer import Blob, fresh_noise_around, led_blobs, noise_bank, render_blobs
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
@@ -42,18 +42,6 @@ class TrueCamera:
         return TrueCamera(
             CameraModel.from_config(c), np.asarray(c.p_BC_m, float), R_BC, np.asarray(leds_O, float)
         )
-
-
-def frame_render_rng(seed: int, index: int) -> np.random.Generator:
-    """The generator of frame `index`'s rendering: the bank's crop (k, dy, dx) first, then
-    the spurious spots and the shot noise."""
-    return np.random.default_rng([seed, index, 2])
-
-
-def frame_noise_rng(seed: int, index: int) -> np.random.Generator:
-    """The generator of frame `index`'s fresh read noise around the LEDs (its own stream,
-    so the bank's crop, the spots and the shot noise draw as before)."""
-    return np.random.default_rng([seed, index, 3])
 
 
 # Frame info: [capture time (s), frame index, new frame (1) or dropped (0)].
@@ -129,7 +117,7 @@ class Camera(SeededSystem):
         t = context.get_time()
         index = int(round(t / self._period))
         seed = self.get_seed(context)
-        rng = np.random.default_rng([seed, index])
+        rng = stream(seed, f"{self.get_name()}/capture", index)
         c = self._config
         info = discrete_state.get_mutable_value(self._info)
         if c.frame_drop_probability > 0 and rng.random() < c.frame_drop_probability:
@@ -199,15 +187,21 @@ class Camera(SeededSystem):
         """The frame from what the shutter saw (the capture's projection is reused),
         drawn into `out` (H, W) if given (the output image: no copy), else a new array."""
         c, m = self._config, self.model
-        rng = frame_render_rng(seed, index)
+        # Streams of frame `index`: the rendering (the bank's crop (k, dy, dx) first, then
+        # the spurious spots and the shot noise) and the fresh read noise around the LEDs.
+        name = self.get_name()
+        rng = stream(seed, f"{name}/render", index)
         uv0 = self._exposure_start_uv(x, tgt) if c.motion_blur and c.exposure_s > 0 else uv
         blobs = led_blobs(p_CL, uv0, uv, visible, c, m.fx)
         if c.spurious_spots_per_frame > 0:
             for _ in range(rng.poisson(c.spurious_spots_per_frame)):
                 u, v = rng.uniform(0, m.width - 1), rng.uniform(0, m.height - 1)
                 blobs.append(Blob((u, v), (u, v), rng.uniform(1.0, 2.5), c.spurious_peak_dn))
-        bank = noise_bank(c.width_px, c.height_px, c.black_level_dn, c.read_noise_dn, seed)
+        bank = noise_bank(
+            c.width_px, c.height_px, c.black_level_dn, c.read_noise_dn, seed, f"{name}/noise_bank"
+        )
+        fresh = stream(seed, f"{name}/read_noise", index)
         background = fresh_noise_around(
-            bank.background(rng, out), blobs, c.black_level_dn, c.read_noise_dn, frame_noise_rng(seed, index)
+            bank.background(rng, out), blobs, c.black_level_dn, c.read_noise_dn, fresh
         )
         return render_blobs(background, blobs, rng, c.conversion_gain_e_per_dn, c.motion_blur)

@@ -10,22 +10,23 @@ built diagram gives, for a seed, the IMU samples a rebuilt one would.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, DiagramBuilder
+from pydrake.systems.framework import BasicVector, DiagramBuilder, InputPort, OutputPort
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from hsvs_drake.config import ImuConfig
 from hsvs_drake.geometry.frames import GRAVITY
 from hsvs_drake.geometry.vectors import VectorLayout
-from hsvs_drake.seeding import SeededSystem
+from hsvs_drake.seeding import SeededSystem, stream
 
 IMU = VectorLayout("imu", f_B=3, w_B=3)  # [specific force (m/s²), body rate (rad/s)], in B
 
 
-def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndarray:
+def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int, label: str = "imu") -> np.ndarray:
     """(N, 6) additive error per sample: bias (turn-on + random walk) + white noise.
 
     Parameters
@@ -36,6 +37,8 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndar
         Duration to cover, s.
     seed : int
         Seed of the draw.
+    label : str, optional
+        The streams' label (the IMU system's name): ``LABEL/white``, ``/walk``, ``/turn_on``.
 
     Returns
     -------
@@ -46,7 +49,9 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int) -> np.ndar
     n = int(math.ceil(duration_s * imu.rate_hz)) + 2
     # One stream per kind of error, each filled sample by sample: a longer run draws the
     # same errors for the samples a shorter one has (its first seconds are the same run).
-    white_rng, walk_rng, turn_on_rng = (np.random.default_rng([seed, 0x1A0, k]) for k in range(3))
+    white_rng, walk_rng, turn_on_rng = (
+        stream(seed, f"{label}/{use}") for use in ("white", "walk", "turn_on")
+    )
     dt = 1.0 / imu.rate_hz
     white = (
         white_rng.standard_normal((n, 6))
@@ -103,7 +108,7 @@ class ImuSampler(SeededSystem):
 
     def _draw_errors(self, context, state) -> None:
         seed = self.get_seed(context)
-        errors = imu_noise_sequences(self._config, self._duration, seed)
+        errors = imu_noise_sequences(self._config, self._duration, seed, self.get_name())
         state.get_mutable_abstract_state(int(self._errors)).set_value(errors)
 
     def _calc_gyro(self, context, output) -> None:
@@ -126,6 +131,7 @@ def add_imu(
     duration_s: float,
     seed: int,
     R_BS: np.ndarray | None = None,
+    connect: Callable[[OutputPort, InputPort], None] | None = None,
 ) -> ImuSampler:
     """Accelerometer and gyroscope (C++) at the CoM, mounted as `R_BS`, and the noisy sampler.
 
@@ -143,6 +149,9 @@ def add_imu(
         Seed of the IMU's errors (a numeric parameter; see `ImuSampler.set_seed`).
     R_BS : (3, 3) ndarray, optional
         The IMU's true mounting in B (default: aligned with B, as the EKF assumes).
+    connect : callable, optional
+        How the sensors are connected to the sampler (default `builder.Connect`; the
+        loop passes its checked `Wiring.connect`).
 
     Returns
     -------
@@ -164,6 +173,7 @@ def add_imu(
         quad.plant.get_body_spatial_accelerations_output_port(), accel.get_body_accelerations_input_port()
     )
     sampler = builder.AddNamedSystem("imu", ImuSampler(imu, duration_s, seed))
-    builder.Connect(accel.get_measurement_output_port(), sampler.GetInputPort("specific_force"))
-    builder.Connect(gyro.get_measurement_output_port(), sampler.GetInputPort("angular_velocity"))
+    connect = connect or builder.Connect
+    connect(accel.get_measurement_output_port(), sampler.GetInputPort("specific_force"))
+    connect(gyro.get_measurement_output_port(), sampler.GetInputPort("angular_velocity"))
     return sampler

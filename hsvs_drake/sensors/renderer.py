@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hsvs_drake.config import CameraConfig
+from hsvs_drake.seeding import stream
 from hsvs_drake.sensors.camera_model import CameraModel
 
 _NOISE_BANK_FRAMES = 8
@@ -124,8 +125,8 @@ class NoiseBank:
     own seeded generator; near the LEDs the noise is drawn afresh (`fresh_noise_around`).
     """
 
-    def __init__(self, width: int, height: int, black_dn: float, read_dn: float, seed: int):
-        rng = np.random.default_rng([seed, 0xBA0C])
+    def __init__(self, width: int, height: int, black_dn: float, read_dn: float, seed: int, label: str):
+        rng = stream(seed, label)
         shape = (_NOISE_BANK_FRAMES, height + _NOISE_PAD, width + _NOISE_PAD)
         frames = black_dn + read_dn * rng.standard_normal(shape, dtype=np.float32)
         self._frames = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
@@ -142,9 +143,10 @@ class NoiseBank:
 
 
 @functools.lru_cache(maxsize=4)
-def noise_bank(width: int, height: int, black_dn: float, read_dn: float, seed: int) -> NoiseBank:
-    """The `NoiseBank` of an image size, noise level and seed, built once (LRU of 4)."""
-    return NoiseBank(width, height, black_dn, read_dn, seed)
+def noise_bank(width: int, height: int, black_dn: float, read_dn: float, seed: int, label: str) -> NoiseBank:
+    """The `NoiseBank` of an image size, noise level, seed and stream label, built once
+    (LRU of 4)."""
+    return NoiseBank(width, height, black_dn, read_dn, seed, label)
 
 
 def fresh_noise_around(
@@ -291,19 +293,26 @@ def render_frame(
     (height, width) ndarray of uint8
         The frame, DN.
     """
-    rng = np.random.default_rng([seed, 1])
+    rng = stream(seed, "render_frame/render")
     p_CL = np.atleast_2d(p_CL)
     uv = model.project(p_CL)
     uv0 = uv if p_CL_start is None else model.project(p_CL_start)
     if visible is None:
         visible = model.in_view(uv) & (p_CL[:, 2] > 0.05)
     blobs = [*extra, *led_blobs(p_CL, uv0, uv, visible, config, model.fx)]
-    bank = noise_bank(model.width, model.height, config.black_level_dn, config.read_noise_dn, seed)
+    bank = noise_bank(
+        model.width,
+        model.height,
+        config.black_level_dn,
+        config.read_noise_dn,
+        seed,
+        "render_frame/noise_bank",
+    )
     background = fresh_noise_around(
         bank.background(rng),
         blobs,
         config.black_level_dn,
         config.read_noise_dn,
-        np.random.default_rng([seed, 3]),
+        stream(seed, "render_frame/read_noise"),
     )
     return render_blobs(background, blobs, rng, config.conversion_gain_e_per_dn, config.motion_blur)

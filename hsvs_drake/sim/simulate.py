@@ -192,7 +192,9 @@ def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationR
     """
     seeded = _with_seed(scenario, seed)
     if built.world_seed is not None and built.world_seed != seed:
-        built = build_diagram(seeded)
+        if built.video is not None:
+            raise ValueError("a diagram that records video is not rebuilt for another seed: build one per seed")
+        built = build_diagram(seeded, blocks=built.blocks)
     return _result(simulate(scenario, built, seed), seeded)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from hsvs_drake.config import CameraConfig, Scenario, UncertaintyConfig, VehicleConfig
+from hsvs_drake.seeding import stream
 from hsvs_drake.sensors.camera_model import R_BC, CameraModel
 
 
@@ -83,7 +84,7 @@ _DRAWS = (
 
 
 def _unit_draws(seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng([int(seed), 0x7E1D])
+    rng = stream(seed, "true_world")
     return {name: rng.standard_normal(n) for name, n in _DRAWS}
 
 

@@ -33,6 +33,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, LinearSystem
 
 from hsvs_drake.config import VehicleConfig, WindConfig
 from hsvs_drake.geometry.frames import quat_to_matrix, rot_z
+from hsvs_drake.seeding import stream
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_Q_WB, STATE_V_WB
 
 # The free body's generalized force: [torque (N·m, in W), force (N, in W)].
@@ -198,8 +199,10 @@ class WindField(Diagram):
         """Seed the noise (Drake's generator takes the seed modulo 2³²) and draw the
         filter's stationary start, in `root_context` (modified in place)."""
         noise_ctx = self._noise.GetMyMutableContextFromRoot(root_context)
-        self._noise.SetRandomContext(noise_ctx, RandomGenerator(int(seed) % (2**32)))
-        rng = np.random.default_rng([int(seed), 0x817D])
+        name = self.get_name()
+        noise_seed = int(stream(seed, f"{name}/noise").integers(2**32))  # Drake's generator takes 32 bits
+        self._noise.SetRandomContext(noise_ctx, RandomGenerator(noise_seed))
+        rng = stream(seed, f"{name}/start")
         x0 = np.linalg.cholesky(self.model.P_stationary + 1e-18 * np.eye(5)) @ rng.standard_normal(5)
         self._filter.GetMyMutableContextFromRoot(root_context).SetDiscreteState(x0)
 
