@@ -112,28 +112,6 @@ def flatten(diagram: Diagram) -> FlatDiagram:
     return FlatDiagram(_leaves(diagram, {}), sources)
 
 
-def exported_input_sinks(diagram: Diagram, subsystem: str, port: str) -> list[Port]:
-    """The leaf input ports a sub-diagram's exported input `port` feeds.
-
-    Parameters
-    ----------
-    diagram : Diagram
-        The root diagram.
-    subsystem : str
-        The sub-diagram's name in `diagram` (e.g. "cascade").
-    port : str
-        The exported input's name (e.g. "relative_state").
-
-    Returns
-    -------
-    list of (str, int)
-        (leaf path name, input port index) of every leaf input it reaches.
-    """
-    system = next(s for s in diagram.GetSystems() if s.get_name() == subsystem)
-    index = int(system.GetInputPort(port).get_index())
-    return [(leaf.GetSystemPathname(), p) for leaf, p in _sinks(system, index)]
-
-
 # --- the operating point ---------------------------------------------------------------
 
 
@@ -189,22 +167,9 @@ def _vector_ports(system: System, kind: str) -> list[int]:
     return [i for i in range(n) if get(i).get_data_type() == PortDataType.kVectorValued and get(i).size() > 0]
 
 
-def continuous_group(flat: FlatDiagram, root_context: Context) -> set[str]:
-    """The leaves with continuous state and every leaf joined to one of them by an
-    abstract connection (transitively): the plant, its propellers and Drake sensors.
-
-    Parameters
-    ----------
-    flat : FlatDiagram
-        The flattened loop.
-    root_context : Context
-        Its root context.
-
-    Returns
-    -------
-    set of str
-        Path names of the group's leaves.
-    """
+def _continuous_group(flat: FlatDiagram, root_context: Context) -> set[str]:
+    """Path names of the leaves with continuous state and of every leaf joined to one of
+    them by an abstract connection (transitively): the plant, propellers, Drake sensors."""
     group = {
         name
         for name, s in flat.leaves.items()
@@ -430,9 +395,7 @@ def _continuous_model(flat: FlatDiagram, group: set[str], root: Context) -> Leaf
     )
 
 
-# The snapshot of a discrete leaf is taken this long before its tick (s): its update is
-# pending, every event of the tick itself not yet handled.
-BEFORE_TICK_S = 1e-7
+BEFORE_TICK_S = 1e-7  # a discrete leaf is taken this long before its tick (s): nothing of it handled
 
 
 def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
@@ -454,7 +417,7 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
     """
     flat, sim = op.flat, op.simulator
     root = sim.get_context()
-    group = continuous_group(flat, root)
+    group = _continuous_group(flat, root)
     models = [_continuous_model(flat, group, root)] if group else []
     read = {src[0] for src in flat.sources.values()}
     fed = {dst[0] for dst in flat.sources}

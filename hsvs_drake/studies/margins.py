@@ -20,12 +20,14 @@ from pathlib import Path
 import control
 import numpy as np
 from matplotlib.patches import Circle
+from pydrake.systems.framework import Diagram
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.geometry.frames import REL_P_BT
+from hsvs_drake.io.dot import _sinks
 from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.linearize import exported_input_sinks, linearize_loop, operating_point
+from hsvs_drake.studies.linearize import Port, linearize_loop, operating_point
 from hsvs_drake.studies.loop_model import LoopModel
 
 AXES = ("x", "y", "z")
@@ -43,6 +45,28 @@ class DerivedLoop:
 
 
 _CACHE: dict[tuple, DerivedLoop] = {}
+
+
+def _exported_input_sinks(diagram: Diagram, subsystem: str, port: str) -> list[Port]:
+    """The leaf input ports a sub-diagram's exported input `port` feeds.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The root diagram.
+    subsystem : str
+        The sub-diagram's name in `diagram` (e.g. "cascade").
+    port : str
+        The exported input's name (e.g. "relative_state").
+
+    Returns
+    -------
+    list of (str, int)
+        (leaf path name, input port index) of every leaf input it reaches.
+    """
+    system = next(s for s in diagram.GetSystems() if s.get_name() == subsystem)
+    index = int(system.GetInputPort(port).get_index())
+    return [(leaf.GetSystemPathname(), p) for leaf, p in _sinks(system, index)]
 
 
 def derived_loop(scenario: Scenario, blocks: Mapping | None = None) -> DerivedLoop:
@@ -64,7 +88,7 @@ def derived_loop(scenario: Scenario, blocks: Mapping | None = None) -> DerivedLo
     key = (scenario_identity(scenario, None), tuple(sorted((k, id(v)) for k, v in (blocks or {}).items())))
     if key not in _CACHE:
         op = operating_point(scenario, blocks)
-        sinks = exported_input_sinks(op.built.diagram, BREAK_SYSTEM, BREAK_PORT)
+        sinks = _exported_input_sinks(op.built.diagram, BREAK_SYSTEM, BREAK_PORT)
         source = op.flat.sources[sinks[0]]
         model = LoopModel(linearize_loop(op), op.flat.sources)
         _CACHE[key] = DerivedLoop(model, sinks, source)
