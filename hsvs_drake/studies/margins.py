@@ -125,18 +125,12 @@ def loop_response(
 def position_loop(
     scenario: Scenario, axis: str, omega: np.ndarray, blocks: Mapping | None = None
 ) -> control.FrequencyResponseData:
-    """The open position loop L(jω) of one axis (x, y or z) as a python-control FRD.
+    """The open position loop L(jω) of one axis as a python-control FRD.
 
     Parameters
     ----------
-    scenario : Scenario
-        The scenario.
-    axis : str
-        "x", "y" or "z" (of T).
-    omega : (K,) ndarray
-        Frequencies, rad/s.
-    blocks : mapping of str to callable, optional
-        The user's own blocks.
+    scenario, axis, omega, blocks
+        As for `loop_response`.
 
     Returns
     -------
