@@ -19,6 +19,12 @@ averaged over the periods), says how much of that side e explains; the reported
 coherence is the smaller of γ²_eu and γ²_ey. (The u–y coherence would not do: noise
 entering at the measurement circulates through both sides, so it is near 1 even when
 noise alone drives them.)
+
+The default amplitude, 10 mm RMS (about 3 mm per tone, 21 mm peak), is a quarter of the
+bound on x and y of the paper's gains (41 mm RMS: `amplitude_bound_mm`), so the tilt it
+commands stays within a few degrees. Less does not do on `vision_ekf`: the vehicle's own
+wander (IMU noise through the EKF's velocity) puts 0.1-0.3 mm per bin into y below
+5 rad/s, and at 3 mm RMS the in-band error reached 2 dB and 20° at a coherence of 0.9.
 """
 
 from __future__ import annotations
@@ -30,22 +36,18 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-from pydrake.trajectories import PiecewisePolynomial
 
 from hsvs_drake.config import ConfigError, Scenario
 from hsvs_drake.geometry.frames import GRAVITY
 from hsvs_drake.loop.diagram import build_diagram
-from hsvs_drake.loop.loop_break import LoopBreak
+from hsvs_drake.loop.loop_break import OMEGA_RANGE_RAD_S, TONES, LoopBreak, Multisine, design_multisine
 from hsvs_drake.sim.simulate import simulate
 from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.margins import AXES, AxisMargins, loop_margins
 
 DEFAULT_AMPLITUDE_MM = 10.0  # mm RMS of the multisine (see the module docstring)
-OMEGA_RANGE_RAD_S = (0.5, 30.0)  # rad/s, lowest (the record's fundamental) and highest tone
-TONES = 28  # log-spaced tones asked for (fewer after rounding onto the FFT grid)
 PERIODS = 4  # periods of the multisine recorded (the segments averaged)
 SETTLE_S = 8.0  # s, discarded before the record
-CREST_ITERATIONS, CREST_CLIP = 100, 0.8  # the phases' crest-factor reduction (`low_crest_phases`)
 # The bound on the excitation. Peak acceleration setpoint from the break: the position
 # and velocity P gains in series, K_p,pos K_p,vel e, times the sensitivity's peak
 # |1/(1 + L)| ≤ 2 (a modulus margin of 0.5). It must keep the tilt within the small-angle
@@ -57,113 +59,6 @@ SENSITIVITY_PEAK = 2.0
 TILT_LINEAR_DEG = 10.0
 THRUST_HEADROOM_SHARE = 0.5
 BAND = (0.3, 3.0)  # the band around the crossover the smallest coherence is taken over, × ω_c
-
-
-@dataclass(frozen=True)
-class Multisine:
-    """A multisine on the FFT grid of one period, sampled every `dt`:
-    e(t) = Σ_k a cos(k ω₀ t + φ_k), ω₀ = 2π / (N dt), phases from `low_crest_phases`."""
-
-    dt: float  # s, the position controller's period
-    period_samples: int  # N
-    harmonics: np.ndarray  # k, the excited bins
-    amplitude: float  # m, of each tone
-    phases: np.ndarray  # rad
-
-    @property
-    def period_s(self) -> float:
-        """One period, N dt, s."""
-        return self.period_samples * self.dt
-
-    @property
-    def omega(self) -> np.ndarray:
-        """The tones' frequencies k ω₀, rad/s."""
-        return self.harmonics * (2.0 * math.pi / self.period_s)
-
-    def values(self, samples: int) -> np.ndarray:
-        """e(j dt) for j = 0 .. samples − 1, m."""
-        t = np.arange(samples) * self.dt
-        return np.cos(np.outer(t, self.omega) + self.phases) @ np.full(len(self.harmonics), self.amplitude)
-
-    def crest_factor(self) -> float:
-        """Peak over RMS of one period, -."""
-        e = self.values(self.period_samples)
-        return float(np.max(np.abs(e)) / np.sqrt(np.mean(e**2)))
-
-    def trajectory(self, samples: int) -> PiecewisePolynomial:
-        """e(t) as a piecewise-linear trajectory through the samples (exact at the ticks)."""
-        t = np.arange(samples) * self.dt
-        return PiecewisePolynomial.FirstOrderHold(t, self.values(samples)[None, :])
-
-
-def design_multisine(
-    scenario: Scenario,
-    amplitude_mm: float = DEFAULT_AMPLITUDE_MM,
-    omega_range: tuple[float, float] = OMEGA_RANGE_RAD_S,
-    tones: int = TONES,
-) -> Multisine:
-    """The excitation for `scenario`: its period the whole number of position-controller
-    ticks nearest 2π/ω_lo, its tones log-spaced harmonics up to ω_hi, `amplitude_mm` RMS.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        Its `controller.position_rate_hz` (Hz) sets the sample period.
-    amplitude_mm : float
-        RMS of the sum, mm.
-    omega_range : (float, float)
-        Lowest and highest tone, rad/s.
-    tones : int
-        Log-spaced tones asked for; rounding to whole harmonics merges some at the low end.
-
-    Returns
-    -------
-    Multisine
-        The excitation.
-    """
-    dt = 1.0 / scenario.controller.position_rate_hz
-    n = int(round(2.0 * math.pi / (omega_range[0] * dt)))
-    w0 = 2.0 * math.pi / (n * dt)
-    k = np.unique(np.round(np.geomspace(1.0, omega_range[1] / w0, tones)).astype(int))
-    a = amplitude_mm * 1e-3 * math.sqrt(2.0 / len(k))  # RMS of K tones of amplitude a: a √(K/2)
-    return Multisine(dt, n, k, a, low_crest_phases(k, n))
-
-
-def low_crest_phases(
-    harmonics: np.ndarray, period_samples: int, iterations: int = CREST_ITERATIONS
-) -> np.ndarray:
-    """Phases of equal tones at `harmonics` with a low crest factor: Schroeder's for an
-    arbitrary set of equal-power tones, φ_j = φ_{j−1} − 2π (k_j − k_{j−1}) j / K, then
-    clipped and re-phased `iterations` times (Van der Ouderaa, Schoukens, Renneboog, IEEE
-    Trans. Instrum. Meas. 1988): clip one period at 80 % of its peak, keep the phases of
-    its spectrum at the bins. Deterministic: about 2.1 for the default tones (Schroeder's
-    alone 2.8, random phases 3.0 in the median).
-
-    Parameters
-    ----------
-    harmonics : (K,) ndarray of int
-        The excited bins k.
-    period_samples : int
-        N, samples of one period.
-    iterations : int
-        Clipping passes.
-
-    Returns
-    -------
-    (K,) ndarray
-        φ_k, rad, of cos(k ω₀ t + φ_k).
-    """
-    K = len(harmonics)
-    phases = np.zeros(K)
-    for j in range(1, K):
-        phases[j] = phases[j - 1] - 2.0 * math.pi * (harmonics[j] - harmonics[j - 1]) * j / K
-    spectrum = np.zeros(period_samples // 2 + 1, dtype=complex)
-    for _ in range(iterations):
-        spectrum[harmonics] = np.exp(1j * phases)
-        x = np.fft.irfft(spectrum, period_samples)  # one period of Σ cos(2π k n / N + φ_k)
-        peak = CREST_CLIP * np.max(np.abs(x))
-        phases = np.angle(np.fft.rfft(np.clip(x, -peak, peak))[harmonics])
-    return phases
 
 
 def amplitude_bound_mm(scenario: Scenario, axis: str, crest_factor: float) -> tuple[float, str]:
