@@ -100,6 +100,7 @@ def test_simulate_writes_the_video_and_its_companions(footage):
     assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == len(read_csv(footage / "camera_truth.csv")) == 350
     model = load_calibration(footage / "camera_calibration.yaml")
     assert (model.width, model.height) == (800, 600)
+    np.testing.assert_array_equal(load_target(footage / "camera_target.yaml"), load_target(None))
     assert model.dist_coeffs[0:2].tolist() == [-0.12, 0.03]
     assert model.fx == pytest.approx(2.0e-3 / 7.4e-6)
 
@@ -117,6 +118,43 @@ def test_track_recovers_the_simulated_pose_within_2_mm(clean_footage):
             assert np.abs(err).max() < 0.002, (name, a, np.abs(err).max())
     assert np.abs(_column(poses, "yaw_deg") - _column(truth, "yaw_deg")).max() < 0.2
     assert "350 frames, 350 valid" in stdout
+
+
+SQUARE = [[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0], [0.3, 0.3, 0.0]]
+
+
+@pytest.mark.slow
+def test_footage_records_its_plate_and_track_takes_it(tmp_path):
+    """Footage of a 0.30 m square: `camera_target.yaml` beside the video holds the run's
+    plate, and `hsvs track` without --target takes it (one line on stderr says so) and
+    accepts every frame within 2 mm of the truth. With the paper's plate given instead,
+    every frame is rejected, and stderr says that in one line (exit 0)."""
+    text = SCENARIO_800x600.replace("{noise}", CLEAN + f"target: {{led_positions_m: {SQUARE}}}\n")
+    (tmp_path / "s.yaml").write_text(text.replace("duration_s: 1.0", "duration_s: 0.6"))
+    d = tmp_path
+    proc = hsvs("simulate", d / "s.yaml", "--out", d / "run", "--no-replay", "--video", d / "camera.avi")
+    assert proc.returncode == 0, proc.stderr
+    np.testing.assert_array_equal(load_target(d / "camera_target.yaml"), SQUARE)
+    base = ["track", d / "camera.avi", "--calibration", d / "camera_calibration.yaml"]
+    base += ["--timestamps", d / "camera_timestamps.csv"]
+    proc = hsvs(*base, "--out", d / "own")
+    assert proc.returncode == 0, proc.stderr
+    assert (
+        proc.stderr
+        == f"hsvs track: used the plate of {d / 'camera_target.yaml'}, found beside FRAMES (--target overrides it)\n"
+    )
+    poses, truth = read_csv(d / "own" / "poses.csv"), read_csv(d / "camera_truth.csv")
+    assert len(poses) == len(truth) > 0 and all(p["valid"] == "1" for p in poses)
+    for a in "xyz":
+        assert np.abs(_column(poses, f"p_CO_{a}_m") - _column(truth, f"p_CO_{a}_m")).max() < 0.002
+    (tmp_path / "paper.yaml").write_text(
+        "led_positions_m: [[0, 0, 0], [0.21, 0, 0], [0, 0.15, 0], [0.21, 0.15, 0]]\n"
+    )
+    proc = hsvs(*base, "--target", tmp_path / "paper.yaml", "--out", d / "paper")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(
+        "hsvs track: every frame was rejected ("
+    ), proc.stderr
 
 
 @pytest.mark.slow
@@ -285,7 +323,7 @@ def test_track_names_the_option_that_gave_the_bad_input(tmp_path, capsys):
         ),
         (
             ["--target", str(tmp_path / "line.yaml"), "--fps", "30"],
-            f"--target {tmp_path / 'line.yaml'}: the four LEDs lie on a line",
+            f"--target {tmp_path / 'line.yaml'}: led_positions_m: LEDs 1, 2, 3 are (nearly) collinear",
         ),
         (["--camera-pose=1,2", "--fps", "30"], "--camera-pose '1,2': expected X,Y,Z (m)"),
         (["--fps", "1e-300"], "--fps 1e-300: must be a frame rate in Hz"),

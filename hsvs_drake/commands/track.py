@@ -9,7 +9,9 @@ the fps, the target, ...); this command says it by the option that gave it.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -92,7 +94,8 @@ def _track_footage(args: argparse.Namespace) -> int:
     if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
         raise ConfigError(f"--pixel-sigma {args.pixel_sigma}: must be a pixel noise in px, 0 < sigma < 100")
     camera = load_calibration(args.calibration)
-    leds_O = load_target(args.target)
+    target = args.target if args.target is not None else _target_beside(args.frames)
+    leds_O = load_target(target)
     pose = parse_camera_pose(args.camera_pose) if args.camera_pose else CameraPose.default()
     frames = open_frames(args.frames)
     times = frame_times(frames.count, args.fps, args.timestamps)
@@ -109,6 +112,11 @@ def _track_footage(args: argparse.Namespace) -> int:
         if sender is not None:
             sender.close()
     paths = write_poses(result, args.out, with_body=args.camera_pose is not None)
+    if target is not None and args.target is None:  # said once the run is through: errors stay one line
+        print(
+            f"hsvs track: used the plate of {target}, found beside FRAMES (--target overrides it)",
+            file=sys.stderr,
+        )
     s = result.summary
     rejected = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
     print(
@@ -118,7 +126,22 @@ def _track_footage(args: argparse.Namespace) -> int:
     )
     for p in paths:
         print(f"  wrote {p}")
+    if s["frames"] and not s["valid"]:
+        print(
+            f"hsvs track: every frame was rejected ({rejected}); check --calibration and --target",
+            file=sys.stderr,
+        )
     return 0
+
+
+def _target_beside(frames: str) -> Path | None:
+    """The `<stem>_target.yaml` that `hsvs simulate --video` writes beside FRAMES (a
+    video or a folder of frames), or None (then the paper's plate is used)."""
+    from hsvs_drake.io.video import companion_paths
+
+    path = Path(frames).absolute()
+    beside = companion_paths(path)["target"] if path.name else None
+    return beside if beside is not None and beside.is_file() else None
 
 
 def add_track_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -129,7 +152,10 @@ def add_track_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("frames", help="a video OpenCV can read, or a folder of numbered PNG/JPEG frames")
     p.add_argument("--calibration", required=True, help="OpenCV FileStorage YAML (camera_matrix, ...)")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--target", help="target YAML with led_positions_m (default: the paper's plate)")
+    p.add_argument(
+        "--target",
+        help="target YAML with led_positions_m (default: FRAMES' <stem>_target.yaml beside it, else the paper's plate)",
+    )
     times = p.add_mutually_exclusive_group(required=True)
     times.add_argument("--fps", type=float, help="frame rate, Hz (frame k at k / fps)")
     times.add_argument("--timestamps", help="CSV with a time_s column (or one time per line), s")

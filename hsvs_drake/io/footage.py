@@ -2,8 +2,8 @@
 
 Each frame (from `hsvs_drake.io.frames`) goes through the same detector, `estimator_step`
 (PnP) and `SmoothingFilter` as in the simulation, with the intrinsics of a calibration
-file (`hsvs_drake.sensors.calibration`), the LED plate of a target YAML (`load_target`)
-and the camera's pose in the body (`parse_camera_pose`); `write_poses` writes one row of
+file (`hsvs_drake.sensors.calibration`), the LED plate of a target YAML (`load_target`;
+`write_target` writes one) and the camera's pose in the body (`parse_camera_pose`); `write_poses` writes one row of
 poses.csv per frame. Bad input raises `FootageError`, whose message is one line naming
 the input (the target file, the camera pose, the frames) and what is wrong with it.
 """
@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hsvs_drake.config import CameraConfig, ConfigError, VisionConfig
+from hsvs_drake.config.target import check_plate
 from hsvs_drake.io.files import replace_file
 from hsvs_drake.io.frames import FootageError, FrameSource
 from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate
@@ -107,8 +108,9 @@ def parse_camera_pose(text: str) -> CameraPose:
 def load_target(path: str | Path | None) -> np.ndarray:
     """LEDs 1-4 in the plate frame O from a target YAML (default: the paper's plate).
 
-    The file holds ``led_positions_m: [[x, y, z], ...]`` (four points, m, in O: LED 1 the
-    origin, the plate in O's xy plane, z = 0).
+    The file holds ``led_positions_m: [[x, y, z], ...]`` (four points, m, in O, the plate
+    in O's xy plane: z = 0), as `write_target` writes it; the plate must pass the
+    scenario's rule for `target.led_positions_m` (`hsvs_drake.config.target.check_plate`).
 
     Parameters
     ----------
@@ -123,7 +125,7 @@ def load_target(path: str | Path | None) -> np.ndarray:
     Raises
     ------
     FootageError
-        ``what == "target"``: the file is missing, not YAML, or not a planar plate.
+        ``what == "target"``: the file is missing, not YAML, or its plate breaks the rule.
     """
     if path is None:
         return default_plate().copy()
@@ -136,24 +138,37 @@ def load_target(path: str | Path | None) -> np.ndarray:
         data = read_yaml(path)
     except ConfigError as e:
         raise FootageError("target", path, str(e).removeprefix(f"{path}: ")) from None
-    leds = data.get("led_positions_m") if isinstance(data, dict) else None
-    extra = sorted(set(data) - {"led_positions_m"}) if isinstance(data, dict) else []
+    if not isinstance(data, dict) or "led_positions_m" not in data:
+        raise FootageError("target", path, "no led_positions_m; give four [x, y, z] points in m")
+    extra = sorted(set(data) - {"led_positions_m"})
     if extra:
         raise FootageError("target", path, f"unknown key {extra[0]!r}; the only key is led_positions_m")
     try:
-        p = np.array(leds, dtype=float)
-    except (TypeError, ValueError):
-        p = np.zeros(0)
-    if p.shape != (4, 3) or not np.all(np.isfinite(p)) or np.abs(p).max() > 10.0:
-        raise FootageError("target", path, "led_positions_m must be four [x, y, z] points in m (|.| <= 10)")
-    if np.abs(p[:, 2]).max() > 1e-9:
-        raise FootageError(
-            "target", path, "the plate is planar: every LED needs z = 0 (in the plate frame O)"
-        )
-    span = np.linalg.svd(p[:, 0:2] - p[:, 0:2].mean(axis=0), compute_uv=False)
-    if span[-1] < 1e-3:
-        raise FootageError("target", path, "the four LEDs lie on a line; PnP needs a plate")
-    return p
+        check_plate(data["led_positions_m"])
+    except ConfigError as e:
+        raise FootageError("target", path, str(e)) from None
+    return np.array(data["led_positions_m"], dtype=float)
+
+
+def write_target(leds_O: np.ndarray, path: str | Path) -> Path:
+    """A target YAML that `load_target` reads back exactly (every float in full).
+
+    Parameters
+    ----------
+    leds_O : (4, 3) array_like
+        LEDs 1-4 in the plate frame O, m.
+    path : str or Path
+        The file to write (replaced whole).
+
+    Returns
+    -------
+    Path
+        `path`.
+    """
+    rows = "".join(f"  - [{', '.join(repr(float(c)) for c in p)}]\n" for p in np.asarray(leds_O).tolist())
+    text = "# LEDs 1-4 in the plate frame O, m (hsvs track --target)\nled_positions_m:\n" + rows
+    replace_file(Path(path), text)
+    return Path(path)
 
 
 @dataclass

@@ -161,7 +161,8 @@ def build_diagram(
     w.connect(gyro, cascade.GetInputPort("body_rates"))
     w.connect(cascade.GetOutputPort("rotor_thrust_cmd"), quad.motor_lag.get_input_port())
     if video is not None:
-        built.video = w.add("video_recorder", VideoRecorder(scenario.camera, R_WT, video))
+        recorder = VideoRecorder(scenario.camera, R_WT, video, scenario.target.led_positions_m)
+        built.video = w.add("video_recorder", recorder)
         for port in ("image", "frame_info", "snapshot"):
             w.connect(built.vision.GetOutputPort(port), built.video.GetInputPort(port))
     built.loggers = _add_loggers(w, scenario, built, feedback, target_lost)

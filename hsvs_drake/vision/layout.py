@@ -5,7 +5,9 @@ the plate's centre; the four sections around the centre C are the sectors neares
 directions, turned by the plate's in-image rotation. `PlateLayout.of(leds_O)` derives the
 directions from the plate given (the scenario's `target.led_positions_m`), so the
 sections follow any plate. Points in LED order keep the layout when, after their common
-rotation, each lies within the layout's tolerance of its LED's direction.
+rotation, each lies within the layout's tolerance of its LED's direction. Of more blobs
+than LEDs, the four kept are those nearest an affine image of the plate (`best_four`).
+The configuration refuses plates these cannot separate (`hsvs_drake.config.target`).
 """
 
 from __future__ import annotations
@@ -18,15 +20,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from hsvs_drake.geometry.frames import wrap_angle
+from hsvs_drake.geometry.plate import (
+    affine_weights,
+    in_convex_position,
+    led_directions,
+    smallest_direction_gap,
+)
 
 N_LEDS = 4
 
 # A point further than this from its section's direction breaks the layout (at most; a
 # plate whose LED directions are closer together gets half their smallest gap).
 MAX_ORDER_TOLERANCE = math.radians(30.0)
-# How far four points may be from the plate's parallelogram (its image at moderate
-# perspective): |p1 + p4 - p2 - p3| against the mean diagonal.
-PARALLELOGRAM_TOLERANCE = 0.25
+# How far four points may be from an affine image of the plate (its image at moderate
+# perspective): |Σ nᵢ pᵢ| against the mean diagonal (`affine_residual`).
+AFFINE_TOLERANCE = 0.25
 # Of more blobs than LEDs, the subsets of the brightest this many are tried.
 MAX_SUBSET_BLOBS = 8
 
@@ -34,10 +42,12 @@ MAX_SUBSET_BLOBS = 8
 @dataclass(frozen=True)
 class PlateLayout:
     """The LEDs' directions from the plate's centre as the camera sees it upright (rad,
-    image axes, v down) and how far a point may turn from its own direction (rad)."""
+    image axes, v down), how far a point may turn from its own direction (rad), and the
+    plate's `affine_weights` (n with Σ nᵢ = 0, Σ nᵢ pᵢ = 0: kept by its affine images)."""
 
     angles: tuple[float, float, float, float]
     tolerance: float
+    weights: tuple[float, float, float, float]
 
     @staticmethod
     def of(leds_O: np.ndarray) -> PlateLayout:
@@ -51,8 +61,15 @@ class PlateLayout:
         Returns
         -------
         PlateLayout
-            atan2(y − ȳ, x − x̄) of each LED about their mean, and the tolerance
-            min(30°, half the smallest angular gap between neighbouring directions).
+            atan2(y − ȳ, x − x̄) of each LED about their mean, the tolerance
+            min(30°, half the smallest angular gap between neighbouring directions), and
+            the plate's affine weights.
+
+        Raises
+        ------
+        ValueError
+            An LED inside the triangle of the others (refused by the configuration's
+            plate rule): its direction from the centre swings with perspective.
         """
         return _layout(tuple(map(tuple, np.asarray(leds_O, dtype=float)[:, :2].tolist())))
 
@@ -69,12 +86,15 @@ class PlateLayout:
 
 @functools.lru_cache(maxsize=16)
 def _layout(leds_xy: tuple[tuple[float, float], ...]) -> PlateLayout:
-    xy = np.array(leds_xy)
-    centre = xy.mean(axis=0)
-    angles = np.arctan2(xy[:, 1] - centre[1], xy[:, 0] - centre[0])
-    ordered = np.sort(angles)
-    gaps = np.diff(np.append(ordered, ordered[0] + 2 * math.pi))
-    return PlateLayout(tuple(angles.tolist()), min(MAX_ORDER_TOLERANCE, 0.5 * float(gaps.min())))
+    weights = affine_weights(leds_xy)
+    if not in_convex_position(weights):
+        raise ValueError(
+            f"plate {leds_xy!r}: an LED lies inside the triangle of the others; the detector"
+            " needs the corners of a convex quadrilateral (hsvs_drake.config.target.check_plate)"
+        )
+    angles = led_directions(np.array(leds_xy))
+    tolerance = min(MAX_ORDER_TOLERANCE, 0.5 * smallest_direction_gap(angles))
+    return PlateLayout(tuple(angles.tolist()), tolerance, weights)
 
 
 def section_of(
@@ -178,38 +198,47 @@ def assign_four(peaks: np.ndarray, layout: PlateLayout, prior_rotation: float = 
     return best
 
 
-def parallelogram_residual(points: np.ndarray) -> float:
-    """How far four image points in LED order are from a parallelogram with LEDs 1 and
-    4 opposite: |p1 + p4 - p2 - p3| / mean diagonal (0 when the diagonals bisect each
-    other), large for a stray blob among them.
+def affine_residual(points: np.ndarray, weights: tuple[float, float, float, float]) -> float:
+    """How far four image points in LED order are from an affine image of the plate:
+    |Σ nᵢ pᵢ| / mean diagonal, n the plate's `affine_weights` (0 for any affine image;
+    for a parallelogram with LEDs 1 and 4 opposite, |p1 + p4 - p2 - p3| / mean diagonal),
+    large for a stray blob among them.
 
     Parameters
     ----------
     points : (4, 2) array_like
         [u, v] of LEDs 1, 2, 3, 4 (px), in that order.
+    weights : tuple of 4 floats
+        The plate's affine weights, two positive (one diagonal's corners, n₁ > 0) and two
+        negative (the other's): a plate in convex position, as the configuration asks.
 
     Returns
     -------
     float
-        |p1 + p4 - p2 - p3| over the mean of |p4 - p1| and |p3 - p2| (px per px).
+        |Σ nᵢ pᵢ| over the mean length of the two diagonals (px per px).
     """
     p = np.asarray(points, dtype=float)
-    diag = 0.5 * (np.linalg.norm(p[3] - p[0]) + np.linalg.norm(p[2] - p[1]))
-    return float(np.linalg.norm(p[0] + p[3] - p[1] - p[2]) / max(diag, 1e-9))
+    i, j = (k for k in range(4) if weights[k] > 0.0)
+    m, n = (k for k in range(4) if weights[k] < 0.0)
+    # Σ nᵢ pᵢ, one diagonal's corners added, the other's taken away
+    s = weights[i] * p[i] + weights[j] * p[j] + weights[m] * p[m] + weights[n] * p[n]
+    diag = 0.5 * (np.linalg.norm(p[j] - p[i]) + np.linalg.norm(p[n] - p[m]))
+    return float(np.linalg.norm(s) / max(diag, 1e-9))
 
 
 def best_four(
     peaks: np.ndarray, values: np.ndarray, layout: PlateLayout, prior_rotation: float
 ) -> np.ndarray | None:
     """More blobs than LEDs (reflections): the four of the brightest that fit the plate's
-    layout and are nearest a parallelogram; None if no subset fits."""
+    layout and are nearest an affine image of the plate (`affine_residual`); None if no
+    subset fits."""
     keep = np.argsort(-values, kind="stable")[:MAX_SUBSET_BLOBS]
-    best, best_score = None, PARALLELOGRAM_TOLERANCE
+    best, best_score = None, AFFINE_TOLERANCE
     for subset in itertools.combinations(sorted(keep.tolist()), N_LEDS):
         four = assign_four(peaks[list(subset)], layout, prior_rotation)
         if four is None:
             continue
-        score = parallelogram_residual(four)
+        score = affine_residual(four, layout.weights)
         if score < best_score:
             best, best_score = four, score
     return best
