@@ -21,7 +21,6 @@ from hsvs_drake.control import (
     attitude_axes,
     attitude_control,
     attitude_from_thrust,
-    mix,
     position_control_step,
     rate_control_step,
     thrust_from_acceleration,
@@ -322,8 +321,14 @@ def test_rate_step_integrator_limit_and_saturation():
 A = allocation_matrix(V.arm_length_m, V.yaw_moment_ratio_m)
 
 
+def allocate(thrust, torque):
+    """`Mixer.allocate` (what the rate controller calls) with numpy in and out."""
+    f, sat = MX.allocate(float(thrust), *(float(t) for t in torque))
+    return np.array(f), np.array(sat)
+
+
 def test_mix_unsaturated_is_exact_inverse():
-    f, sat = mix(MG, np.array([0.02, -0.01, 0.005]), MX)
+    f, sat = allocate(MG, np.array([0.02, -0.01, 0.005]))
     np.testing.assert_allclose(A @ f, [MG, 0.02, -0.01, 0.005], atol=1e-12)
     np.testing.assert_array_equal(sat, 0.0)
 
@@ -331,7 +336,7 @@ def test_mix_unsaturated_is_exact_inverse():
 def test_mix_high_thrust_keeps_roll_pitch():
     """Near full thrust a roll demand is met by giving up collective thrust."""
     demand = np.array([0.3, -0.2, 0.0])
-    f, sat = mix(4 * V.thrust_max_per_rotor_n - 0.1, demand, MX)
+    f, sat = allocate(4 * V.thrust_max_per_rotor_n - 0.1, demand)
     assert f.max() <= V.thrust_max_per_rotor_n + 1e-12
     np.testing.assert_allclose((A @ f)[1:], demand, atol=1e-12)
     assert (A @ f)[0] < 4 * V.thrust_max_per_rotor_n - 0.1
@@ -340,7 +345,7 @@ def test_mix_high_thrust_keeps_roll_pitch():
 
 def test_mix_yaw_has_lowest_priority():
     demand = np.array([0.3, 0.0, 0.3])
-    f, sat = mix(4 * V.thrust_max_per_rotor_n - 0.1, demand, MX)
+    f, sat = allocate(4 * V.thrust_max_per_rotor_n - 0.1, demand)
     achieved = A @ f
     assert achieved[1] == pytest.approx(0.3)
     assert 0 <= achieved[3] < 0.3
@@ -349,7 +354,7 @@ def test_mix_yaw_has_lowest_priority():
 
 def test_mix_spread_too_large_scales_roll_pitch():
     demand = np.array([5.0, 0.0, 0.0])
-    f, sat = mix(MG, demand, MX)
+    f, sat = allocate(MG, demand)
     assert f.min() >= V.thrust_min_per_rotor_n - 1e-12 and f.max() <= V.thrust_max_per_rotor_n + 1e-12
     achieved = A @ f
     assert 0 < achieved[1] < 5.0
@@ -363,7 +368,7 @@ def test_mix_of_a_feasible_demand_is_the_least_squares_solve(u):
     f_min, f_max = V.thrust_min_per_rotor_n, V.thrust_max_per_rotor_n
     f_true = f_min + 1e-6 + np.array(u) * (f_max - f_min - 2e-6)
     demand = A @ f_true
-    f, sat = mix(demand[0], demand[1:], MX)
+    f, sat = allocate(demand[0], demand[1:])
     f_lstsq, *_ = np.linalg.lstsq(A, demand, rcond=None)
     np.testing.assert_allclose(f, f_lstsq, rtol=0, atol=1e-9)
     np.testing.assert_allclose(f, f_true, rtol=0, atol=1e-9)
@@ -372,7 +377,7 @@ def test_mix_of_a_feasible_demand_is_the_least_squares_solve(u):
 
 @given(st.floats(0.0, 30.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-0.5, 0.5))
 def test_mix_always_within_limits(thrust, tx, ty, tz):
-    f, _ = mix(thrust, np.array([tx, ty, tz]), MX)
+    f, _ = allocate(thrust, np.array([tx, ty, tz]))
     assert np.all(f >= V.thrust_min_per_rotor_n - 1e-9) and np.all(f <= V.thrust_max_per_rotor_n + 1e-9)
 
 

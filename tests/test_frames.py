@@ -17,6 +17,7 @@ from hsvs_drake.geometry.frames import (
     quat_multiply,
     quat_times_exp_floats,
     quat_to_matrix,
+    quat_to_matrix_batch,
     relative_state,
     rot_z,
     rotation_floats,
@@ -110,6 +111,25 @@ def test_rotation_floats_is_drakes_rotation_matrix(q):
     expected = RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
     np.testing.assert_allclose(np.reshape(rotation_floats(q), (3, 3)), expected, atol=1e-15)
     np.testing.assert_allclose(quat_to_matrix(q), expected, atol=1e-15)
+
+
+quaternions = st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: np.linalg.norm(q) > 0.1)
+
+
+@given(st.lists(quaternions, min_size=1, max_size=8))
+def test_the_rotation_formula_is_one_bit_for_bit(qs):
+    """quat_to_matrix and quat_to_matrix_batch are the float formula (`rotation_floats` of
+    the quaternion normalised as they normalise it) to the last bit, and Drake's
+    RotationMatrix(Quaternion) to 1e-15."""
+    q = np.array(qs)
+    unit_rows = q / np.linalg.norm(q, axis=1, keepdims=True)  # as quat_to_matrix_batch normalises
+    for row, unit_row, R_batch in zip(q, unit_rows, quat_to_matrix_batch(q)):
+        R = quat_to_matrix(row)
+        assert np.array_equal(R, np.reshape(rotation_floats(row / np.linalg.norm(row), False), (3, 3)))
+        assert np.array_equal(R_batch, np.reshape(rotation_floats(unit_row, False), (3, 3)))
+        drake = RotationMatrix(Quaternion(row / np.linalg.norm(row))).matrix()
+        np.testing.assert_allclose(R, drake, atol=1e-15)
+        np.testing.assert_allclose(R_batch, drake, atol=1e-15)
 
 
 @given(vec3, vec3)

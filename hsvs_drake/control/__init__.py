@@ -10,7 +10,7 @@ from hsvs_drake.control.position import (
     thrust_from_acceleration,
     velocity_setpoint,
 )
-from hsvs_drake.control.rate import Mixer, RateController, RateGains, mix, rate_control_step
+from hsvs_drake.control.rate import Mixer, RateController, RateGains, rate_control_step
 
 __all__ = [
     "AttitudeController",
@@ -23,7 +23,6 @@ __all__ = [
     "attitude_axes",
     "attitude_control",
     "attitude_from_thrust",
-    "mix",
     "position_control_step",
     "rate_control_step",
     "thrust_from_acceleration",

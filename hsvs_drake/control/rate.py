@@ -129,7 +129,27 @@ class Mixer:
         )
 
     def allocate(self, thrust: float, tx: float, ty: float, tz: float) -> tuple[list[float], list[float]]:
-        """(rotor thrusts, saturation flags per torque axis); see `mix`."""
+        """Rotor thrusts in [f_min, f_max] (N) for a collective thrust (N) and torque (N·m).
+
+        Sequential desaturation: roll/pitch are kept by shifting the collective thrust
+        (or, if their spread alone exceeds the thrust range, scaled down); yaw gets what
+        is left.
+
+        Parameters
+        ----------
+        thrust : float
+            Collective thrust demand, N.
+        tx, ty, tz : float
+            Torque demand [τ_x, τ_y, τ_z] in B, N·m.
+
+        Returns
+        -------
+        rotor_thrusts : list of 4 floats
+            Thrusts of rotors 1-4 (PX4 quad-X numbering), N, each in [f_min, f_max].
+        saturation : list of 3 floats
+            Per torque axis: +1 / -1 if the torque could not be delivered in the positive
+            / negative direction, else 0 (as in `rate_control_step`).
+        """
         Ai, f_min, f_max = self.A_inv, self.f_min, self.f_max
         # f = A⁻¹ [F, τ_x, τ_y, τ_z]
         f = [a[0] * thrust + a[1] * tx + a[2] * ty + a[3] * tz for a in Ai]
@@ -170,34 +190,6 @@ class Mixer:
             tol = 1e-9 * (1.0 + abs(demand))
             flags.append(1.0 if missing > tol else (-1.0 if missing < -tol else 0.0))
         return flags
-
-
-def mix(thrust: float, torque: np.ndarray, mixer: Mixer) -> tuple[np.ndarray, np.ndarray]:
-    """Rotor thrusts in [f_min, f_max] (N) for a collective thrust (N) and torque (N·m).
-
-    Sequential desaturation: roll/pitch are kept by shifting the collective thrust (or,
-    if their spread alone exceeds the thrust range, scaled down); yaw gets what is left.
-    Returns (rotor thrusts, per-axis saturation flags as in `rate_control_step`).
-
-    Parameters
-    ----------
-    thrust : float
-        Collective thrust demand, N.
-    torque : (3,) array_like
-        Torque demand [τ_x, τ_y, τ_z] in B, N·m.
-    mixer : Mixer
-        Allocation matrix and per-rotor limits f_min, f_max (N).
-
-    Returns
-    -------
-    rotor_thrusts : (4,) ndarray
-        Thrusts of rotors 1-4 (PX4 quad-X numbering), N, each in [f_min, f_max].
-    saturation : (3,) ndarray
-        Per torque axis: +1 / -1 if the torque could not be delivered in the positive /
-        negative direction, else 0.
-    """
-    f, sat = mixer.allocate(float(thrust), *(float(t) for t in torque))
-    return np.array(f), np.array(sat)
 
 
 class RateController(LeafSystem):
