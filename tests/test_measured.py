@@ -24,6 +24,7 @@ from hsvs_drake.studies.measured import (
     measured_loop,
     measured_margins,
     measurement_scenario,
+    subtracts_reference,
 )
 
 from conftest import DIAGRAMS
@@ -57,8 +58,9 @@ def test_the_break_adds_the_excitation_to_one_entry_and_logs_both_sides(hold_tru
     np.testing.assert_allclose(out, expected, rtol=0, atol=1e-15)
     t, y, u = brk.logged(context)
     np.testing.assert_allclose(t, np.arange(51) * excitation.dt, atol=1e-12)
-    np.testing.assert_array_equal(y, np.full(51, state[2]))
-    np.testing.assert_allclose(u - y, e[:51], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(y, np.repeat(state[:3, None], 51, axis=1))  # p_BT as fed
+    np.testing.assert_allclose(u[2] - y[2], e[:51], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(u[:2], y[:2])
 
 
 def test_the_multisine_lies_on_the_fft_grid_of_its_period(hold_truth):
@@ -151,6 +153,12 @@ def test_the_break_sits_between_the_truth_sampler_and_the_cascade(hold_truth):
     into_cascade = feeds[("cascade", int(built.cascade.GetInputPort("relative_state").get_index()))]
     assert into_cascade == ("loop_break", int(brk.GetOutputPort("relative_state").get_index()))
     assert "loop_break" not in systems_by_name(build_diagram(hold_truth).diagram)
+
+
+def test_a_moving_target_or_wind_makes_the_measurement_subtract_an_unexcited_run(hold):
+    assert not subtracts_reference(hold)
+    assert subtracts_reference(load_scenario(DIAGRAMS / "tracking_fast.yaml"))
+    assert subtracts_reference(load_scenario(DIAGRAMS / "position_hold_realistic.yaml"))
 
 
 def _agreement(scenario, measured):

@@ -16,8 +16,9 @@ the excitation e(t) added to p_BT[axis] (everything else passed through), into t
 cascade. All C++ blocks: the excitation (``excitation``, a `TrajectorySource` of a
 piecewise-linear e(t)), ``excitation_into_state`` (a `MatrixGain` that puts it on the
 axis), ``break_sum`` (an `Adder`), and the two sides of the break picked by `MatrixGain`s
-and logged by `VectorLogSink`s at a given period: ``log_returned`` (y = p_BT[axis] from the
-feedback) and ``log_leaving`` (u = y + e, what the cascade reads).
+and logged by `VectorLogSink`s at a given period: ``log_returned`` (y = p_BT from the
+feedback) and ``log_leaving`` (u = y + e on the axis, what the cascade reads), all three
+entries (so an unexcited reference run serves every axis).
 """
 
 from __future__ import annotations
@@ -167,15 +168,14 @@ class LoopBreak(Diagram):
         entry = REL_P_BT.start + axis
         onto_axis = np.zeros((RELATIVE_STATE_SIZE, 1))
         onto_axis[entry, 0] = 1.0
-        pick = np.zeros((1, RELATIVE_STATE_SIZE))
-        pick[0, entry] = 1.0
+        pick = np.eye(RELATIVE_STATE_SIZE)[REL_P_BT]
         source = w.add("excitation", TrajectorySource(excitation))
         into_state = w.add("excitation_into_state", MatrixGain(onto_axis))
         total = w.add("break_sum", Adder(2, RELATIVE_STATE_SIZE))
         returned = w.add("pick_returned", MatrixGain(pick))
         leaving = w.add("pick_leaving", MatrixGain(pick))
-        self.returned_log = w.add("log_returned", VectorLogSink(1, log_period_s))
-        self.leaving_log = w.add("log_leaving", VectorLogSink(1, log_period_s))
+        self.returned_log = w.add("log_returned", VectorLogSink(3, log_period_s))
+        self.leaving_log = w.add("log_leaving", VectorLogSink(3, log_period_s))
         w.connect(source.get_output_port(), into_state.get_input_port())
         w.connect(into_state.get_output_port(), total.get_input_port(1))
         w.export_input(total.get_input_port(0), "relative_state")
@@ -198,11 +198,11 @@ class LoopBreak(Diagram):
         -------
         t : (N,) ndarray
             Sample times, s.
-        returned : (N,) ndarray
-            y, p_BT[axis] from the feedback, m.
-        leaving : (N,) ndarray
-            u = y + e, into the cascade, m.
+        returned : (3, N) ndarray
+            y, p_BT from the feedback, m.
+        leaving : (3, N) ndarray
+            u, p_BT into the cascade (y + e on the axis), m.
         """
         y_log = self.returned_log.FindLog(root_context)
         u_log = self.leaving_log.FindLog(root_context)
-        return y_log.sample_times(), y_log.data()[0], u_log.data()[0]
+        return y_log.sample_times(), y_log.data(), u_log.data()

@@ -30,6 +30,7 @@ wander (IMU noise through the EKF's velocity) puts 0.1-0.3 mm per bin into y bel
 from __future__ import annotations
 
 import copy
+import dataclasses as dc
 import math
 import pickle
 from dataclasses import dataclass
@@ -192,10 +193,91 @@ class MeasuredLoop:
     periods: int  # periods recorded
     settle_s: float  # s, discarded
     wall_s: float  # s, the simulation's wall time
+    referenced: bool  # an unexcited run of the same seed was subtracted
 
     def frd(self) -> control.FrequencyResponseData:
         """The measured L as python-control frequency response data."""
         return control.frd(self.L, self.omega)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a measurement runs: the excitation, the samples discarded before the record
+    (`first`), the periods recorded, and whether the run starts at the setpoint."""
+
+    excitation: Multisine
+    first: int
+    periods: int
+    at_setpoint: bool
+
+    @property
+    def samples(self) -> int:
+        """Samples up to the record's end."""
+        return self.first + self.periods * self.excitation.period_samples
+
+
+def plan(
+    scenario: Scenario,
+    amplitude_mm: float = DEFAULT_AMPLITUDE_MM,
+    periods: int = PERIODS,
+    settle_s: float = SETTLE_S,
+    at_setpoint: bool = True,
+    omega_range: tuple[float, float] = OMEGA_RANGE_RAD_S,
+    tones: int = TONES,
+) -> Plan:
+    """The measurement's plan (the parameters are `measured_loop`'s); ConfigError for
+    fewer than 2 periods."""
+    if periods < 2:
+        raise ConfigError(f"periods: {periods}; at least 2 are needed for a coherence")
+    excitation = design_multisine(scenario, amplitude_mm, omega_range, tones)
+    return Plan(excitation, int(round(settle_s / excitation.dt)), periods, at_setpoint)
+
+
+def subtracts_reference(scenario: Scenario) -> bool:
+    """Whether the measurement subtracts an unexcited run: when a moving target or wind
+    drives the loop (deterministic for a seed, and far larger than the excitation)."""
+    return scenario.target.motion != "static" or scenario.wind.blows()
+
+
+def record(scenario: Scenario, axis: str | None, blocks: dict | None, p: Plan) -> tuple:
+    """One run with the loop broken: (y, u, wall s), y and u the (3, periods N) record of
+    p_BT on both sides of the break; `axis` None for the unexcited reference run."""
+    ex = p.excitation if axis is not None else dc.replace(p.excitation, amplitude=0.0)
+    run_scenario = measurement_scenario(scenario, (p.samples + 1) * ex.dt, p.at_setpoint)
+    brk = LoopBreak(ex.trajectory(p.samples + 2), AXES.index(axis or "x"), ex.dt)
+    run = simulate(run_scenario, build_diagram(run_scenario, blocks=blocks, loop_break=brk))
+    if run.failure:
+        raise RuntimeError(f"measured loop, axis {axis or 'reference'}: {run.failure}")
+    t, y, u = brk.logged(run.simulator.get_context())
+    if len(t) < p.samples or abs(t[p.first] - p.first * ex.dt) > 1e-9:
+        raise RuntimeError(f"measured loop, axis {axis}: the break's log does not hold the record")
+    return y[:, p.first : p.samples], u[:, p.first : p.samples], run.wall_s
+
+
+def estimate(axis: str, p: Plan, excited: tuple, reference: tuple | None = None) -> MeasuredLoop:
+    """The MeasuredLoop of `axis` from its excited `record` (less the reference's, if given)."""
+    i = AXES.index(axis)
+    y, u, wall = excited[0][i], excited[1][i], excited[2]
+    if reference is not None:
+        y, u = y - reference[0][i], u - reference[1][i]
+    L, coh_u, coh_y = break_response(u, y, p.excitation, p.periods)
+    ex = p.excitation
+    amplitude_mm = 1e3 * ex.amplitude * math.sqrt(len(ex.harmonics) / 2.0)
+    return MeasuredLoop(
+        axis,
+        ex.omega,
+        L,
+        np.minimum(coh_u, coh_y),
+        coh_u,
+        coh_y,
+        amplitude_mm,
+        ex.crest_factor(),
+        ex.period_s,
+        p.periods,
+        p.first * ex.dt,
+        wall,
+        reference is not None,
+    )
 
 
 def measured_loop(
@@ -208,6 +290,7 @@ def measured_loop(
     at_setpoint: bool = True,
     omega_range: tuple[float, float] = OMEGA_RANGE_RAD_S,
     tones: int = TONES,
+    reference: bool | None = None,
 ) -> MeasuredLoop:
     """Break the loop of `scenario` at the position measurement, excite `axis`, measure L.
 
@@ -231,6 +314,8 @@ def measured_loop(
         Lowest and highest tone, rad/s.
     tones : int
         Log-spaced tones asked for.
+    reference : bool, optional
+        Subtract an unexcited run of the same seed (default: `subtracts_reference`).
 
     Returns
     -------
@@ -239,35 +324,11 @@ def measured_loop(
     """
     if axis not in AXES:
         raise ConfigError(f"axis: {axis!r}; must be one of {', '.join(AXES)}")
-    if periods < 2:
-        raise ConfigError(f"periods: {periods}; at least 2 are needed for a coherence")
-    excitation = design_multisine(scenario, amplitude_mm, omega_range, tones)
-    check_amplitude(scenario, axis, excitation, amplitude_mm)
-    first = int(round(settle_s / excitation.dt))
-    samples = first + periods * excitation.period_samples
-    run_scenario = measurement_scenario(scenario, (samples + 1) * excitation.dt, at_setpoint)
-    brk = LoopBreak(excitation.trajectory(samples + 2), AXES.index(axis), excitation.dt)
-    run = simulate(run_scenario, build_diagram(run_scenario, blocks=blocks, loop_break=brk))
-    if run.failure:
-        raise RuntimeError(f"measured loop, axis {axis}: {run.failure}")
-    t, y, u = brk.logged(run.simulator.get_context())
-    if len(t) < samples or abs(t[first] - first * excitation.dt) > 1e-9:
-        raise RuntimeError(f"measured loop, axis {axis}: the break's log does not hold the record")
-    L, coh_u, coh_y = break_response(u[first:samples], y[first:samples], excitation, periods)
-    return MeasuredLoop(
-        axis,
-        excitation.omega,
-        L,
-        np.minimum(coh_u, coh_y),
-        coh_u,
-        coh_y,
-        amplitude_mm,
-        excitation.crest_factor(),
-        excitation.period_s,
-        periods,
-        first * excitation.dt,
-        run.wall_s,
-    )
+    p = plan(scenario, amplitude_mm, periods, settle_s, at_setpoint, omega_range, tones)
+    check_amplitude(scenario, axis, p.excitation, amplitude_mm)
+    subtract = subtracts_reference(scenario) if reference is None else reference
+    base = record(scenario, None, blocks, p) if subtract else None
+    return estimate(axis, p, record(scenario, axis, blocks, p), base)
 
 
 @dataclass
@@ -310,24 +371,25 @@ def measured_axis(loop: MeasuredLoop) -> MeasuredAxis:
     return MeasuredAxis(loop, m, band_coherence(loop, m.crossover_rad_s))
 
 
-def _measure(args: tuple) -> MeasuredLoop:
-    scenario, axis, blocks, options = args
-    return measured_loop(scenario, axis, blocks, **options)
+def _record(args: tuple) -> tuple:
+    return record(*args)
 
 
 def measured_margins(
     scenario: Scenario,
     blocks: dict | None = None,
-    workers: int = len(AXES),
+    workers: int = len(AXES) + 1,
     amplitude_mm: float = DEFAULT_AMPLITUDE_MM,
+    reference: bool | None = None,
     **options,
 ) -> dict[str, MeasuredAxis]:
-    """The measured loop and margins of the x, y and z axes, one worker process per axis.
+    """The measured loop and margins of the x, y and z axes, one worker process per run.
 
-    The amplitude is checked on every axis before anything runs (ConfigError). The axes
-    run in `workers` spawn processes (three on two cores finish in about 1.5 runs' time,
-    two in 2); in this process if `workers` is 1 or the blocks cannot be pickled (a
-    factory defined in a file loaded by path).
+    The amplitude is checked on every axis before anything runs (ConfigError). The runs
+    (one per axis, and the unexcited reference if subtracted) run in `workers` spawn
+    processes (three on two cores finish in about 1.5 runs' time, two in 2); in this
+    process if `workers` is 1 or the blocks cannot be pickled (a factory defined in a
+    file loaded by path).
 
     Parameters
     ----------
@@ -339,6 +401,8 @@ def measured_margins(
         Worker processes.
     amplitude_mm : float
         RMS of the excitation, mm.
+    reference : bool, optional
+        Subtract an unexcited run (default: `subtracts_reference`).
     **options
         `periods`, `settle_s`, `at_setpoint`, `omega_range`, `tones` of `measured_loop`.
 
@@ -347,19 +411,20 @@ def measured_margins(
     dict of str to MeasuredAxis
         By axis, in the order x, y, z.
     """
-    probe = design_multisine(
-        scenario, amplitude_mm, options.get("omega_range", OMEGA_RANGE_RAD_S), options.get("tones", TONES)
-    )
+    p = plan(scenario, amplitude_mm, **options)
     for axis in AXES:
-        check_amplitude(scenario, axis, probe, amplitude_mm)
-    options = dict(options, amplitude_mm=amplitude_mm)
-    jobs = [(scenario, axis, blocks, options) for axis in AXES]
+        check_amplitude(scenario, axis, p.excitation, amplitude_mm)
+    subtract = subtracts_reference(scenario) if reference is None else reference
+    jobs = [(scenario, axis, blocks, p) for axis in AXES] + (
+        [(scenario, None, blocks, p)] if subtract else []
+    )
     if workers > 1 and _picklable(blocks):
-        with executor(min(workers, len(AXES))) as pool:
-            loops = list(pool.map(_measure, jobs))
+        with executor(min(workers, len(jobs))) as pool:
+            records = list(pool.map(_record, jobs))
     else:
-        loops = [_measure(job) for job in jobs]
-    return {loop.axis: measured_axis(loop) for loop in loops}
+        records = [_record(job) for job in jobs]
+    base = records[len(AXES)] if subtract else None
+    return {axis: measured_axis(estimate(axis, p, r, base)) for axis, r in zip(AXES, records)}
 
 
 def _picklable(value: object) -> bool:
