@@ -256,7 +256,9 @@ def test_ekf_state_is_only_discrete_and_round_trips_through_a_context():
     ekf, sim, _ = _ekf_at_a_tick()
     ctx = sim.get_context()
     assert ctx.num_abstract_states() == 0
-    assert ctx.get_discrete_state(ekf.group("counters"))[0] > 0  # the delayed filter has run
+    assert (
+        ctx.get_discrete_state(ekf.group("filter")).value()[ekf.filter_layout.counters][0] > 0
+    )  # it has run
     fresh = ekf.CreateDefaultContext()
     fresh.SetTime(ctx.get_time())
     for i in range(ctx.num_discrete_state_groups()):
@@ -285,13 +287,15 @@ def test_ekf_tick_is_a_forced_discrete_update_through_its_context():
             nxt.get_vector(i).value(), sim.get_context().get_discrete_state(i).value()
         )
     h = 1e-4
-    for group in ("estimate", "delayed_x"):
+    delayed = ekf.filter_layout.delayed_x.start
+    for group, at in (("estimate", 0), ("filter", delayed)):  # now, and at the delayed time
+        v = slice(at + V_.start, at + V_.stop)
         columns = []
         for axis in range(3):
             moved = at_tick.Clone()
-            moved.get_mutable_discrete_state(ekf.group(group)).get_mutable_value()[V_.start + axis] += h
+            moved.get_mutable_discrete_state(ekf.group(group)).get_mutable_value()[v.start + axis] += h
             after = _next(ekf, moved).get_vector(ekf.group(group)).value()
-            columns.append((after[V_] - nxt.get_vector(ekf.group(group)).value()[V_]) / h)
+            columns.append((after[v] - nxt.get_vector(ekf.group(group)).value()[v]) / h)
         # v' = v + a dt with a independent of v: ∂v'/∂v = I
         np.testing.assert_allclose(np.column_stack(columns), np.eye(3), atol=1e-8)
     moved = at_tick.Clone()

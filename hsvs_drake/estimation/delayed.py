@@ -264,7 +264,9 @@ class DelayedEkf:
         n = int(self.counters[COUNTERS.pending_count])
         if n == len(self.pending):
             raise RuntimeError(f"DelayedEkf: the vision queue's {n} rows are full (see queue_capacity)")
-        at = int(np.searchsorted(self.pending[:n, VISION_ROW.time], sample.time, side="right"))
+        at = n  # after every sample captured no later (the queue is short: a plain search)
+        while at > 0 and self.pending[at - 1, VISION_ROW.time] > sample.time:
+            at -= 1
         self.pending[at + 1 : n + 1] = self.pending[at:n]
         row = self.pending[at]
         row[:] = 0.0
@@ -280,6 +282,7 @@ class DelayedEkf:
         n = int(self.counters[COUNTERS.pending_count])
         row = self.pending[0].copy()
         self.pending[: n - 1] = self.pending[1:n]
+        self.pending[n - 1] = 0.0  # an unused row is zeros: one memory per filter state
         self.counters[COUNTERS.pending_count] = n - 1
         return VisionSample(
             float(row[VISION_ROW.time]),

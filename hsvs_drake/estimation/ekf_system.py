@@ -9,9 +9,10 @@ make the filter overconfident — the inconsistency the paper met above the IMU 
 The per-frame PnP estimates are independent from frame to frame, so fusing them with
 the single-frame variance keeps the filter consistent at any vision rate.
 
-All of its memory is discrete state (`EKF_GROUPS`): the filter's arrays
-(`delayed.MEMORY`), the last vision sequence number, and the outputs. A tick runs a
-`DelayedEkf` over views of those groups; nothing is kept on the system or as an object.
+All of its memory is discrete state (`EKF_GROUPS`): the outputs, and one ``filter``
+group holding the filter's arrays (`delayed.MEMORY`, laid out by the system's
+`filter_layout`) and the last vision sequence number. A tick runs a `DelayedEkf` over
+views of those; nothing is kept on the system or as an object.
 """
 
 from __future__ import annotations
@@ -20,8 +21,25 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import BaroConfig, EkfConfig, ImuConfig
-from hsvs_drake.estimation.delayed import COUNTERS, MEMORY, DelayedEkf, VisionSample, horizon_samples
-from hsvs_drake.estimation.ekf import BA_, NOMINAL_SIZE, Q_, EkfNoise, acceleration_T, initial_covariance
+from hsvs_drake.estimation.delayed import (
+    COUNTERS,
+    IMU_ROW,
+    MEMORY,
+    VISION_ROW,
+    DelayedEkf,
+    VisionSample,
+    horizon_samples,
+    queue_capacity,
+)
+from hsvs_drake.estimation.ekf import (
+    BA_,
+    ERROR_SIZE,
+    NOMINAL_SIZE,
+    Q_,
+    EkfNoise,
+    acceleration_T,
+    initial_covariance,
+)
 from hsvs_drake.estimation.world_velocity import baro_aided_velocity_step, integrate_velocity
 from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.sensors.imu import IMU
@@ -29,20 +47,16 @@ from hsvs_drake.vision.smoothing import MEASUREMENT
 
 EKF_STATS = VectorLayout("ekf_stats", fused=1, gated=1, last_d2=1, delayed_time_s=1, resets=1)
 # The discrete-state groups, by index (``height`` only with a barometer). ``estimate`` is
-# the filter's current state (`DelayedEkf.out`); the filter's other arrays follow `MEMORY`.
-EKF_GROUPS = (
-    "estimate",
-    "covariance_diagonal",
-    "stats",
-    "velocity_W",
-    "delayed_x",
-    "delayed_P",
-    "imu_buffer",
-    "vision_queue",
-    "counters",
-    "last_seq",
-    "height",
+# the filter's current state (`DelayedEkf.out`); ``filter`` its other arrays and the last
+# vision sequence number (`EkfSystem.filter_layout`).
+EKF_GROUPS = ("estimate", "covariance_diagonal", "stats", "velocity_W", "filter", "height")
+# `EKF_STATS` from the filter's counters.
+_STATS_FROM_COUNTERS = np.array(
+    [COUNTERS.accepted, COUNTERS.rejected, COUNTERS.last_d2, COUNTERS.time, COUNTERS.resets]
 )
+# The filter group's blocks holding `DelayedEkf.memory`'s arrays, in `MEMORY` order
+# (`out` is the estimate group).
+_FILTER_BLOCKS = {"x": "delayed_x", "P": "delayed_P", "imu": "imu_buffer", "pending": "vision_queue"}
 
 
 class EkfSystem(LeafSystem):
@@ -72,7 +86,10 @@ class EkfSystem(LeafSystem):
     simulator's initialization, from the ``estimate`` state the context holds then
     (`set_initial_state` sets it; the default is at rest at T's origin).
 
-    The state is the discrete groups of `EKF_GROUPS` (`group` gives an index). The tick
+    The state is the discrete groups of `EKF_GROUPS` (`group` gives an index; the
+    ``filter`` group's blocks are `filter_layout`'s: ``delayed_x``, ``delayed_P`` (row
+    major), ``imu_buffer`` (`IMU_ROW`s, oldest first), ``vision_queue`` (`VISION_ROW`s),
+    ``counters`` (`delayed.COUNTERS`) and ``last_seq``). The tick
     is a periodic *unrestricted* update that writes only those groups: it runs before
     the discrete updates of the same instant, so the feedback system ticking with it
     reads this tick's estimate. The same tick is also a forced discrete update, so
@@ -96,18 +113,28 @@ class EkfSystem(LeafSystem):
         self._vision = self.DeclareVectorInputPort("vision", MEASUREMENT.size)
         x0 = np.zeros(NOMINAL_SIZE)
         x0[Q_.start] = 1.0
-        blank = DelayedEkf(x0, self._P0, self._noise, self._horizon).memory()
+        rows = max(self._horizon, 1), queue_capacity(self._horizon)
+        self.filter_layout = VectorLayout(
+            "ekf_filter",
+            delayed_x=NOMINAL_SIZE,
+            delayed_P=ERROR_SIZE * ERROR_SIZE,
+            imu_buffer=rows[0] * IMU_ROW.size,
+            vision_queue=rows[1] * VISION_ROW.size,
+            counters=COUNTERS.size,
+            last_seq=1,
+        )
+        # Where each of `DelayedEkf.memory`'s arrays lives in the filter group (None: `out`,
+        # the estimate group).
+        self._slices = [
+            None if name == "out" else getattr(self.filter_layout, _FILTER_BLOCKS.get(name, name))
+            for name in MEMORY
+        ]
         self._estimate = self.DeclareDiscreteState(x0)
         self._cov = self.DeclareDiscreteState(np.diag(self._P0).copy())
         self._stats = self.DeclareDiscreteState(EKF_STATS.size)
         # The vehicle's own (inertial) velocity, T's axes: the IMU integrated from rest.
         self._velocity_W = self.DeclareDiscreteState(3)
-        # The filter's arrays in `MEMORY` order, its `out` being the estimate itself.
-        self._memory = [self._estimate if name == "out" else None for name in MEMORY]
-        for i, name in enumerate(MEMORY):
-            if name != "out":
-                self._memory[i] = self.DeclareDiscreteState(blank[i])
-        self._last_seq = self.DeclareDiscreteState(1)
+        self._filter = self.DeclareDiscreteState(self.filter_layout.size)
         self._baro = None
         if baro is not None and baro.rate_hz > 0:
             self._bandwidth = baro.bandwidth_rad_s
@@ -118,6 +145,7 @@ class EkfSystem(LeafSystem):
         self.DeclareStateOutputPort("covariance_diagonal", self._cov)
         self.DeclareStateOutputPort("stats", self._stats)
         self.DeclareStateOutputPort("velocity_W", self._velocity_W)
+        # The filter's initial memory is set by the initialization event, from the estimate.
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._tick)
@@ -149,22 +177,26 @@ class EkfSystem(LeafSystem):
         # A filter at the estimate with the configured covariance, nothing buffered.
         x0 = discrete_state.get_value(self._estimate)
         blank = DelayedEkf(x0, self._P0, self._noise, self._horizon).memory()
-        for group, value in zip(self._memory, blank, strict=True):
-            discrete_state.get_mutable_vector(group).SetFromVector(value)
-        discrete_state.get_mutable_vector(self._last_seq).SetAtIndex(0, 0.0)
+        flat = discrete_state.get_mutable_value(self._filter)
+        flat[:] = 0.0  # counters and last_seq too
+        for where, value in zip(self._slices, blank, strict=True):
+            if where is not None:
+                flat[where] = value
 
     def _update(self, context, state) -> None:
         self._tick(context, state.get_mutable_discrete_state())
 
     def _tick(self, context, xd) -> None:
         # `xd` holds a copy of the context's discrete state: the filter runs on views of it.
-        filt = DelayedEkf.over([xd.get_mutable_value(i) for i in self._memory], self._noise, self._horizon)
-        last_seq = xd.get_mutable_value(self._last_seq)
+        flat = xd.get_mutable_value(self._filter)
+        estimate = xd.get_mutable_value(self._estimate)
+        memory = [estimate if where is None else flat[where] for where in self._slices]
+        filt = DelayedEkf.over(memory, self._noise, self._horizon)
         t = context.get_time()
         meas = self._vision.Eval(context)
         # A new sequence number is a newly accepted frame, whose estimate the measurement
         # carries even when a later frame (caught by the link's hold) was rejected.
-        if meas[MEASUREMENT.seq] != last_seq[0] and meas[MEASUREMENT.seq] >= 1:
+        if meas[MEASUREMENT.seq] != flat[self.filter_layout.last_seq] and meas[MEASUREMENT.seq] >= 1:
             filt.push_vision(
                 VisionSample(
                     float(meas[MEASUREMENT.time]),
@@ -173,7 +205,7 @@ class EkfSystem(LeafSystem):
                     meas[MEASUREMENT.up_B_raw].copy(),
                 )
             )
-        last_seq[0] = meas[MEASUREMENT.seq]
+        flat[self.filter_layout.last_seq] = meas[MEASUREMENT.seq]
         imu = self._imu.Eval(context)
         f_B = imu[IMU.f_B].copy()
         filt.push_imu(t, f_B, imu[IMU.w_B].copy(), self._dt)
@@ -189,11 +221,4 @@ class EkfSystem(LeafSystem):
             v, hs = baro_aided_velocity_step(v_W.tolist(), h.tolist(), a_T, baro, self._bandwidth, self._dt)
             v_W[:], h[:] = v, hs
         xd.get_mutable_value(self._cov)[:] = filt.P.diagonal()
-        c = filt.counters
-        xd.get_mutable_value(self._stats)[:] = [
-            c[COUNTERS.accepted],
-            c[COUNTERS.rejected],
-            c[COUNTERS.last_d2],
-            c[COUNTERS.time],
-            c[COUNTERS.resets],
-        ]
+        xd.get_mutable_value(self._stats)[:] = filt.counters[_STATS_FROM_COUNTERS]
