@@ -134,7 +134,9 @@ class EkfSystem(LeafSystem):
         self._stats = self.DeclareDiscreteState(EKF_STATS.size)
         # The vehicle's own (inertial) velocity, T's axes: the IMU integrated from rest.
         self._velocity_W = self.DeclareDiscreteState(3)
-        self._filter = self.DeclareDiscreteState(self.filter_layout.size)
+        # A default context already holds a filter at rest (the initialization event
+        # restarts it from the context's estimate).
+        self._filter = self.DeclareDiscreteState(self._blank_filter(x0))
         self._baro = None
         if baro is not None and baro.rate_hz > 0:
             self._bandwidth = baro.bandwidth_rad_s
@@ -176,12 +178,17 @@ class EkfSystem(LeafSystem):
     def _start(self, context, discrete_state) -> None:
         # A filter at the estimate with the configured covariance, nothing buffered.
         x0 = discrete_state.get_value(self._estimate)
+        discrete_state.get_mutable_vector(self._filter).SetFromVector(self._blank_filter(x0))
+
+    def _blank_filter(self, x0: np.ndarray) -> np.ndarray:
+        """The filter group of a filter at x0 with the configured covariance, nothing
+        buffered, counters and the last sequence number 0."""
+        flat = np.zeros(self.filter_layout.size)
         blank = DelayedEkf(x0, self._P0, self._noise, self._horizon).memory()
-        flat = discrete_state.get_mutable_value(self._filter)
-        flat[:] = 0.0  # counters and last_seq too
         for where, value in zip(self._slices, blank, strict=True):
             if where is not None:
                 flat[where] = value
+        return flat
 
     def _update(self, context, state) -> None:
         self._tick(context, state.get_mutable_discrete_state())
