@@ -24,7 +24,7 @@ from hsvs_drake.studies.measured import (
     measured_loop,
     measured_margins,
     measurement_scenario,
-    subtracts_reference,
+    needs_unexcited_run,
 )
 
 from conftest import DIAGRAMS
@@ -156,9 +156,9 @@ def test_the_break_sits_between_the_truth_sampler_and_the_cascade(hold_truth):
 
 
 def test_a_moving_target_or_wind_makes_the_measurement_subtract_an_unexcited_run(hold):
-    assert not subtracts_reference(hold)
-    assert subtracts_reference(load_scenario(DIAGRAMS / "tracking_fast.yaml"))
-    assert subtracts_reference(load_scenario(DIAGRAMS / "position_hold_realistic.yaml"))
+    assert not needs_unexcited_run(hold)
+    assert needs_unexcited_run(load_scenario(DIAGRAMS / "tracking_fast.yaml"))
+    assert needs_unexcited_run(load_scenario(DIAGRAMS / "position_hold_realistic.yaml"))
 
 
 def _agreement(scenario, measured):

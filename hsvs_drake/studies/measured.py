@@ -225,15 +225,38 @@ def plan(
     omega_range: tuple[float, float] = OMEGA_RANGE_RAD_S,
     tones: int = TONES,
 ) -> Plan:
-    """The measurement's plan (the parameters are `measured_loop`'s); ConfigError for
-    fewer than 2 periods."""
+    """The measurement's plan.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its position controller's rate sets the sample period.
+    amplitude_mm : float
+        RMS of the multisine, mm (checked by `check_amplitude`).
+    periods : int
+        Periods of the multisine recorded after `settle_s` (≥ 2, for a coherence;
+        ConfigError otherwise).
+    settle_s : float
+        Discarded before the record, s.
+    at_setpoint : bool
+        Start at the setpoint, at rest.
+    omega_range : (float, float)
+        Lowest and highest tone, rad/s.
+    tones : int
+        Log-spaced tones asked for.
+
+    Returns
+    -------
+    Plan
+        The excitation and the record's extent.
+    """
     if periods < 2:
         raise ConfigError(f"periods: {periods}; at least 2 are needed for a coherence")
     excitation = design_multisine(scenario, amplitude_mm, omega_range, tones)
     return Plan(excitation, int(round(settle_s / excitation.dt)), periods, at_setpoint)
 
 
-def subtracts_reference(scenario: Scenario) -> bool:
+def needs_unexcited_run(scenario: Scenario) -> bool:
     """Whether the measurement subtracts an unexcited run: when a moving target or wind
     drives the loop (deterministic for a seed, and far larger than the excitation)."""
     return scenario.target.motion != "static" or scenario.wind.blows()
@@ -284,13 +307,8 @@ def measured_loop(
     scenario: Scenario,
     axis: str,
     blocks: dict | None = None,
-    amplitude_mm: float = DEFAULT_AMPLITUDE_MM,
-    periods: int = PERIODS,
-    settle_s: float = SETTLE_S,
-    at_setpoint: bool = True,
-    omega_range: tuple[float, float] = OMEGA_RANGE_RAD_S,
-    tones: int = TONES,
     reference: bool | None = None,
+    **options,
 ) -> MeasuredLoop:
     """Break the loop of `scenario` at the position measurement, excite `axis`, measure L.
 
@@ -302,20 +320,11 @@ def measured_loop(
         "x", "y" or "z" (of T).
     blocks : mapping of str to callable, optional
         The user's own blocks by name (`hsvs_drake.loop.blocks`).
-    amplitude_mm : float
-        RMS of the multisine, mm (ConfigError above `amplitude_bound_mm`).
-    periods : int
-        Periods of the multisine recorded after `settle_s` (≥ 2, for a coherence).
-    settle_s : float
-        Discarded before the record, s.
-    at_setpoint : bool
-        Start at the setpoint, at rest.
-    omega_range : (float, float)
-        Lowest and highest tone, rad/s.
-    tones : int
-        Log-spaced tones asked for.
     reference : bool, optional
-        Subtract an unexcited run of the same seed (default: `subtracts_reference`).
+        Subtract an unexcited run of the same seed (default: `needs_unexcited_run`).
+    **options
+        `amplitude_mm` (ConfigError above `amplitude_bound_mm`), `periods`, `settle_s`,
+        `at_setpoint`, `omega_range`, `tones`: see `plan`.
 
     Returns
     -------
@@ -324,9 +333,9 @@ def measured_loop(
     """
     if axis not in AXES:
         raise ConfigError(f"axis: {axis!r}; must be one of {', '.join(AXES)}")
-    p = plan(scenario, amplitude_mm, periods, settle_s, at_setpoint, omega_range, tones)
-    check_amplitude(scenario, axis, p.excitation, amplitude_mm)
-    subtract = subtracts_reference(scenario) if reference is None else reference
+    p = plan(scenario, **options)
+    check_amplitude(scenario, axis, p.excitation, options.get("amplitude_mm", DEFAULT_AMPLITUDE_MM))
+    subtract = needs_unexcited_run(scenario) if reference is None else reference
     base = record(scenario, None, blocks, p) if subtract else None
     return estimate(axis, p, record(scenario, axis, blocks, p), base)
 
@@ -402,9 +411,9 @@ def measured_margins(
     amplitude_mm : float
         RMS of the excitation, mm.
     reference : bool, optional
-        Subtract an unexcited run (default: `subtracts_reference`).
+        Subtract an unexcited run (default: `needs_unexcited_run`).
     **options
-        `periods`, `settle_s`, `at_setpoint`, `omega_range`, `tones` of `measured_loop`.
+        `periods`, `settle_s`, `at_setpoint`, `omega_range`, `tones`: see `plan`.
 
     Returns
     -------
@@ -414,7 +423,7 @@ def measured_margins(
     p = plan(scenario, amplitude_mm, **options)
     for axis in AXES:
         check_amplitude(scenario, axis, p.excitation, amplitude_mm)
-    subtract = subtracts_reference(scenario) if reference is None else reference
+    subtract = needs_unexcited_run(scenario) if reference is None else reference
     jobs = [(scenario, axis, blocks, p) for axis in AXES] + (
         [(scenario, None, blocks, p)] if subtract else []
     )
