@@ -314,6 +314,26 @@ def test_ekf_tick_is_a_forced_discrete_update_through_its_context():
     assert out[0] - ref[0] == pytest.approx(h * 0.004, rel=1e-6)  # and the position by h dt
 
 
+def test_ekf_tick_refuses_a_perturbed_count():
+    """A count (buffered samples, gate counters, the last sequence number) off its whole
+    number is refused: a numerical linearization reads that as not differentiable
+    rather than as a jump (a sample pushed twice, one dropped from the buffer)."""
+    from hsvs_drake.estimation.delayed import COUNTERS
+
+    ekf, _, at_tick = _ekf_at_a_tick()
+    layout = ekf.filter_layout
+    for where in (
+        layout.counters.start + COUNTERS.imu_count,
+        layout.counters.start + COUNTERS.resets,
+        layout.last_seq,
+    ):
+        moved = at_tick.Clone()
+        moved.get_mutable_discrete_state(ekf.group("filter")).get_mutable_value()[where] += 1e-6
+        with pytest.raises(ValueError, match="not whole"):
+            _next(ekf, moved)
+    _next(ekf, at_tick.Clone())  # unperturbed, it ticks
+
+
 def _short(name="position_hold.yaml", mode="features", duration=2.0):
     s = load_scenario(DIAGRAMS / name)
     s.camera.mode = mode

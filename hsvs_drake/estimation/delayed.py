@@ -57,6 +57,18 @@ COUNTERS = VectorLayout(
     imu_count=1,
     pending_count=1,
 )
+# The counters that count (or flag): whole numbers, refused otherwise (a perturbed one is
+# bookkeeping, not a signal: a numerical linearization reads the refusal as "not
+# differentiable"; `DelayedEkf.over`).
+_WHOLE = (
+    COUNTERS.accepted,
+    COUNTERS.rejected,
+    COUNTERS.resets,
+    COUNTERS.rejected_in_a_row,
+    COUNTERS.out_valid,
+    COUNTERS.imu_count,
+    COUNTERS.pending_count,
+)
 # The names of the arrays of `DelayedEkf.memory`, in order.
 MEMORY = ("x", "P", "out", "imu", "pending", "counters")
 
@@ -179,6 +191,9 @@ class DelayedEkf:
         self.noise, self.horizon = noise, horizon
         if x.size != NOMINAL_SIZE or len(self.imu) < max(horizon, 1):
             raise ValueError(f"DelayedEkf: a state of {x.size} or an IMU buffer of {len(self.imu)} rows")
+        for i in _WHOLE:
+            if counters[i] % 1.0:
+                raise ValueError(f"DelayedEkf: counter {COUNTERS.names[i]} = {counters[i]!r} is not whole")
 
     def memory(self) -> list[np.ndarray]:
         """The filter's memory, flat arrays in `MEMORY` order (views: `over` takes them).
@@ -281,6 +296,8 @@ class DelayedEkf:
         """The earliest queued sample, taken off the queue."""
         n = int(self.counters[COUNTERS.pending_count])
         row = self.pending[0].copy()
+        if row[VISION_ROW.has_p_TB] % 1.0 or row[VISION_ROW.has_up_B] % 1.0:
+            raise ValueError("DelayedEkf: a queued sample's flags are not 0 or 1")
         self.pending[: n - 1] = self.pending[1:n]
         self.pending[n - 1] = 0.0  # an unused row is zeros: one memory per filter state
         self.counters[COUNTERS.pending_count] = n - 1

@@ -203,7 +203,10 @@ class EkfSystem(LeafSystem):
         meas = self._vision.Eval(context)
         # A new sequence number is a newly accepted frame, whose estimate the measurement
         # carries even when a later frame (caught by the link's hold) was rejected.
-        if meas[MEASUREMENT.seq] != flat[self.filter_layout.last_seq] and meas[MEASUREMENT.seq] >= 1:
+        seq, last_seq = meas[MEASUREMENT.seq], flat[self.filter_layout.last_seq]
+        if seq % 1.0 or last_seq % 1.0:  # a count (perturbed: not differentiable)
+            raise ValueError(f"EkfSystem: vision sequence numbers {seq!r}, {last_seq!r} are not whole")
+        if seq != last_seq and seq >= 1:
             filt.push_vision(
                 VisionSample(
                     float(meas[MEASUREMENT.time]),
@@ -212,7 +215,7 @@ class EkfSystem(LeafSystem):
                     meas[MEASUREMENT.up_B_raw].copy(),
                 )
             )
-        flat[self.filter_layout.last_seq] = meas[MEASUREMENT.seq]
+        flat[self.filter_layout.last_seq] = seq
         imu = self._imu.Eval(context)
         f_B = imu[IMU.f_B].copy()
         filt.push_imu(t, f_B, imu[IMU.w_B].copy(), self._dt)
