@@ -2,12 +2,14 @@
 
 Runs `diagrams/position_hold.yaml` at 350 Hz with rendered images and with the
 feature-level camera, a few times each, and prints the best and median real-time
-factor, and beside it the event-schedule floor (`benchmarks/floor.py`: the same events
-and C++ plant with no Python work) and the ratio of the loop's time to the floor's,
-all measured in this one run (goals: >= 3x with images, >= 10x with features, within 2x
-of the floor; one core).
+factor, and beside it the ratio of the loop's time to both floors (`benchmarks/floor.py`:
+the event-schedule floor, the same events and C++ plant with no Python work, and the
+dispatch floor, Python no-op ticks in the same places), all measured in this one run.
+Then, for the feature-level loop, a table of each Python system's µs per call and share
+of a simulated second (`hsvs_drake.sim.profile`, under cProfile), so the next person sees
+where the time goes without a profiler.
 
-    .venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--duration 10]
+    .venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--duration 10] [--no-table]
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import sys
 from pathlib import Path
 
 from hsvs_drake.config import load_scenario
+from hsvs_drake.sim.profile import system_times
 from hsvs_drake.sim.simulate import simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -30,6 +33,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--no-table", action="store_true", help="skip the per-system table")
     args = ap.parse_args()
     floor = floor_factor(args.duration, args.repeats)
     print(f"event-schedule floor (C++ plant, same events, no Python work): {floor:.1f}x real time")
@@ -42,14 +46,31 @@ def main() -> int:
         s = load_scenario(ROOT / "diagrams" / "position_hold.yaml")
         s.camera.mode = mode
         s.simulation.duration_s = args.duration
-        rtf = [args.duration / simulate(s)[2] for _ in range(args.repeats)]
+        rtf = [args.duration / simulate(s).wall_s for _ in range(args.repeats)]
         median = statistics.median(rtf)
         print(
             f"vision+EKF loop, camera {s.camera.rate_hz} Hz, {mode:8s}: best {max(rtf):.2f}x, "
             f"median {median:.2f}x real time ({', '.join(f'{r:.2f}' for r in rtf)}); "
-            f"{floor / median:.1f}x the floor's time"
+            f"{floor / median:.1f}x the floor's time, {dispatch / median:.1f}x the dispatch floor's"
         )
+    if not args.no_table:
+        print_table(args.duration)
     return 0
+
+
+def print_table(duration: float) -> None:
+    """Each Python system's µs per call and share of a simulated second, feature level."""
+    s = load_scenario(ROOT / "diagrams" / "position_hold.yaml")
+    s.camera.mode, s.simulation.duration_s = "features", duration
+    rows, wall, sim = system_times(s)
+    print(f"\nfeature-level loop under cProfile: {wall / sim * 1e3:.0f} ms per simulated second")
+    print(f"{'system':24s} {'calls/sim s':>11s} {'µs/call':>8s} {'share':>6s}")
+    for r in rows:
+        print(
+            f"{r.name:24s} {r.calls / sim:11.0f} {1e6 * r.seconds / max(r.calls, 1):8.0f} {r.seconds / wall:6.1%}"
+        )
+    rest = wall - sum(r.seconds for r in rows)
+    print(f"{'AdvanceTo and C++ (rest)':24s} {'':11s} {'':8s} {rest / wall:6.1%}")
 
 
 if __name__ == "__main__":
