@@ -5,7 +5,7 @@ estimator (poses.csv, MAVLink out). (The paper reproduction
 is `analysis/reproduce.py` in the repository, which `make reproduce` runs.)
 
 This module parses the arguments and dispatches; each subcommand lives in
-`hsvs_drake.commands` (`simulate`, `studies`, `track`), which defines its arguments
+`hsvs_drake.commands` (`simulate`, `studies`, `margins`, `track`), which defines its arguments
 beside the code that reads them. Bad input (a scenario file, an argument) gives one line
 on stderr naming what is wrong and what is allowed, and exit code 2; no traceback.
 """
@@ -17,8 +17,9 @@ import os
 import sys
 
 from hsvs_drake.commands.common import EXIT_BAD_INPUT, EXIT_RUN_FAILED
+from hsvs_drake.commands.margins import add_margins_parser
 from hsvs_drake.commands.simulate import add_diagram_parser, add_metrics_parser, add_simulate_parser
-from hsvs_drake.commands.studies import add_budget_parser, add_margins_parser, add_sweep_parser
+from hsvs_drake.commands.studies import add_budget_parser, add_sweep_parser
 from hsvs_drake.commands.track import add_track_parser
 from hsvs_drake.config import ConfigError
 

@@ -2,6 +2,7 @@
 margins-vs-simulation cross-check."""
 
 import csv
+import json
 import math
 
 import control
@@ -71,6 +72,20 @@ def test_cli_margins_and_plots(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "phase margin" in out and "delay margin" in out
     assert (tmp_path / "bode.png").exists() and (tmp_path / "nyquist.png").exists()
+    doc = json.loads((tmp_path / "margins.json").read_text(), parse_constant=lambda name: 1 / 0)
+    stock = {m.axis: m for m in margins(load_scenario(DIAGRAMS / "position_hold.yaml"))}
+    for axis, record in doc["model"].items():
+        assert record["delay_margin_s"] == stock[axis].delay_margin_s
+        assert record["phase_margin_deg"] == stock[axis].phase_margin_deg
+
+
+def test_cli_margins_against_rates_and_delays(tmp_path, capsys):
+    argv = ["margins", str(DIAGRAMS / "position_hold_truth.yaml"), "--out", str(tmp_path)]
+    assert main([*argv, "--delays", "0.004,0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "link.delay_s=0.004:" in out and "link.delay_s=0.1:" in out
+    assert main([*argv, "--delays", "0.004,-1"]) == 2  # every value checked before computing
+    assert "--delays" in capsys.readouterr().err
 
 
 # --- sweeps ----------------------------------------------------------------------------
@@ -382,7 +397,8 @@ def _hand_and_derived(scenario, blocks=None):
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="the derived loop has the EKF's velocity (discrete-state EKF): within "
-                "0.8 dB / 3.6 deg of the hand model, which assumes ideal velocity",
+                "0.03 dB / 3.3 deg of the hand model, which assumes ideal velocity (the "
+                "measured loop is the judge: test_measured)",
             ),
         ),
     ],
@@ -469,3 +485,32 @@ def test_a_20_ms_delay_in_front_of_the_position_controller_lowers_the_delay_marg
     delayed = margins(s, blocks={"position_controller": _delayed_position_controller})
     for a, b in zip(stock, delayed):
         assert a.delay_margin_s - b.delay_margin_s == pytest.approx(0.020, abs=0.003), a.axis
+
+
+def _leaf_ratio(loop, axis: str, leaf: str, entry: int, w: np.ndarray) -> np.ndarray:
+    """Response of `leaf`'s output 0 entry `entry` over the truth's p_BT[axis], the loop
+    broken at `axis` (both driven by the one excitation)."""
+    from hsvs_drake.geometry.frames import REL_P_BT
+
+    model = loop.model
+    k = REL_P_BT.start + "xyz".index(axis)
+    inject = [(sink, k) for sink in loop.sinks]
+    names = {b.model.name.rsplit("::", 1)[-1]: b.model.name for b in model.blocks}
+    truth = model.response(w, inject, model.entry((names["truth_relative_state"], 0), k))
+    return model.response(w, inject, model.entry((names[leaf], 0), entry)) / truth
+
+
+def test_the_vision_estimator_passes_a_rigid_move_at_unit_gain():
+    """The PnP's linear model against what it does: a slow move of the vehicle comes out
+    of the estimator as the same move (its p_BT follows the truth's), with no yaw. (With
+    0.3 px differences the PnP's answer bent: z 6.5 % over, 0.3 rad of yaw per m.)"""
+    from hsvs_drake.studies.margins import derived_loop
+    from hsvs_drake.vision.estimator import SAMPLE
+
+    loop = derived_loop(load_scenario(DIAGRAMS / "position_hold.yaml"))
+    w = np.array([0.3])
+    for i, axis in enumerate("xyz"):
+        gain = _leaf_ratio(loop, axis, "vision_estimator", SAMPLE.p_BT.start + i, w)[0]
+        assert abs(gain - 1.0) < 0.005, (axis, gain)
+        yaw = _leaf_ratio(loop, axis, "vision_estimator", SAMPLE.yaw, w)[0]
+        assert abs(yaw) < 0.01, (axis, yaw)  # rad per m

@@ -1,5 +1,6 @@
 """What the `hsvs` subcommands share: exit codes, output folders proven writable before a
-run, and the options (and their checks) of the commands that run many simulations."""
+run, the options (and their checks) of the commands that run many simulations, and the
+--blocks FILE.py option (a user's own blocks, checked before anything runs)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,12 @@ import argparse
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hsvs_drake.config import ConfigError
+from hsvs_drake.config import ConfigError, Scenario
+
+if TYPE_CHECKING:
+    from hsvs_drake.loop.blocks_file import BlocksFile
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3  # the run diverged or the simulator stopped; outputs are written
@@ -116,3 +121,48 @@ def check_run_options(args: argparse.Namespace) -> None:
         raise ConfigError(f"--workers {args.workers}: must be a positive integer")
     if args.scheduler and not args.scheduler.startswith("tcp://"):
         raise ConfigError(f"--scheduler {args.scheduler}: must look like tcp://HOST:PORT")
+
+
+def add_blocks_option(p: argparse.ArgumentParser) -> None:
+    """The --blocks FILE.py option: the user's own blocks (`hsvs_drake.loop.blocks_file`).
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    """
+    p.add_argument(
+        "--blocks",
+        metavar="FILE.py",
+        help="a Python file defining BLOCKS = {name: factory(scenario, stock)}: your own blocks in the loop",
+    )
+
+
+def checked_blocks(args: argparse.Namespace, scenario: Scenario) -> BlocksFile | None:
+    """The --blocks file loaded, and checked by building the scenario's diagram with it
+    once, before anything runs; None without --blocks.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``blocks`` (a path or None).
+    scenario : Scenario
+        The scenario the blocks go in (loaded, so valid).
+
+    Returns
+    -------
+    BlocksFile or None
+        The blocks by name.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file (and the block and port) if it cannot be used.
+    """
+    if args.blocks is None:
+        return None
+    from hsvs_drake.loop.blocks_file import check_blocks, load_blocks
+
+    blocks = load_blocks(args.blocks)
+    check_blocks(scenario, blocks)
+    return blocks

@@ -10,7 +10,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hsvs_drake.commands.common import EXIT_RUN_FAILED, add_scenario_command, writable_dir
+from hsvs_drake.commands.common import (
+    EXIT_RUN_FAILED,
+    add_blocks_option,
+    add_scenario_command,
+    checked_blocks,
+    writable_dir,
+)
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 
 
@@ -66,7 +72,7 @@ def _video_path(text: str, scenario: Scenario) -> Path:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    """`hsvs simulate SCENARIO --out DIR`: 0, or `EXIT_RUN_FAILED` if the run diverged or failed."""
+    """`hsvs simulate SCENARIO --out DIR [--blocks FILE.py]`: 0, or `EXIT_RUN_FAILED` if the run diverged or failed."""
     from hsvs_drake.sim.simulate import run, write_outputs
 
     scenario = load_scenario(args.scenario)
@@ -74,9 +80,12 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.video is not None and not args.video.strip():
         raise ConfigError("--video: empty; give a file name such as out/camera.avi")
     video = _video_path(args.video, scenario) if args.video else None
-    result = run(scenario, video=video)
+    blocks = checked_blocks(args, scenario)
+    result = run(scenario, video=video, blocks=blocks)
     paths = write_outputs(result, args.out, replay=not args.no_replay) + result.files
     m = result.metrics
+    if blocks:
+        print(f"{scenario.name}: with the blocks {', '.join(blocks)} of {args.blocks}")
     print(
         f"{scenario.name}: error mean [mm] x {m['pos_error_mean_mm'][0]:.2f}, y {m['pos_error_mean_mm'][1]:.2f},"
         f" z {m['pos_error_mean_mm'][2]:.2f}; yaw {m['yaw_error_mean_deg']:.3f} deg;"
@@ -139,6 +148,7 @@ def add_simulate_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument(
         "--video", help="also write the camera's frames to this .avi/.mp4, with calibration, times, truth"
     )
+    add_blocks_option(p)
     return p
 
 

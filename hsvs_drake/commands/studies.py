@@ -1,6 +1,6 @@
-"""`hsvs sweep`, `hsvs budget` and `hsvs margins`: the studies of a scenario (a field
-over values and seeds, the error budget of its noise sources, the position loop's
-stability margins)."""
+"""`hsvs sweep` and `hsvs budget`: the studies of a scenario that run it many times (a
+field over values and seeds, the error budget of its noise sources), with the user's
+own blocks if --blocks names a file. (`hsvs margins` is in `hsvs_drake.commands.margins`.)"""
 
 from __future__ import annotations
 
@@ -8,22 +8,40 @@ import argparse
 import time
 from pathlib import Path
 
-from hsvs_drake.commands.common import add_run_options, add_scenario_command, check_run_options, writable_dir
-from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.commands.common import (
+    add_blocks_option,
+    add_run_options,
+    add_scenario_command,
+    check_run_options,
+    checked_blocks,
+    writable_dir,
+)
+from hsvs_drake.config import load_scenario
 
 
 def _sweep(args: argparse.Namespace) -> int:
     """`hsvs sweep SCENARIO --param FIELD=V1,V2,...`, every value over every seed: 0."""
-    from hsvs_drake.config.overrides import parse_param
+    from hsvs_drake.config.overrides import normalized_values, parse_param
     from hsvs_drake.studies.sweep import plot_sweep, summarize, sweep
 
     check_run_options(args)
     field, values = parse_param(args.param)
     out = writable_dir(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
+    scenario = load_scenario(args.scenario)
+    normalized_values(scenario, field, values)  # every value checked before the blocks are built
+    blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
     counts: dict = {}
     table = sweep(
-        args.scenario, field, values, range(args.seeds), out, args.workers, args.scheduler, counts=counts
+        args.scenario,
+        field,
+        values,
+        range(args.seeds),
+        out,
+        args.workers,
+        args.scheduler,
+        counts=counts,
+        blocks=blocks,
     )
     rows = [r for r in table if r["param"] == field]  # another --param's rows are not this summary's
     plot = plot_sweep(rows, field, out / "sweep.png")
@@ -52,8 +70,10 @@ def _budget(args: argparse.Namespace) -> int:
 
     check_run_options(args)
     out = writable_dir(args.out or f"results/budget/{Path(args.scenario).stem}")
+    scenario = load_scenario(args.scenario)
+    blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
-    rows, counts = budget(args.scenario, range(args.seeds), out, args.workers, args.scheduler)
+    rows, counts = budget(scenario, range(args.seeds), out, args.workers, args.scheduler, blocks=blocks)
     print(
         f"budget of {Path(args.scenario).name}: {counts['ran']} runs, {counts['reused']} reused"
         + (f", {counts['stale']} stale rows dropped (scenario or version changed)" if counts["stale"] else "")
@@ -69,45 +89,6 @@ def _budget(args: argparse.Namespace) -> int:
     return 0
 
 
-def _margins(args: argparse.Namespace) -> int:
-    """`hsvs margins SCENARIO`, also against --rates and --delays: 0."""
-    from hsvs_drake.studies.margins import margins, plot_margins
-
-    scenario = load_scenario(args.scenario)
-    if args.out:
-        writable_dir(args.out)
-    result = margins(scenario)
-    print(f"{scenario.name}: position loop, broken at the position measurement")
-    for m in result:
-        print(
-            f"  {m.axis}: gain margin {m.gain_margin_db:.1f} dB at {m.phase_crossover_rad_s:.2f} rad/s,"
-            f" phase margin {m.phase_margin_deg:.1f} deg at crossover {m.crossover_rad_s:.2f} rad/s,"
-            f" delay margin {1000 * m.delay_margin_s:.0f} ms"
-        )
-    for field, text in (("camera.rate_hz", args.rates), ("link.delay_s", args.delays)):
-        if not text:
-            continue
-        from hsvs_drake.config.overrides import apply_value
-
-        print(f"  against {field}:")
-        for value in [v.strip() for v in text.split(",") if v.strip()]:
-            try:
-                varied = apply_value(scenario, field, value)
-            except ConfigError as e:
-                option = "--rates" if field == "camera.rate_hz" else "--delays"
-                raise ConfigError(str(e).replace("--param", option, 1)) from None
-            rows = margins(varied)
-            cells = ", ".join(
-                f"{m.axis} PM {m.phase_margin_deg:.1f} deg @ {m.crossover_rad_s:.2f} rad/s, DM {1000 * m.delay_margin_s:.0f} ms"
-                for m in rows
-            )
-            print(f"    {field}={value}: {cells}")
-    if args.out:
-        for path in plot_margins(scenario, Path(args.out)):
-            print(f"  wrote {path}")
-    return 0
-
-
 def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register `hsvs sweep` in the subcommands `sub`; returns its parser."""
     p = add_scenario_command(sub, "sweep", "sweep one scalar scenario field over values and seeds", _sweep)
@@ -115,6 +96,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
         "--param", required=True, help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000"
     )
     add_run_options(p, seeds=10, out_help="results directory (default results/sweeps/<scenario>_<field>)")
+    add_blocks_option(p)
     return p
 
 
@@ -124,13 +106,5 @@ def add_budget_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
         sub, "budget", "error budget: ideal, each wind/uncertainty source alone, all", _budget
     )
     add_run_options(p, seeds=5, out_help="results directory (default results/budget/<scenario>)")
-    return p
-
-
-def add_margins_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register `hsvs margins` in the subcommands `sub`; returns its parser."""
-    p = add_scenario_command(sub, "margins", "gain, phase and delay margins of the position loop", _margins)
-    p.add_argument("--out", help="directory for the Bode and Nyquist plots")
-    p.add_argument("--rates", help="also against recognition rate, e.g. 30,60,120,350,1000")
-    p.add_argument("--delays", help="also against link delay (s), e.g. 0.004,0.05,0.1,0.2")
+    add_blocks_option(p)
     return p

@@ -128,3 +128,76 @@ def plot_relative_errors(result: SimulationResult, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     fig.suptitle(_title(f"{result.scenario.name}: relative pose error (shaded: evaluation window)"))
     return save_figure(fig, path)
+
+
+def plot_loop_responses(
+    title: str,
+    model: dict[str, tuple],
+    out_dir: Path,
+    measured: dict[str, tuple] | None = None,
+) -> list[Path]:
+    """Bode and Nyquist plots of open loops per axis: the model's as lines, a measured
+    response (if given) as markers of the same colour.
+
+    Parameters
+    ----------
+    title : str
+        The Bode plot's title (a scenario's name is escaped).
+    model : dict of str to (ndarray, ndarray)
+        Per axis label, (ω in rad/s, L(jω) complex) of the model.
+    out_dir : Path
+        Output directory (created if missing).
+    measured : dict of str to (ndarray, ndarray), optional
+        Per axis label, (ω in rad/s, L(jω) complex) as measured.
+
+    Returns
+    -------
+    list of Path
+        bode.png and nyquist.png, in that order.
+    """
+    import numpy as np
+    from matplotlib.patches import Circle
+
+    out = Path(out_dir)
+    fig = new_figure(figsize=(8, 7))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    bode_colors = {}
+    for axis, (omega, L) in model.items():
+        (line,) = ax_m.semilogx(omega, 20 * np.log10(np.abs(L)), label=f"{axis} model")
+        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(L))), color=line.get_color())
+        bode_colors[axis] = line.get_color()
+    for axis, (omega, L) in (measured or {}).items():
+        phase = np.degrees(np.unwrap(np.angle(L)))
+        # The measured phase on the model's branch (unwrapping starts at each one's first ω).
+        m_omega, m_L = model[axis]
+        near = np.degrees(np.unwrap(np.angle(m_L)))[np.argmin(np.abs(m_omega - omega[0]))]
+        phase += 360.0 * np.round((near - phase[0]) / 360.0)
+        style = dict(color=bode_colors.get(axis), marker="o", ms=3, ls="none")
+        ax_m.semilogx(omega, 20 * np.log10(np.abs(L)), label=f"{axis} measured", **style)
+        ax_p.semilogx(omega, phase, **style)
+    ax_m.axhline(0, color="k", lw=0.8)
+    ax_p.axhline(-180, color="k", lw=0.8)
+    ax_m.set_ylabel("|L| [dB]")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("ω [rad/s]")
+    ax_m.legend(ncol=2 if measured else 1)
+    ax_m.set_title(_title(title))
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+    bode = save_figure(fig, out / "bode.png")
+    fig = new_figure(figsize=(6, 6))
+    ax = fig.subplots()
+    for axis, (_, L) in model.items():
+        keep = np.abs(L) < 10
+        ax.plot(L.real[keep], L.imag[keep], color=bode_colors[axis], label=f"{axis} model")
+    for axis, (_, L) in (measured or {}).items():
+        ax.plot(L.real, L.imag, "o", ms=3, color=bode_colors.get(axis), label=f"{axis} measured")
+    ax.plot([-1], [0], "r+", ms=12)
+    ax.add_patch(Circle((0, 0), 1, fill=False, ls=":", color="0.5"))
+    ax.set_xlim(-3, 1.5)
+    ax.set_ylim(-3, 1.5)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title("Nyquist (model: |L| < 10)")
+    return [bode, save_figure(fig, out / "nyquist.png")]

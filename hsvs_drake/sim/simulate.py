@@ -17,6 +17,7 @@ import json
 import sys
 import time
 from collections import OrderedDict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,6 +29,7 @@ from hsvs_drake.config import Scenario, validate
 from hsvs_drake.estimation.ekf_system import EKF_STATS
 from hsvs_drake.io.files import replace_file
 from hsvs_drake.io.plots import plot_relative_errors, plot_trajectory
+from hsvs_drake.loop.blocks import BlockFactory
 from hsvs_drake.loop.diagram import BuiltDiagram, build_diagram, set_initial_conditions
 from hsvs_drake.seeding import seed_all
 from hsvs_drake.sensors.camera_model import CameraModel
@@ -135,6 +137,7 @@ def run(
     out_dir: str | Path | None = None,
     replay: bool = True,
     video: str | Path | None = None,
+    blocks: Mapping[str, BlockFactory] | None = None,
 ) -> SimulationResult:
     """Simulate the scenario; return its metrics and log (and write them to out_dir).
 
@@ -151,6 +154,8 @@ def run(
     video : str or Path, optional
         Record the camera's frames to this .avi/.mp4, with the calibration, frame times
         and truth beside it (`hsvs_drake.io.video`); listed in the result's ``files``.
+    blocks : mapping of str to callable, optional
+        The user's own blocks by name (`hsvs_drake.loop.blocks`).
 
     Returns
     -------
@@ -159,7 +164,8 @@ def run(
         (N,) array).
     """
     validate(scenario)
-    done = simulate(scenario, build_diagram(scenario, video=video) if video else None)
+    built = build_diagram(scenario, video=video, blocks=blocks) if video or blocks else None
+    done = simulate(scenario, built)
     result = _result(done, scenario)
     if done.built.video is not None:
         result.files = done.built.video.close(CameraModel.from_config(scenario.camera))
@@ -193,7 +199,9 @@ def run_built(built: BuiltDiagram, scenario: Scenario, seed: int) -> SimulationR
     seeded = _with_seed(scenario, seed)
     if built.world_seed is not None and built.world_seed != seed:
         if built.video is not None:
-            raise ValueError("a diagram that records video is not rebuilt for another seed: build one per seed")
+            raise ValueError(
+                "a diagram that records video is not rebuilt for another seed: build one per seed"
+            )
         built = build_diagram(seeded, blocks=built.blocks)
     return _result(simulate(scenario, built, seed), seeded)
 
@@ -204,16 +212,21 @@ _BUILT: OrderedDict[str, BuiltDiagram] = OrderedDict()
 _BUILT_KEPT = 4
 
 
-def _build_key(scenario: Scenario) -> str:
-    """The scenario's identity (`scenario_identity`) without its seed, unless the seed
-    draws the true world (dispersion): then the diagram itself differs from seed to seed."""
+def _build_key(scenario: Scenario, blocks: Mapping[str, BlockFactory] | None = None) -> str:
+    """The scenario's identity (`scenario_identity`, the blocks' included) without its
+    seed, unless the seed draws the true world (dispersion): then the diagram itself
+    differs from seed to seed. The factories' object ids are part of it too (two closures
+    can share a qualified name)."""
+    factories = "".join(f":{name}={id(f)}" for name, f in sorted((blocks or {}).items()))
     if has_dispersion(scenario.uncertainty):
-        return scenario_identity(scenario, scenario.simulation.seed)
+        return scenario_identity(scenario, scenario.simulation.seed, blocks) + factories
     unseeded = dc.replace(scenario, simulation=dc.replace(scenario.simulation, seed=0))
-    return scenario_identity(unseeded, None)
+    return scenario_identity(unseeded, None, blocks) + factories
 
 
-def run_reusing(scenario: Scenario) -> tuple[SimulationResult, float]:
+def run_reusing(
+    scenario: Scenario, blocks: Mapping[str, BlockFactory] | None = None
+) -> tuple[SimulationResult, float]:
     """`run(scenario)` on a diagram this process has already built for the same scenario
     with another seed, if it has one (the seeds live in the Context).
 
@@ -221,6 +234,8 @@ def run_reusing(scenario: Scenario) -> tuple[SimulationResult, float]:
     ----------
     scenario : Scenario
         What to run, with its seed in ``simulation.seed``.
+    blocks : mapping of str to callable, optional
+        The user's own blocks by name (part of the cache's key).
 
     Returns
     -------
@@ -229,11 +244,11 @@ def run_reusing(scenario: Scenario) -> tuple[SimulationResult, float]:
         (0 when one was reused).
     """
     validate(scenario)
-    key = _build_key(scenario)
+    key = _build_key(scenario, blocks)
     built, build_s = _BUILT.get(key), 0.0
     if built is None:
         start = time.perf_counter()
-        built = build_diagram(scenario)
+        built = build_diagram(scenario, blocks=blocks)
         build_s = time.perf_counter() - start
         _BUILT[key] = built
         while len(_BUILT) > _BUILT_KEPT:

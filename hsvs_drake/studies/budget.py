@@ -15,7 +15,7 @@ import dataclasses as dc
 import gc
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +121,7 @@ def budget_cases(scenario: Scenario) -> dict[str, Scenario]:
     return cases
 
 
-def run_case(case: str, scenario: Scenario, seed: int) -> dict:
+def run_case(case: str, scenario: Scenario, seed: int, blocks: Mapping | None = None) -> dict:
     """One budget run → one row (a failed run is a row too, with its status).
 
     Parameters
@@ -132,6 +132,8 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
         The case's scenario (not modified; the seed is set on a copy).
     seed : int
         Seed of the run.
+    blocks : mapping of str to callable, optional
+        The user's own blocks (in the run and its identity).
 
     Returns
     -------
@@ -145,9 +147,9 @@ def run_case(case: str, scenario: Scenario, seed: int) -> dict:
 
     s = copy.deepcopy(scenario)
     s.simulation.seed = seed
-    row = {"case": case, "seed": seed, "identity": scenario_identity(scenario, seed)}
+    row = {"case": case, "seed": seed, "identity": scenario_identity(scenario, seed, blocks)}
     try:
-        m = run_reusing(s)[0].metrics
+        m = run_reusing(s, blocks)[0].metrics
     except Exception as e:  # a diverged run can throw; record it and go on
         row["status"] = f"failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}"
         return row
@@ -174,6 +176,7 @@ def budget(
     out_dir: str | Path,
     workers: int | None = None,
     scheduler: str | None = None,
+    blocks: Mapping | None = None,
 ) -> tuple[list[dict], dict]:
     """Run (or resume) the error budget of a scenario.
 
@@ -188,6 +191,8 @@ def budget(
         Where `budget_runs.csv`, `budget.csv` and `budget.png` go.
     workers, scheduler
         Local worker processes, or a Dask scheduler address (tcp://HOST:PORT).
+    blocks : mapping of str to callable, optional
+        The user's own blocks, in every case's runs and in their identity.
 
     Returns
     -------
@@ -201,7 +206,7 @@ def budget(
     out.mkdir(parents=True, exist_ok=True)
     runs_path = out / RUNS_FILE
     seeds = sorted({int(s) for s in seeds})
-    wanted = {(c, seed): scenario_identity(s, seed) for c, s in cases.items() for seed in seeds}
+    wanted = {(c, seed): scenario_identity(s, seed, blocks) for c, s in cases.items() for seed in seeds}
     drop_torn_tail(runs_path)  # a row torn by an interruption; the next one must not join it
     existing = read_table(runs_path)
     kept = [r for r in existing if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
@@ -213,7 +218,7 @@ def budget(
     if todo:
         n = workers or min(len(todo), os.cpu_count() or 1)
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
-            futures = [pool.submit(run_case, c, cases[c], seed) for c, seed in todo]
+            futures = [pool.submit(run_case, c, cases[c], seed, blocks) for c, seed in todo]
             for fut in wait_all(pool, futures, "budget"):
                 append_row(runs_path, fut.result(), RUN_COLUMNS)
                 bar.update()

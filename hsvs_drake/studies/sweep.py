@@ -13,7 +13,7 @@ invisible to Python's GC otherwise).
 
 import gc
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -49,14 +49,15 @@ METRIC_COLUMNS = (
 COLUMNS = KEY_COLUMNS + METRIC_COLUMNS
 
 
-def run_identity(scenario: Scenario, param: str, value: str, seed: int) -> str:
+def run_identity(scenario: Scenario, param: str, value: str, seed: int, blocks: Mapping | None = None) -> str:
     """What a run depends on: a hash of the scenario resolved with the override, the
-    parameter, the value, the seed and the package version (16 hex digits)."""
+    parameter, the value, the seed, the package version and the user's blocks (a blocks
+    file's SHA-256; 16 hex digits)."""
     resolved = apply_value(scenario, param, value)
-    return scenario_identity(resolved, seed)
+    return scenario_identity(resolved, seed, blocks)
 
 
-def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
+def run_one(scenario: Scenario, param: str, value: str, seed: int, blocks: Mapping | None = None) -> dict:
     """One sweep run → one table row (never raises: a failure is a row too).
 
     Parameters
@@ -69,6 +70,9 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
         Its value for this run, as text.
     seed : int
         The run's seed.
+    blocks : mapping of str to callable, optional
+        The user's own blocks (`hsvs_drake.loop.blocks_file.BlocksFile` pickles as its
+        path: a worker loads the file itself).
 
     Returns
     -------
@@ -86,10 +90,10 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int) -> dict:
         "param": param,
         "value": value,
         "seed": seed,
-        "identity": run_identity(scenario, param, value, seed),
+        "identity": run_identity(scenario, param, value, seed, blocks),
     }
     try:
-        result, row["build_time_s"] = run_reusing(s)
+        result, row["build_time_s"] = run_reusing(s, blocks)
         m = result.metrics
         err_max = max(m["pos_error_max_mm"])
         row.update(
@@ -128,6 +132,7 @@ def sweep(
     stop_after: int | None = None,
     on_row: Callable[[dict], None] | None = None,
     counts: dict | None = None,
+    blocks: Mapping | None = None,
 ) -> list[dict]:
     """Run the sweep (resuming what `out_dir` already holds); return the whole table.
 
@@ -156,6 +161,8 @@ def sweep(
         because their identity (see `run_identity`) matches, runs made now, rows dropped
         because the scenario, the value or the package changed since they were made, and
         how many diagrams the workers built, in how long, against the runs' own time (s).
+    blocks : mapping of str to callable, optional
+        The user's own blocks, in every run and in its identity.
 
     Returns
     -------
@@ -170,7 +177,7 @@ def sweep(
     table = out / RESULTS_FILE
     drop_torn_tail(table)
     seeds = list(dict.fromkeys(int(s) for s in seeds))
-    wanted = {(v, s): run_identity(scenario, param, v, s) for v in values for s in seeds}
+    wanted = {(v, s): run_identity(scenario, param, v, s, blocks) for v in values for s in seeds}
     rows = read_table(table)
 
     def is_stale(r: dict) -> bool:  # made by another scenario, value text or version
@@ -193,7 +200,7 @@ def sweep(
         return read_table(table)
     n = workers or min(len(todo), os.cpu_count() or 1)
     with executor(n, scheduler) as pool, progress_bar(len(done) + len(todo), len(done)) as bar:
-        futures = [pool.submit(run_one, scenario, param, v, s) for v, s in todo]
+        futures = [pool.submit(run_one, scenario, param, v, s, blocks) for v, s in todo]
         for fut in wait_all(pool, futures, "sweep"):
             row = fut.result()
             append_row(table, row, COLUMNS)
