@@ -80,7 +80,7 @@ def test_cli_margins_and_plots(tmp_path, capsys):
 
 
 def test_cli_margins_against_rates_and_delays(tmp_path, capsys):
-    argv = ["margins", str(DIAGRAMS / "position_hold_truth.yaml"), "--out", str(tmp_path)]
+    argv = ["margins", str(DIAGRAMS / "position_hold.yaml"), "--out", str(tmp_path)]
     assert main([*argv, "--delays", "0.004,0.1"]) == 0
     out = capsys.readouterr().out
     assert "link.delay_s=0.004:" in out and "link.delay_s=0.1:" in out
@@ -387,9 +387,10 @@ def _hand_and_derived(scenario, blocks=None):
             "position_hold_vision",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="the derived loop has the alpha-beta velocity filter (a camera-rate "
-                "filter inside the 250 Hz feedback, linearized at one tick); the hand model "
-                "assumes ideal velocity: +3.6 dB at crossover, for a measured response to settle",
+                reason="the hand model assumes ideal velocity; the derived loop has the "
+                "alpha-beta filter (its models over a beat of the 350/250 Hz rates averaged) "
+                "and agrees with the measured loop within 0.12 dB / 1.2 deg, the hand model "
+                "5 dB off it (test_measured)",
             ),
         ),
         pytest.param(

@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 from pydrake.systems.analysis import InitializeParams, Simulator
@@ -34,36 +35,17 @@ from pydrake.systems.primitives import Demultiplexer, Linearize, Multiplexer
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.io.dot import _sinks, _source
+from hsvs_drake.studies.leaf_linear import (
+    DISCRETE,
+    UNRESTRICTED,
+    LeafModel,
+    LeafProbe,
+    Port,
+    leaf_model,
+    mean_model,
+)
 
-# Central-difference step: h = STEP · max(1, |v|), relative where values are large
-# (pixels). Large enough that the PnP's refinement, which stops once a step moves the pose
-# less than 1e-6 m, moves ~100 times more (0.3 px ≈ 3e-4 m at 0.6 m); the truncation
-# error, O(h²) relative, stays ~1e-6.
-STEP = 1e-3
 SETTLE_S = 0.3  # operating point: run this long from rest at the setpoint, s
-
-Port = tuple[str, int]  # (leaf path name, port index)
-
-
-@dataclass
-class LeafModel:
-    """The linear model of one leaf (or of the continuous group, `kind` "continuous").
-
-    x⁺ = A x + B u at each tick (discrete) or ẋ = A x + B u (continuous); y = C x + D u.
-    u stacks the vector inputs `inputs` (in order), y the vector outputs `outputs`.
-    """
-
-    name: str
-    kind: str  # "discrete", "feedthrough" or "continuous"
-    inputs: list[tuple[Port, int]]  # (input port, size)
-    outputs: list[tuple[Port, int]]  # (output port, size)
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    D: np.ndarray
-    period: float = 0.0  # s (discrete)
-    offset: float = 0.0  # s, ticks at offset + k period
-    order: int = 1  # of its update within a tick: 0 unrestricted, 1 discrete (Drake's order)
 
 
 @dataclass
@@ -161,12 +143,6 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
 # --- which leaf is what -----------------------------------------------------------------
 
 
-def _vector_ports(system: System, kind: str) -> list[int]:
-    n = system.num_input_ports() if kind == "input" else system.num_output_ports()
-    get = system.get_input_port if kind == "input" else system.get_output_port
-    return [i for i in range(n) if get(i).get_data_type() == PortDataType.kVectorValued and get(i).size() > 0]
-
-
 def _continuous_group(flat: FlatDiagram, root_context: Context) -> set[str]:
     """Path names of the leaves with continuous state and of every leaf joined to one of
     them by an abstract connection (transitively): the plant, propellers, Drake sensors."""
@@ -190,10 +166,6 @@ def _continuous_group(flat: FlatDiagram, root_context: Context) -> set[str]:
     return group
 
 
-# The order in which Drake handles the updates of one tick: unrestricted, then discrete.
-UNRESTRICTED, DISCRETE = 0, 1
-
-
 def _timing(system: System, sub: Context) -> tuple[float, float, int] | None:
     """(period, offset, order) of the leaf's periodic update (s, s, `UNRESTRICTED` or
     `DISCRETE`), or None if it has none.
@@ -203,7 +175,7 @@ def _timing(system: System, sub: Context) -> tuple[float, float, int] | None:
     attribute = system.GetUniquePeriodicDiscreteUpdateAttribute()
     if attribute is not None:
         return attribute.period_sec(), attribute.offset_sec(), DISCRETE
-    probe = _Probe(system, sub)
+    probe = LeafProbe(system, sub)
     times: list[float] = []
     sim = probe.simulator
     sim.set_monitor(lambda c: times.append(c.get_time()) or None)
@@ -218,133 +190,6 @@ def _timing(system: System, sub: Context) -> tuple[float, float, int] | None:
             period = float(np.median(np.diff(events)))
             return period, float(events[0] % period), UNRESTRICTED
     return None
-
-
-class _Probe:
-    """A leaf in a Context of its own: its state and parameters copied from `sub`, its
-    connected inputs fixed to their values there; `evaluate(x, u)` gives its outputs
-    and its state after one tick of its periodic update."""
-
-    def __init__(self, system: System, sub: Context):
-        self.system = system
-        self.simulator = Simulator(system, system.CreateDefaultContext())
-        self.context = self.simulator.get_mutable_context()
-        self.base = system.CreateDefaultContext()
-        self.base.SetTimeStateAndParametersFrom(sub)
-        self.inputs, values = [], []
-        for i in range(system.num_input_ports()):
-            port = system.get_input_port(i)
-            if not port.HasValue(sub):
-                continue
-            if port.get_data_type() == PortDataType.kVectorValued:
-                self.inputs.append((i, port.size()))
-                values.append(np.array(port.Eval(sub), dtype=float))
-            else:
-                port.FixValue(self.context, port.EvalAbstract(sub).Clone())
-        self.u0 = np.concatenate(values) if values else np.zeros(0)
-        self.outputs = [(i, system.get_output_port(i).size()) for i in _vector_ports(system, "output")]
-        self.groups = [
-            self.base.get_discrete_state(g).size() for g in range(self.base.num_discrete_state_groups())
-        ]
-        self.x0 = np.concatenate(
-            [self.base.get_discrete_state(g).value() for g in range(len(self.groups))] or [np.zeros(0)]
-        )
-        self.fast = (
-            system.GetUniquePeriodicDiscreteUpdateAttribute() is not None
-            and self.base.num_abstract_states() == 0
-        )
-        self.period = 0.0
-        self.reset()
-
-    def reset(self, u: np.ndarray | None = None) -> None:
-        """Back to the copied state, the inputs at `u` (default: their values)."""
-        self.context.SetTimeStateAndParametersFrom(self.base)
-        u = self.u0 if u is None else u
-        k = 0
-        for i, n in self.inputs:
-            self.system.get_input_port(i).FixValue(self.context, u[k : k + n])
-            k += n
-
-    def _set_x(self, x: np.ndarray) -> None:
-        k = 0
-        for g, n in enumerate(self.groups):
-            self.context.SetDiscreteState(g, x[k : k + n])
-            k += n
-
-    def evaluate(self, x: np.ndarray, u: np.ndarray, update: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(outputs y, state after the tick x⁺) at state `x` and inputs `u`."""
-        self.reset(u)
-        self._set_x(x)
-        y = [
-            np.array(self.system.get_output_port(i).Eval(self.context), dtype=float) for i, _ in self.outputs
-        ]
-        y = np.concatenate(y) if y else np.zeros(0)
-        if not update or not self.groups:
-            return y, x
-        if self.fast:
-            values = self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
-            return y, np.concatenate([values.get_vector(g).value() for g in range(len(self.groups))])
-        t = self.context.get_time()
-        self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
-        self.simulator.AdvanceTo(t + 0.5 * self.period)
-        d = self.context.get_discrete_state()
-        return y, np.concatenate([d.get_vector(g).value() for g in range(len(self.groups))])
-
-
-def _central_difference(probe: _Probe, j: int, h: float, update: bool, size: int) -> np.ndarray:
-    """∂[x⁺, y]/∂v_j ≈ (f(v + h e_j) - f(v - h e_j)) / 2h, v = [x, u]; zeros where the
-    leaf's code refuses the perturbed value (a count or an index off its integer, which
-    is bookkeeping, not a signal of the loop)."""
-    nx = len(probe.x0)
-    f = []
-    for sign in (1.0, -1.0):
-        x, u = probe.x0.copy(), probe.u0.copy()
-        if j < nx:
-            x[j] += sign * h
-        else:
-            u[j - nx] += sign * h
-        try:
-            y, xp = probe.evaluate(x, u, update)
-        except Exception:  # noqa: BLE001 - any refusal means the same: not differentiable
-            return np.zeros(size)
-        f.append(np.concatenate([xp, y]))
-    return (f[0] - f[1]) / (2.0 * h)
-
-
-def _differences(probe: _Probe, update: bool) -> tuple[np.ndarray, ...]:
-    """A, B, C, D of the leaf in `probe` by central differences at its copied state."""
-    x0, u0 = probe.x0, probe.u0
-    nx = len(x0)
-    J0 = np.concatenate(probe.evaluate(x0, u0, update)[::-1])  # [x⁺, y] at the point itself
-    columns = []
-    for j in range(nx + len(u0)):
-        v = x0[j] if j < nx else u0[j - nx]
-        h = STEP * max(1.0, abs(v))
-        columns.append(_central_difference(probe, j, h, update, len(J0)))
-    J = np.column_stack(columns) if columns else np.zeros((len(J0), 0))
-    J[~np.isfinite(J)] = 0.0
-    return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
-
-
-def _leaf_model(name: str, system: System, sub: Context, timing: tuple | None) -> tuple[LeafModel, _Probe]:
-    """The leaf's linear model from its own code, its state taken from `sub` (and the
-    probe that took it)."""
-    probe = _Probe(system, sub)
-    if timing is not None:
-        probe.period = timing[0]
-    A, B, C, D = _differences(probe, timing is not None)
-    model = LeafModel(
-        name,
-        "discrete" if timing is not None else "feedthrough",
-        [((name, i), n) for i, n in probe.inputs],
-        [((name, i), n) for i, n in probe.outputs],
-        A,
-        B,
-        C,
-        D,
-        *(timing or (0.0, 0.0, DISCRETE)),
-    )
-    return model, probe
 
 
 def _continuous_model(flat: FlatDiagram, group: set[str], root: Context) -> LeafModel:
@@ -396,13 +241,67 @@ def _continuous_model(flat: FlatDiagram, group: set[str], root: Context) -> Leaf
 
 
 BEFORE_TICK_S = 1e-7  # a discrete leaf is taken this long before its tick (s): nothing of it handled
+MAX_BEAT_TICKS = 100  # the most ticks a leaf's model is averaged over
+
+
+def _upstream_periods(flat: FlatDiagram, timings: dict, group: set[str]) -> dict[str, set[float]]:
+    """For each leaf, the periods of the discrete leaves its inputs come from, through any
+    chain of leaves outside the continuous group (which resamples everything)."""
+    feeds: dict[str, set[str]] = {}
+    for dst, src in flat.sources.items():
+        if src[0] not in group:
+            feeds.setdefault(dst[0], set()).add(src[0])
+    out = {}
+    for name in timings:
+        seen, todo = set(), list(feeds.get(name, ()))
+        while todo:
+            leaf = todo.pop()
+            if leaf not in seen:
+                seen.add(leaf)
+                todo.extend(feeds.get(leaf, ()))
+        out[name] = {timings[leaf][0] for leaf in seen if timings.get(leaf)}
+    return out
+
+
+def beat_ticks(period: float, upstream: set[float]) -> int:
+    """Ticks of a leaf of `period` in one beat with the rates upstream of it: the least
+    common multiple of the periods (as fractions of a second), over `period`; at most
+    `MAX_BEAT_TICKS`.
+
+    Parameters
+    ----------
+    period : float
+        The leaf's period, s.
+    upstream : set of float
+        The periods of the discrete leaves upstream, s.
+
+    Returns
+    -------
+    int
+        lcm(period, *upstream) / period, between 1 and `MAX_BEAT_TICKS`.
+    """
+
+    def fraction(T: float) -> Fraction:
+        return Fraction(T).limit_denominator(1_000_000)
+
+    beat = fraction(period)
+    for T in upstream:
+        f = fraction(T)
+        # lcm(a/b, c/d) = lcm(a, c) / gcd(b, d)
+        beat = Fraction(math.lcm(beat.numerator, f.numerator), math.gcd(beat.denominator, f.denominator))
+    return max(1, min(MAX_BEAT_TICKS, round(beat / fraction(period))))
 
 
 def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
     """Every leaf's linear model (and the continuous group's), from the operating point.
 
-    Each discrete leaf is taken just before its first tick after the operating point's
-    time (the root simulator is advanced there: `op` is used up).
+    Each discrete leaf is taken just before each of its ticks over one beat with the rates
+    upstream of it (`beat_ticks`), from the first after the operating point's time, and
+    its models averaged (`mean_model`): a leaf that reads slower or unrelated rates (an
+    alpha-beta filter updated when a camera frame is new, an EKF when a vision sample
+    arrives) acts differently from tick to tick, and the mean is its time-invariant part
+    (as the sampling of `loop_model` takes the mean over a beat). The root simulator is
+    advanced over the beats: `op` is used up.
 
     Parameters
     ----------
@@ -421,29 +320,34 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
     models = [_continuous_model(flat, group, root)] if group else []
     read = {src[0] for src in flat.sources.values()}
     fed = {dst[0] for dst in flat.sources}
+    names = sorted((read & fed) - group)
+    timings = {n: _timing(flat.leaves[n], flat.leaves[n].GetMyContextFromRoot(root)) for n in names}
+    upstream = _upstream_periods(flat, timings, group)
     pending = []
     t_now = root.get_time()
-    for name in sorted((read & fed) - group):
-        system = flat.leaves[name]
-        timing = _timing(system, system.GetMyContextFromRoot(root))
-        if timing is None:
-            models.append(_leaf_model(name, system, system.GetMyContextFromRoot(root), None)[0])
+    for name in names:
+        if timings[name] is None:
+            models.append(
+                leaf_model(name, flat.leaves[name], flat.leaves[name].GetMyContextFromRoot(root), None)[0]
+            )
             continue
-        period, offset, order = timing
+        period, offset, order = timings[name]
         n = np.ceil((t_now + 2 * BEFORE_TICK_S - offset) / period)
-        pending.append((offset + n * period, order, name, timing))
-    ticks = sorted({p[0] for p in pending})
-    for tick in ticks:
+        for k in range(beat_ticks(period, upstream[name])):
+            # Ticks of different leaves at one instant must compare equal: to 1 ns.
+            pending.append((round(offset + (n + k) * period, 9), order, name))
+    taken: dict[str, list[LeafModel]] = {}
+    for tick in sorted({p[0] for p in pending}):
         sim.AdvanceTo(max(root.get_time(), tick - BEFORE_TICK_S))
         work = root.Clone()  # this tick's unrestricted updates applied as they are taken
-        for _, order, name, timing in sorted(p for p in pending if p[0] == tick):
+        for _, order, name in sorted(p for p in pending if p[0] == tick):
             system = flat.leaves[name]
             sub = system.GetMyMutableContextFromRoot(work)
-            model, probe = _leaf_model(name, system, sub, timing)
-            models.append(model)
+            model, probe = leaf_model(name, system, sub, timings[name])
+            taken.setdefault(name, []).append(model)
             if order == UNRESTRICTED:
                 # Drake handles a tick's unrestricted updates before its discrete ones:
                 # the discrete updates of the same tick read what this one wrote.
                 probe.evaluate(probe.x0, probe.u0, True)
                 sub.SetStateAndParametersFrom(probe.context)
-    return models
+    return models + [mean_model(taken[name]) for name in names if name in taken]

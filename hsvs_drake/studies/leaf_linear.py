@@ -1,0 +1,238 @@
+"""The linear model of one leaf system from its own code: central differences through a
+Context of its own (`leaf_model`), and the mean of a leaf's models over the ticks of a
+beat between rates (`mean_model`).
+
+A discrete leaf is taken just before a tick, its inputs fixed to their values there:
+x⁺ = A x + B u from its periodic update, y = C x + D u from its vector outputs; a
+feedthrough leaf gives D alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.framework import Context, PortDataType, System
+
+# Central-difference step: h = STEP · max(1, |v|), relative where values are large
+# (pixels: 0.003 px). The PnP is linear only below ~0.1 px per pixel entry: at 1e-3 (0.3
+# px, one pixel moved alone) its refinement's answer bent (p_BT z 6.5 % over the rigid
+# move's, yaw 0.3 rad/m), and z's loop came out 0.5 dB over the measured one. At 0.003 px
+# the pose moves ~1e-5 m, still past the refinement's 1e-6 m stop; truncation O(h²) ~1e-10.
+STEP = 1e-5
+Port = tuple[str, int]  # (leaf path name, port index)
+
+# The order in which Drake handles the updates of one tick: unrestricted, then discrete.
+UNRESTRICTED, DISCRETE = 0, 1
+
+
+@dataclass
+class LeafModel:
+    """The linear model of one leaf (or of the continuous group, `kind` "continuous").
+
+    x⁺ = A x + B u at each tick (discrete) or ẋ = A x + B u (continuous); y = C x + D u.
+    u stacks the vector inputs `inputs` (in order), y the vector outputs `outputs`.
+    """
+
+    name: str
+    kind: str  # "discrete", "feedthrough" or "continuous"
+    inputs: list[tuple[Port, int]]  # (input port, size)
+    outputs: list[tuple[Port, int]]  # (output port, size)
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    period: float = 0.0  # s (discrete)
+    offset: float = 0.0  # s, ticks at offset + k period
+    order: int = 1  # of its update within a tick: 0 unrestricted, 1 discrete (Drake's order)
+
+
+def _vector_ports(system: System, kind: str) -> list[int]:
+    n = system.num_input_ports() if kind == "input" else system.num_output_ports()
+    get = system.get_input_port if kind == "input" else system.get_output_port
+    return [i for i in range(n) if get(i).get_data_type() == PortDataType.kVectorValued and get(i).size() > 0]
+
+
+class LeafProbe:
+    """A leaf in a Context of its own: its state and parameters copied from `sub`, its
+    connected inputs fixed to their values there; `evaluate(x, u)` gives its outputs
+    and its state after one tick of its periodic update."""
+
+    def __init__(self, system: System, sub: Context):
+        self.system = system
+        self.simulator = Simulator(system, system.CreateDefaultContext())
+        self.context = self.simulator.get_mutable_context()
+        self.base = system.CreateDefaultContext()
+        self.base.SetTimeStateAndParametersFrom(sub)
+        self.inputs, values = [], []
+        for i in range(system.num_input_ports()):
+            port = system.get_input_port(i)
+            if not port.HasValue(sub):
+                continue
+            if port.get_data_type() == PortDataType.kVectorValued:
+                self.inputs.append((i, port.size()))
+                values.append(np.array(port.Eval(sub), dtype=float))
+            else:
+                port.FixValue(self.context, port.EvalAbstract(sub).Clone())
+        self.u0 = np.concatenate(values) if values else np.zeros(0)
+        self.outputs = [(i, system.get_output_port(i).size()) for i in _vector_ports(system, "output")]
+        self.groups = [
+            self.base.get_discrete_state(g).size() for g in range(self.base.num_discrete_state_groups())
+        ]
+        self.x0 = np.concatenate(
+            [self.base.get_discrete_state(g).value() for g in range(len(self.groups))] or [np.zeros(0)]
+        )
+        self.fast = (
+            system.GetUniquePeriodicDiscreteUpdateAttribute() is not None
+            and self.base.num_abstract_states() == 0
+        )
+        self.period = 0.0
+        self.reset()
+
+    def reset(self, u: np.ndarray | None = None) -> None:
+        """Back to the copied state, the inputs at `u` (default: their values)."""
+        self.context.SetTimeStateAndParametersFrom(self.base)
+        u = self.u0 if u is None else u
+        k = 0
+        for i, n in self.inputs:
+            self.system.get_input_port(i).FixValue(self.context, u[k : k + n])
+            k += n
+
+    def _set_x(self, x: np.ndarray) -> None:
+        k = 0
+        for g, n in enumerate(self.groups):
+            self.context.SetDiscreteState(g, x[k : k + n])
+            k += n
+
+    def evaluate(self, x: np.ndarray, u: np.ndarray, update: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(outputs y, state after the tick x⁺) at state `x` and inputs `u`."""
+        self.reset(u)
+        self._set_x(x)
+        y = [
+            np.array(self.system.get_output_port(i).Eval(self.context), dtype=float) for i, _ in self.outputs
+        ]
+        y = np.concatenate(y) if y else np.zeros(0)
+        if not update or not self.groups:
+            return y, x
+        if self.fast:
+            values = self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
+            return y, np.concatenate([values.get_vector(g).value() for g in range(len(self.groups))])
+        t = self.context.get_time()
+        self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+        self.simulator.AdvanceTo(t + 0.5 * self.period)
+        d = self.context.get_discrete_state()
+        return y, np.concatenate([d.get_vector(g).value() for g in range(len(self.groups))])
+
+
+def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, size: int) -> np.ndarray:
+    """∂[x⁺, y]/∂v_j ≈ (f(v + h e_j) - f(v - h e_j)) / 2h, v = [x, u]; zeros where the
+    leaf's code refuses the perturbed value (a count or an index off its integer, which
+    is bookkeeping, not a signal of the loop)."""
+    nx = len(probe.x0)
+    f = []
+    for sign in (1.0, -1.0):
+        x, u = probe.x0.copy(), probe.u0.copy()
+        if j < nx:
+            x[j] += sign * h
+        else:
+            u[j - nx] += sign * h
+        try:
+            y, xp = probe.evaluate(x, u, update)
+        except Exception:  # noqa: BLE001 - any refusal means the same: not differentiable
+            return np.zeros(size)
+        f.append(np.concatenate([xp, y]))
+    return (f[0] - f[1]) / (2.0 * h)
+
+
+def _differences(probe: LeafProbe, update: bool) -> tuple[np.ndarray, ...]:
+    """A, B, C, D of the leaf in `probe` by central differences at its copied state."""
+    x0, u0 = probe.x0, probe.u0
+    nx = len(x0)
+    J0 = np.concatenate(probe.evaluate(x0, u0, update)[::-1])  # [x⁺, y] at the point itself
+    columns = []
+    for j in range(nx + len(u0)):
+        v = x0[j] if j < nx else u0[j - nx]
+        h = STEP * max(1.0, abs(v))
+        columns.append(_central_difference(probe, j, h, update, len(J0)))
+    J = np.column_stack(columns) if columns else np.zeros((len(J0), 0))
+    J[~np.isfinite(J)] = 0.0
+    return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
+
+
+def leaf_model(name: str, system: System, sub: Context, timing: tuple | None) -> tuple[LeafModel, LeafProbe]:
+    """The leaf's linear model from its own code, its state taken from `sub`.
+
+    Parameters
+    ----------
+    name : str
+        The leaf's path name (its ports are named (name, index) in the model).
+    system : System
+        The leaf.
+    sub : Context
+        Its context in the loop's, just before its tick (state and inputs read there).
+    timing : (float, float, int) or None
+        (period s, offset s, order) of its periodic update; None for a feedthrough leaf.
+
+    Returns
+    -------
+    model : LeafModel
+        A, B, C, D by central differences.
+    probe : LeafProbe
+        The probe that took them (its context can run the tick itself).
+    """
+    probe = LeafProbe(system, sub)
+    if timing is not None:
+        probe.period = timing[0]
+    A, B, C, D = _differences(probe, timing is not None)
+    model = LeafModel(
+        name,
+        "discrete" if timing is not None else "feedthrough",
+        [((name, i), n) for i, n in probe.inputs],
+        [((name, i), n) for i, n in probe.outputs],
+        A,
+        B,
+        C,
+        D,
+        *(timing or (0.0, 0.0, DISCRETE)),
+    )
+    return model, probe
+
+
+EXPANDING = 1e-3  # a tick's map with a spectral radius above 1 + this is left out of the mean
+
+
+def _spectral_radius(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def mean_model(models: list[LeafModel]) -> LeafModel:
+    """One leaf's models at several ticks as one time-invariant model: their mean, entry
+    by entry, over the ticks whose map does not expand.
+
+    The mean is the time-invariant part of a leaf that acts differently from tick to
+    tick (an alpha-beta filter's gains with the time between frames, or its update only
+    at the ticks a frame is new). A tick's map that expands (spectral radius above 1 +
+    `EXPANDING`) is one whose differences crossed a jump in its own code, not a signal's
+    effect: the EKF at a tick with a vision sample, whose replay of the IMU buffer takes
+    the samples a perturbed time entry selects (ρ up to ~500); it is left out (the EKF is
+    then its IMU propagation, the vision correction of its velocity not modelled).
+
+    Parameters
+    ----------
+    models : list of LeafModel
+        Of one leaf (the same ports and sizes), one per tick.
+
+    Returns
+    -------
+    LeafModel
+        The mean (the first's ports and timing); over all ticks if every map expands.
+    """
+    if len(models) == 1:
+        return models[0]
+    keep = [m for m in models if _spectral_radius(m.A) <= 1.0 + EXPANDING] or models
+
+    def mean(attr: str) -> np.ndarray:
+        return np.mean([getattr(m, attr) for m in keep], axis=0)
+
+    return replace(keep[0], A=mean("A"), B=mean("B"), C=mean("C"), D=mean("D"))
