@@ -5,7 +5,7 @@ import csv
 import pytest
 
 from hsvs_drake.cli import main
-from hsvs_drake.config import Scenario, load_scenario
+from hsvs_drake.config import ConfigError, Scenario, load_scenario
 from hsvs_drake.studies.budget import BUDGET_FILE, RUNS_FILE, budget, budget_cases, scenario_identity
 
 from conftest import DIAGRAMS
@@ -13,7 +13,7 @@ from conftest import DIAGRAMS
 TINY = """feedback: truth
 vehicle: {rotor_drag_per_s: [0.4, 0.4]}
 wind: {mean_mps: [1.0, 0.0, 0.0]}
-uncertainty: {mass_sigma_percent: 5.0, camera_offset_mm: [5.0, 0.0, 0.0]}
+uncertainty: {mass_sigma_percent: 5.0, thrust_coefficient_percent: 5.0}
 simulation: {duration_s: 2.0, seed: 1}
 evaluation: {start_s: 1.0}
 """
@@ -57,16 +57,25 @@ def test_budget_writes_its_table_and_figure_and_resumes_only_what_changed(tmp_pa
     f.write_text(TINY)
     out = tmp_path / "budget"
     rows, counts = budget(f, range(2), out, workers=2)
-    assert counts == {"reused": 0, "ran": 10, "stale": 0}  # (ideal, wind_mean, camera_offset, mass, all) × 2
+    assert counts == {
+        "reused": 0,
+        "ran": 10,
+        "stale": 0,
+    }  # (ideal, wind_mean, mass, thrust_coefficient, all) × 2
     cases = [r["case"] for r in rows]
-    assert cases == ["ideal", "wind_mean", "camera_offset", "mass", "all", "rss_of_singles"]
+    assert sorted(cases) == sorted(
+        ["ideal", "wind_mean", "mass", "thrust_coefficient", "all", "rss_of_singles"]
+    )
     table = list(csv.DictReader((out / BUDGET_FILE).open()))
     assert [r["case"] for r in table] == cases and (out / "budget.png").stat().st_size > 10_000
     by = {r["case"]: r for r in rows}
-    # Truth feedback: the camera is not in the loop, so its offset changes nothing; the
-    # wind pushes the vehicle downwind until the integrators catch up.
-    assert by["camera_offset"]["contribution_x_mm"] == pytest.approx(0.0, abs=1e-9)
+    # The wind pushes the vehicle downwind until the integrators catch up. (A camera
+    # offset with truth feedback, where no camera is in the loop, is refused up front.)
     assert by["wind_mean"]["contribution_x_mm"] > 1.0
+    bad = tmp_path / "camera_in_truth.yaml"
+    bad.write_text(TINY.replace("thrust_coefficient_percent: 5.0", "camera_offset_mm: [5.0, 0.0, 0.0]"))
+    with pytest.raises(ConfigError, match="uncertainty.camera_offset_mm has no effect here"):
+        budget(bad, range(2), out, workers=2)
     assert by["ideal"]["contribution_x_mm"] == 0.0
     _, again = budget(f, range(2), out, workers=2)
     assert again == {"reused": 10, "ran": 0, "stale": 0}

@@ -241,7 +241,8 @@ def test_an_existing_file_as_out_dir_is_refused(tmp_path, capsys):
 def test_numbers_in_every_yaml_spelling_are_numbers(tmp_path):
     f = tmp_path / "s.yaml"
     f.write_text(
-        "link: {delay_s: 4e-3}\nvision: {processing_delay_s: 5E-4}\nsetpoint: {p_BT_m: [6e-1, 1e-1, .1]}\n"
+        "feedback: vision_ekf\nlink: {delay_s: 4e-3}\nvision: {processing_delay_s: 5E-4}\n"
+        "setpoint: {p_BT_m: [6e-1, 1e-1, .1]}\n"
     )
     s = load_scenario(f)
     assert s.link.delay_s == 0.004 and s.vision.processing_delay_s == 0.0005
@@ -265,6 +266,7 @@ def _as_json(s: Scenario) -> str:
 
 
 MIXED_SPELLINGS = (
+    "feedback: vision_ekf\n"
     "vehicle: {mass_kg: 1, inertia_kgm2: [0.005, 5e-3, '0.0075']}\n"
     "camera:\n  rate_hz: 200\n  occlusions:\n    - {led: 2, start_s: 1, end_s: 2}\n    - {led: 3}\n"
     "link: {delay_s: 4e-3}\n"

@@ -76,7 +76,7 @@ def test_bad_scenario_files_are_one_line_exit_2(tmp_path, capsys, case):
 
 
 def test_scientific_notation_is_a_number(tmp_path):
-    s = load_scenario(write(tmp_path, "vision: {processing_delay_s: 5e-4}\n"))
+    s = load_scenario(write(tmp_path, "feedback: vision\nvision: {processing_delay_s: 5e-4}\n"))
     assert s.vision.processing_delay_s == 5e-4
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import yaml
 
+from hsvs_drake.config.activity import check_active, set_paths
 from hsvs_drake.config.rules import ConfigError, short
 from hsvs_drake.config.scenario import Scenario
 from hsvs_drake.config.validation import validate
@@ -58,6 +59,7 @@ def load_scenario(filename: str | Path) -> Scenario:
         if not scenario.name:
             scenario.name = path.stem
         validate(scenario)
+        check_active(scenario, set_paths(raw))
     return scenario
 
 

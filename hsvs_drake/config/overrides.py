@@ -6,6 +6,7 @@ import copy
 import dataclasses as dc
 import typing
 
+from hsvs_drake.config.activity import check_active
 from hsvs_drake.config.rules import ConfigError
 from hsvs_drake.config.scenario import Scenario
 from hsvs_drake.config.validation import validate
@@ -120,6 +121,7 @@ def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
         setattr(node, name, v)
     try:
         validate(s)
+        check_active(s, [path])
     except ConfigError as e:
         raise ConfigError(f"--param {path}={value}: {e}") from None
     return s

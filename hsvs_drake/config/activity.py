@@ -1,0 +1,200 @@
+"""Which fields act in which configuration: a field that has no effect in the scenario's
+configuration (the serial link with `feedback: vision`, the detector's thresholds with a
+feature-level camera, the EKF without one) is refused when a file, `--param` or a study
+sets it, with the field that acts instead, so that no study answers "it does not matter"
+about a field the loop never reads.
+
+A rule is (a section or a `section.field`, when it acts, why not otherwise); a field acts
+when its section's rule and its own both say so. `tests/test_config_activity.py` checks
+every rule's "no effect" against simulation: setting such a field leaves the log as it is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+from hsvs_drake.config.rules import ConfigError
+
+VISION_MODES = ("vision", "vision_ekf")
+
+# Camera fields that only the renderer reads, and the detector's (image mode only).
+IMAGE_ONLY = (
+    "camera.led_radius_m",
+    "camera.psf_sigma_px",
+    "camera.led_peak_dn",
+    "camera.led_ref_depth_m",
+    "camera.exposure_s",
+    "camera.motion_blur",
+    "camera.black_level_dn",
+    "camera.read_noise_dn",
+    "camera.conversion_gain_e_per_dn",
+    "camera.spurious_spots_per_frame",
+    "camera.spurious_peak_dn",
+    "vision.bright_threshold_dn",
+    "vision.harris_block_size",
+    "vision.harris_aperture",
+    "vision.harris_k",
+    "vision.harris_relative_threshold",
+    "vision.window_half_px",
+    "vision.tracking",
+    "vision.tracking_window_half_px",
+    "vision.max_bright_pixels",
+)
+CAMERA_UNCERTAINTY = (
+    "uncertainty.camera_rotation_deg",
+    "uncertainty.camera_rotation_sigma_deg",
+    "uncertainty.camera_offset_mm",
+    "uncertainty.camera_offset_sigma_mm",
+    "uncertainty.focal_length_percent",
+    "uncertainty.focal_length_sigma_percent",
+    "uncertainty.principal_point_px",
+    "uncertainty.principal_point_sigma_px",
+    "uncertainty.distortion_k1",
+    "uncertainty.distortion_k1_sigma",
+    "uncertainty.led_position_sigma_mm",
+    "uncertainty.camera_imu_time_offset_ms",
+    "uncertainty.camera_imu_time_offset_sigma_ms",
+)
+
+
+def _vision(s) -> bool:
+    return s.feedback in VISION_MODES
+
+
+def _ekf(s) -> bool:
+    return s.feedback == "vision_ekf"
+
+
+def _imu(s) -> bool:
+    return s.feedback == "vision_ekf" or (s.feedback == "vision" and s.controller.rate_gyro == "imu")
+
+
+def _image(s) -> bool:
+    return s.camera.mode == "image"
+
+
+def _no_link(s) -> str:
+    if s.feedback == "vision":
+        return "feedback: vision has no serial link: its latency is vision.transport_delay_s"
+    return "feedback: truth has no serial link"
+
+
+Rule = tuple[str, Callable[[object], bool], Callable[[object], str]]
+RULES: tuple[Rule, ...] = (
+    ("camera", _vision, lambda s: "feedback: truth has no camera"),
+    ("vision", _vision, lambda s: "feedback: truth has no vision chain"),
+    ("target_lost", _vision, lambda s: "feedback: truth never loses the target"),
+    ("link", _ekf, _no_link),
+    ("ekf", _ekf, lambda s: f"feedback: {s.feedback} has no EKF (only vision_ekf has)"),
+    ("baro", _ekf, lambda s: f"feedback: {s.feedback} has no barometer (only vision_ekf has)"),
+    ("position_source", _ekf, lambda s: f"feedback: {s.feedback} has no EKF to take the position from"),
+    (
+        "imu",
+        _imu,
+        lambda s: (
+            f"feedback: {s.feedback} has no IMU (vision_ekf has; vision with controller.rate_gyro: imu)"
+        ),
+    ),
+    (
+        "truth_feedback",
+        lambda s: s.feedback in ("truth", "vision"),
+        lambda s: "with feedback: vision_ekf the controllers fly on the EKF's state, not the truth sampler's",
+    ),
+    (
+        "vision.velocity_filter_hz",
+        lambda s: s.feedback == "vision",
+        lambda s: f"with feedback: {s.feedback} the velocity comes from the EKF (ekf.*)",
+    ),
+    (
+        "vision.yaw_filter",
+        lambda s: s.feedback == "vision",
+        lambda s: (
+            "with feedback: vision_ekf the EKF fuses each frame's yaw (ekf.yaw_noise_rad), not the filtered one"
+        ),
+    ),
+    (
+        "vision.moving_average_order",
+        lambda s: s.vision.smoothing == "moving_average",
+        lambda s: f"vision.smoothing is {s.vision.smoothing}",
+    ),
+    (
+        "vision.low_pass_cutoff_hz",
+        lambda s: s.vision.smoothing == "low_pass",
+        lambda s: f"vision.smoothing is {s.vision.smoothing}",
+    ),
+    (
+        "camera.feature_noise_px",
+        lambda s: not _image(s),
+        lambda s: "with camera.mode: image the noise is the rendered image's (camera.read_noise_dn, ...)",
+    ),
+    *(
+        (
+            f,
+            _image,
+            lambda s: "with camera.mode: features there is no image (camera.feature_noise_px is the noise)",
+        )
+        for f in IMAGE_ONLY
+    ),
+    ("baro.noise_m", lambda s: s.baro.rate_hz > 0, lambda s: "baro.rate_hz is 0 (no barometer)"),
+    ("baro.bandwidth_rad_s", lambda s: s.baro.rate_hz > 0, lambda s: "baro.rate_hz is 0 (no barometer)"),
+    (
+        "wind",
+        lambda s: s.vehicle.has_drag(),
+        lambda s: (
+            "the vehicle has no drag (vehicle.rotor_drag_per_s, vehicle.body_drag_area_m2), so no wind acts"
+        ),
+    ),
+    (
+        "wind.correlation_time_s",
+        lambda s: any(v != 0 for v in s.wind.turbulence_sigma_mps),
+        lambda s: "wind.turbulence_sigma_mps is zero",
+    ),
+    *((f, _vision, lambda s: "feedback: truth has no camera") for f in CAMERA_UNCERTAINTY),
+    ("uncertainty.imu_rotation_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
+    ("uncertainty.imu_rotation_sigma_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
+)
+
+
+def inactive_reason(scenario, path: str) -> str | None:
+    """Why the field `path` (``section.field``, an index allowed: ``x.y[2]``) has no effect
+    in `scenario`, or None when it acts.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The configuration the field would be set in.
+    path : str
+        The field, as a file or `--param` names it.
+
+    Returns
+    -------
+    str or None
+        One clause saying why not and what acts instead, or None.
+    """
+    field = path.split("[", 1)[0]
+    section = field.split(".", 1)[0]
+    for target, acts, why in RULES:
+        if target in (field, section) and not acts(scenario):
+            return why(scenario)
+    return None
+
+
+def check_active(scenario, paths: Iterable[str], where: str = "") -> None:
+    """ConfigError naming the first of `paths` that has no effect in `scenario`."""
+    for path in paths:
+        reason = inactive_reason(scenario, path)
+        if reason is not None:
+            raise ConfigError(f"{where}{path} has no effect here: {reason}")
+
+
+def set_paths(raw: object) -> list[str]:
+    """The `section.field` paths a raw scenario mapping sets (top-level fields as named)."""
+    if not isinstance(raw, dict):
+        return []
+    out = []
+    for key, value in raw.items():
+        if isinstance(value, dict):
+            out.extend(f"{key}.{sub}" for sub in value)
+        else:
+            out.append(str(key))
+    return out

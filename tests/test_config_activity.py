@@ -1,0 +1,140 @@
+"""A field that has no effect in the scenario's configuration is refused (in files and
+--param), and every "no effect" the rules claim holds in simulation: setting such a field
+to another allowed value leaves a short run's log exactly as it was."""
+
+import copy
+import dataclasses as dc
+import textwrap
+
+import numpy as np
+import pytest
+
+from hsvs_drake.config import ConfigError, Scenario, load_scenario
+from hsvs_drake.config.activity import RULES, inactive_reason
+from hsvs_drake.config.overrides import apply_value
+from hsvs_drake.config.validation import validate
+from hsvs_drake.sim.simulate import run
+
+from conftest import DIAGRAMS
+
+MODES = {
+    "truth": ("position_hold_truth.yaml", None),
+    "vision_features": ("position_hold_vision.yaml", "features"),
+    "vision_ekf_features": ("position_hold.yaml", "features"),
+    "vision_ekf_image": ("position_hold.yaml", "image"),
+}
+WORDS = (
+    "none",
+    "average",
+    "moving_average",
+    "low_pass",
+    "image",
+    "features",
+    "ekf",
+    "vision",
+    "imu",
+    "ideal",
+    "arm",
+    "static",
+)
+
+
+def _base(mode: str) -> Scenario:
+    name, camera = MODES[mode]
+    s = load_scenario(DIAGRAMS / name)
+    if camera:
+        s.camera.mode = camera
+    s.simulation.duration_s, s.evaluation.start_s = 0.4, 0.2
+    return s
+
+
+def _fields(s: Scenario):
+    for f in dc.fields(s):
+        node = getattr(s, f.name)
+        if dc.is_dataclass(node):
+            for g in dc.fields(node):
+                yield f.name, g.name
+        elif f.name != "name":
+            yield None, f.name
+
+
+def _other_values(v):
+    if isinstance(v, bool):
+        return [not v]
+    if isinstance(v, int):
+        return [v * 2, v + 1, max(v - 1, 1)]
+    if isinstance(v, float):
+        return [v * 1.5 if v else 0.01, v * 0.5, 0.3]
+    if isinstance(v, str):
+        return [w for w in WORDS if w != v]
+    if isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v):
+        return [[x * 1.5 if x else 0.01 for x in v], [x * 0.7 for x in v]]
+    return []
+
+
+def _changed(s: Scenario, section, name):
+    """A copy of `s` with the field at another allowed value (None if none is found)."""
+    node = s if section is None else getattr(s, section)
+    for value in _other_values(getattr(node, name)):
+        t = copy.deepcopy(s)
+        setattr(t if section is None else getattr(t, section), name, value)
+        try:
+            validate(t)
+        except ConfigError:
+            continue
+        return t
+    return None
+
+
+def test_every_rule_names_a_field_or_a_section():
+    s = Scenario()
+    known = {f"{a}.{b}" if a else b for a, b in _fields(s)} | {f.name for f in dc.fields(s)}
+    assert [target for target, _, _ in RULES if target not in known] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_field_the_rules_call_inactive_leaves_the_run_as_it_is(mode):
+    s = _base(mode)
+    reference = run(s).log
+    checked = []
+    for section, name in _fields(s):
+        path = f"{section}.{name}" if section else name
+        if inactive_reason(s, path) is None:
+            continue
+        other = _changed(s, section, name)
+        if other is None:
+            continue
+        log = run(other).log
+        same = set(log) == set(reference) and all(np.array_equal(log[k], reference[k]) for k in log)
+        assert same, f"{path} is called inactive with {mode} but changes the run"
+        checked.append(path)
+    assert checked  # every mode has inactive fields (truth: the camera, the EKF, ...)
+
+
+@pytest.mark.parametrize(
+    "mode, text, field",
+    [
+        ("vision", "link: {delay_s: 10.0}", "link.delay_s"),
+        ("vision", "ekf: {position_noise_m: 0.01}", "ekf.position_noise_m"),
+        ("truth", "camera: {rate_hz: 120}", "camera.rate_hz"),
+        ("truth", "vision: {transport_delay_s: 0.01}", "vision.transport_delay_s"),
+        ("vision_ekf", "vision: {velocity_filter_hz: 3.0}", "vision.velocity_filter_hz"),
+        ("vision_ekf", "truth_feedback: {rate_hz: 500}", "truth_feedback.rate_hz"),
+        ("vision_ekf", "camera: {mode: features, read_noise_dn: 3.0}", "camera.read_noise_dn"),
+        ("vision_ekf", "vision: {smoothing: none, moving_average_order: 3}", "vision.moving_average_order"),
+        ("vision", "position_source: ekf", "position_source"),
+    ],
+)
+def test_a_file_that_sets_an_inactive_field_is_one_line_naming_it(tmp_path, mode, text, field):
+    path = tmp_path / "s.yaml"
+    path.write_text(textwrap.dedent(f"feedback: {mode}\n{text}\n"))
+    with pytest.raises(ConfigError, match=rf"{field} has no effect here: "):
+        load_scenario(path)
+
+
+def test_param_names_the_field_that_acts_instead():
+    s = load_scenario(DIAGRAMS / "position_hold_vision.yaml")
+    with pytest.raises(ConfigError, match=r"link\.delay_s has no effect here: .*vision\.transport_delay_s"):
+        apply_value(s, "link.delay_s", "0.2")
+    assert apply_value(s, "vision.transport_delay_s", "0.2").vision.transport_delay_s == 0.2
