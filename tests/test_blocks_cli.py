@@ -107,7 +107,7 @@ def test_a_bad_blocks_file_is_one_line_and_exit_2_before_anything_runs(tmp_path,
     [
         ["margins"],
         ["margins", "--measured"],
-        ["sweep", "--param", "camera.rate_hz=60", "--seeds", "1"],
+        ["sweep", "--param", "vehicle.mass_kg=0.8", "--seeds", "1"],
         ["budget", "--seeds", "1"],
     ],
 )
@@ -225,15 +225,15 @@ def test_a_sweep_with_blocks_keeps_their_hash_in_its_rows_identity(tmp_path, cap
     hash: a resumed sweep reuses it with the same file, never a run without the blocks."""
     scenario_file = short_truth(tmp_path, "2.0")
     out = tmp_path / "sweep"
-    argv = ["sweep", str(scenario_file), "--param", "link.delay_s=0.004", "--seeds", "1", "--workers", "1"]
+    argv = ["sweep", str(scenario_file), "--param", "vehicle.mass_kg=0.8", "--seeds", "1", "--workers", "1"]
     argv += ["--out", str(out), "--blocks", str(DELAYED)]
     assert main(argv) == 0
     rows = list(csv_rows(out / "results.csv"))
     scenario = load_scenario(scenario_file)
     blocks = load_blocks(DELAYED)
     assert len(rows) == 1 and rows[0]["status"] == "ok", rows
-    assert rows[0]["identity"] == run_identity(scenario, "link.delay_s", "0.004", 0, blocks)
-    assert rows[0]["identity"] != run_identity(scenario, "link.delay_s", "0.004", 0)
+    assert rows[0]["identity"] == run_identity(scenario, "vehicle.mass_kg", "0.8", 0, blocks)
+    assert rows[0]["identity"] != run_identity(scenario, "vehicle.mass_kg", "0.8", 0)
     capsys.readouterr()
     assert main(argv) == 0
     assert "0 run now, 1 reused" in capsys.readouterr().out

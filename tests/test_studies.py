@@ -79,6 +79,7 @@ def test_cli_margins_and_plots(tmp_path, capsys):
         assert record["phase_margin_deg"] == stock[axis].phase_margin_deg
 
 
+@pytest.mark.slow
 def test_cli_margins_against_rates_and_delays(tmp_path, capsys):
     argv = ["margins", str(DIAGRAMS / "position_hold.yaml"), "--out", str(tmp_path)]
     assert main([*argv, "--delays", "0.004,0.1"]) == 0

@@ -179,22 +179,10 @@ def _measure(scenario: Scenario, args: argparse.Namespace, blocks: object) -> di
     return measured
 
 
-def _plots(scenario: Scenario, out: Path, blocks: object, measured: dict | None) -> list[Path]:
-    """bode.png and nyquist.png: the model's loops, and the measured ones if measured."""
-    from hsvs_drake.io.plots import plot_loop_responses
-    from hsvs_drake.studies.margins import AXES, default_omega, loop_response
-
-    omega = default_omega()
-    model = {a: (omega, loop_response(scenario, a, omega, blocks)) for a in AXES}
-    points = {a: (m.loop.omega, m.loop.L) for a, m in measured.items()} if measured else None
-    what = "model (the diagram's blocks)" + (" and measured" if measured else "")
-    return plot_loop_responses(f"{scenario.name}: position loop, {what}", model, out, points)
-
-
 def _margins(args: argparse.Namespace) -> int:
     """`hsvs margins SCENARIO [--measured] [--blocks FILE.py] --out DIR`: 0."""
     from hsvs_drake.io.files import replace_file
-    from hsvs_drake.studies.margins import margins
+    from hsvs_drake.studies.margins import margins, plot_margins
 
     scenario = load_scenario(args.scenario)
     out = writable_dir(args.out or f"results/margins/{Path(args.scenario).stem}")
@@ -218,7 +206,8 @@ def _margins(args: argparse.Namespace) -> int:
     measured = _measure(scenario, args, blocks) if args.measured else None
     doc = margins_document(scenario, model, measured, blocks)
     replace_file(out / "margins.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    for path in [out / "margins.json", *_plots(scenario, out, blocks, measured)]:
+    points = {a: (m.loop.omega, m.loop.L) for a, m in measured.items()} if measured else None
+    for path in [out / "margins.json", *plot_margins(scenario, out, blocks=blocks, measured=points)]:
         print(f"  wrote {path}")
     return 0
 

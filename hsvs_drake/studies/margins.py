@@ -19,13 +19,12 @@ from pathlib import Path
 
 import control
 import numpy as np
-from matplotlib.patches import Circle
 from pydrake.systems.framework import Diagram
 
 from hsvs_drake.config import Scenario
 from hsvs_drake.geometry.frames import REL_P_BT
 from hsvs_drake.io.dot import _sinks
-from hsvs_drake.io.plots import new_figure, save_figure
+from hsvs_drake.io.plots import plot_loop_responses
 from hsvs_drake.studies.identity import scenario_identity
 from hsvs_drake.studies.linearize import Port, linearize_loop, operating_point
 from hsvs_drake.studies.loop_model import LoopModel
@@ -242,9 +241,14 @@ def margins_against(
 
 
 def plot_margins(
-    scenario: Scenario, out_dir: str | Path, omega: np.ndarray | None = None, blocks: Mapping | None = None
+    scenario: Scenario,
+    out_dir: str | Path,
+    omega: np.ndarray | None = None,
+    blocks: Mapping | None = None,
+    measured: dict[str, tuple] | None = None,
 ) -> list[Path]:
-    """Bode and Nyquist plots of the three position loops; returns the paths.
+    """Bode and Nyquist plots of the three position loops (`io.plots.plot_loop_responses`);
+    returns the paths.
 
     Parameters
     ----------
@@ -256,42 +260,15 @@ def plot_margins(
         Frequencies, rad/s (default: `default_omega`).
     blocks : mapping of str to callable, optional
         The user's own blocks.
+    measured : dict of str to (ndarray, ndarray), optional
+        Per axis, (ω in rad/s, L(jω)) as measured, drawn with the model's.
 
     Returns
     -------
     list of Path
         bode.png and nyquist.png, in that order.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     omega = omega if omega is not None else default_omega()
-    loops = {a: loop_response(scenario, a, omega, blocks) for a in AXES}
-    fig = new_figure(figsize=(8, 7))
-    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
-    for a, r in loops.items():
-        ax_m.semilogx(omega, 20 * np.log10(np.abs(r)), label=a)
-        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(r))), label=a)
-    ax_m.axhline(0, color="k", lw=0.8)
-    ax_p.axhline(-180, color="k", lw=0.8)
-    ax_m.set_ylabel("|L| [dB]")
-    ax_p.set_ylabel("phase [deg]")
-    ax_p.set_xlabel("ω [rad/s]")
-    ax_m.legend()
-    ax_m.set_title(f"{scenario.name}: position loop (from the diagram's blocks, {scenario.vision.smoothing})")
-    for ax in (ax_m, ax_p):
-        ax.grid(True, which="both", alpha=0.3)
-    bode = save_figure(fig, out / "bode.png")
-    fig = new_figure(figsize=(6, 6))
-    ax = fig.subplots()
-    for a, r in loops.items():
-        keep = np.abs(r) < 10
-        ax.plot(r.real[keep], r.imag[keep], label=a)
-    ax.plot([-1], [0], "r+", ms=12)
-    ax.add_patch(Circle((0, 0), 1, fill=False, ls=":", color="0.5"))
-    ax.set_xlim(-3, 1.5)
-    ax.set_ylim(-3, 1.5)
-    ax.set_aspect("equal")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    ax.set_title("Nyquist (|L| < 10)")
-    return [bode, save_figure(fig, out / "nyquist.png")]
+    model = {a: (omega, loop_response(scenario, a, omega, blocks)) for a in AXES}
+    what = f"from the diagram's blocks, {scenario.vision.smoothing}" + ("; and measured" if measured else "")
+    return plot_loop_responses(f"{scenario.name}: position loop ({what})", model, Path(out_dir), measured)
