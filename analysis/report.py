@@ -212,6 +212,41 @@ def _margins(r) -> list[str]:
     return L
 
 
+def _model_vs_measured(r) -> list[str]:
+    """The derived model's loop against the measured response of the whole nonlinear diagram."""
+    from hsvs_drake.studies.crosscheck import COHERENCE_MIN, TARGETS
+
+    L = ["## Margins: the model against the measured loop\n"]
+    if not r.model_vs_measured:
+        return L + ["(not run)\n"]
+    L.append(
+        "The model: each block's linear model taken from its own system at the operating point, joined as the "
+        "diagram joins them (`studies/margins.py`). The measured loop: a 10 mm RMS multisine injected at the "
+        "position measurement of the full nonlinear diagram (feature-level camera with its noise, every system "
+        f"as it runs), L = −S_ey/S_eu. Gaps over the bins from 0.3 to 3 × the measured crossover with coherence "
+        f"above {COHERENCE_MIN}; targets: |L| {TARGETS['magnitude_db']} dB, phase {TARGETS['phase_deg']}°, "
+        f"crossover {TARGETS['crossover_pct']:.0f} %, phase margin {TARGETS['phase_margin_deg']}°, delay margin "
+        f"{TARGETS['delay_margin_pct']:.0f} %.\n"
+    )
+    L.append(
+        "| scenario | axis | bins | |L| gap [dB] | phase gap [deg] | crossover model / measured [rad/s] | "
+        "PM model / measured [deg] | DM model / measured [ms] | min coherence | within |"
+    )
+    L.append("|---|---|---|---|---|---|---|---|---|---|")
+    for name, rows in r.model_vs_measured.items():
+        for axis, g in rows.items():
+            mo, me = g["model"], g["measured"]
+            L.append(
+                f"| {name} | {axis} | {g['bins']} | {g['magnitude_db']:.2f} | {g['phase_deg']:.1f} | "
+                f"{mo.crossover_rad_s:.3f} / {me.crossover_rad_s:.3f} ({g['crossover_pct']:+.1f} %) | "
+                f"{mo.phase_margin_deg:.1f} / {me.phase_margin_deg:.1f} | "
+                f"{1000 * mo.delay_margin_s:.0f} / {1000 * me.delay_margin_s:.0f} ({g['delay_margin_pct']:+.1f} %) | "
+                f"{g['min_coherence']:.3f} | {'yes' if g['ok'] else 'NO'} |"
+            )
+    L.append(f"\nThe measured response took {r.measured_wall_s:.0f} s of wall time.\n")
+    return L
+
+
 def _latency(r) -> list[str]:
     L = ["## Recognition rate and latency\n"]
     L.append(
@@ -402,6 +437,7 @@ def report_text(r) -> str:
         _table2,
         _propagation,
         _margins,
+        _model_vs_measured,
         _latency,
         _filters,
         _budgets,

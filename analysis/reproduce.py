@@ -28,9 +28,10 @@ from analysis.realism import REALISTIC_TEMPLATE, realistic_variant, run_budgets
 from analysis.report import report_text
 from hsvs_drake.commands.common import writable_dir
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
-from hsvs_drake.studies.crosscheck import growth_ratio, predicted_critical_link_delay
+from hsvs_drake.studies.crosscheck import growth_ratio, model_against_measured, predicted_critical_link_delay
 from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.margins import AxisMargins, margins, plot_margins
+from hsvs_drake.studies.measured import measured_margins
 
 
 @dataclass
@@ -51,6 +52,8 @@ class Reproduction:
     realistic: dict[str, dict] = field(default_factory=dict)  # experiment name -> metrics, realistic
     budgets: dict[str, tuple[list[dict], Path]] = field(default_factory=dict)  # name -> (rows, figure)
     budget_seeds: int = 0
+    model_vs_measured: dict[str, dict] = field(default_factory=dict)  # scenario -> model_against_measured
+    measured_wall_s: float = 0.0
 
 
 def _run_experiment(args: tuple[str, str, bool]) -> tuple[str, dict]:
@@ -98,6 +101,15 @@ def error_propagation(scenario: Scenario) -> dict:
     }
 
 
+def model_vs_measured(hold: Scenario, workers: int) -> tuple[dict[str, dict], float]:
+    """The derived model against the measured loop of position_hold (one scenario: the
+    measurement simulates about a minute per axis), and the measurement's wall time, s."""
+    started = time.perf_counter()
+    measured = measured_margins(hold, workers=max(1, workers))
+    wall = time.perf_counter() - started
+    return {hold.name: model_against_measured(hold, measured)}, wall
+
+
 def reproduce(
     out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int = 2, budget_seeds: int = 3
 ) -> Path:
@@ -133,6 +145,7 @@ def reproduce(
         budgets=run_budgets(diagrams, out, budget_seeds, workers),
         budget_seeds=budget_seeds,
     )
+    r.model_vs_measured, r.measured_wall_s = model_vs_measured(hold, workers)
     r.elapsed_s = time.perf_counter() - start
     (out / "reproduce_metrics.json").write_text(
         json.dumps(
