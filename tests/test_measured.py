@@ -14,13 +14,11 @@ from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.geometry.frames import GRAVITY, RELATIVE_STATE_SIZE
 from hsvs_drake.loop.diagram import build_diagram, systems_by_name
 from hsvs_drake.loop.loop_break import LoopBreak
-from hsvs_drake.studies import margins
+from hsvs_drake.studies.crosscheck import model_against_measured
 from hsvs_drake.studies.measured import (
-    BAND,
     amplitude_bound_mm,
     break_response,
     design_multisine,
-    measured_axis,
     measured_loop,
     measured_margins,
     measurement_scenario,
@@ -161,46 +159,39 @@ def test_a_moving_target_or_wind_makes_the_measurement_subtract_an_unexcited_run
     assert needs_unexcited_run(load_scenario(DIAGRAMS / "position_hold_realistic.yaml"))
 
 
-def _agreement(scenario, measured):
-    """Largest |dB| and |deg| between the measured and the model's L over the band bins
-    with coherence above 0.9, and the model's margins."""
-    out = {}
-    for axis, m in measured.items():
-        loop = m.loop
-        model = np.asarray(margins.position_loop(scenario, axis, loop.omega).frdata).reshape(-1)
-        model_margins = margins.loop_margins(
-            margins.position_loop(scenario, axis, np.logspace(-2, 3, 2000)), axis
-        )
-        wc = model_margins.crossover_rad_s
-        inside = (loop.omega >= BAND[0] * wc) & (loop.omega <= BAND[1] * wc) & (loop.coherence > 0.9)
-        ratio = loop.L[inside] / model[inside]
-        out[axis] = (
-            inside.sum(),
-            np.max(np.abs(20 * np.log10(np.abs(ratio)))),
-            np.max(np.abs(np.degrees(np.angle(ratio)))),
-            model_margins,
-        )
-    return out
-
-
 @pytest.mark.slow
 def test_the_measured_truth_loop_agrees_with_the_model(hold_truth):
-    measured = measured_margins(hold_truth)
-    for axis, (bins, db, deg, model) in _agreement(hold_truth, measured).items():
-        m = measured[axis]
-        assert bins >= 8, axis
-        assert db < 0.5 and deg < 3.0, (axis, db, deg)
-        assert m.margins.crossover_rad_s == pytest.approx(model.crossover_rad_s, rel=0.05)
-        assert abs(m.margins.phase_margin_deg - model.phase_margin_deg) < 3.0
-        assert m.margins.delay_margin_s == pytest.approx(model.delay_margin_s, rel=0.10)
-        assert m.min_coherence > 0.99  # truth feedback: only the excitation drives the loop
+    gaps = model_against_measured(hold_truth, measured_margins(hold_truth))
+    for axis, g in gaps.items():
+        assert g["bins"] >= 8, axis
+        assert g["ok"], (axis, g)
+        assert g["min_coherence"] > 0.99  # truth feedback: only the excitation drives the loop
 
 
 @pytest.mark.slow
-def test_the_measured_vision_ekf_loop_agrees_with_the_model_on_x(hold):
-    loop = measured_loop(hold, "x")
-    measured = {"x": measured_axis(loop)}
-    bins, db, deg, model = _agreement(hold, measured)["x"]
-    assert bins >= 8 and db < 0.5 and deg < 3.0, (db, deg)
-    assert measured["x"].min_coherence > 0.9
-    assert abs(measured["x"].margins.phase_margin_deg - model.phase_margin_deg) < 3.0
+@pytest.mark.parametrize(
+    "name",
+    [
+        "position_hold",
+        "position_hold_vision",
+        "tracking_fast",
+        pytest.param(
+            "position_hold_realistic",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the model's EKF is its IMU propagation (its vision ticks' maps, with the "
+                "replay of the IMU buffer, are left out of the mean): with the IMU's mounting "
+                "error the model's x and y loops cross at 0.06-0.13 rad/s, z 1.1 dB off",
+            ),
+        ),
+    ],
+)
+def test_the_measured_loop_agrees_with_the_model(name):
+    """Issue 18's Done-when on every axis: |L| within 0.5 dB and the phase within 3 deg
+    from 0.3 to 3 ω_c where the coherence is above 0.9, crossover within 5 %, phase
+    margin within 3 deg, delay margin within 10 %."""
+    s = load_scenario(DIAGRAMS / f"{name}.yaml")
+    gaps = model_against_measured(s, measured_margins(s))
+    for axis, g in gaps.items():
+        assert g["bins"] >= 8 and g["min_coherence"] > 0.9, (axis, g)
+        assert g["ok"], (axis, g)

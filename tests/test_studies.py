@@ -211,17 +211,32 @@ def test_cli_sweep_writes_table_and_plot(tmp_path, capsys):
     assert len(read_table(out / RESULTS_FILE)) == 2
 
 
-@pytest.mark.slow
-def test_margins_predict_the_simulated_instability_within_25_percent():
-    """The link delay at which the margins predict instability, τ*: the nonlinear loop
-    is still stable at 0.75 τ* and unstable at 1.25 τ*."""
+def _crosscheck_scenario(variant: str):
+    """position_hold from a small offset; "slow_rates": a 90 Hz camera, a 60 Hz link and
+    20 ms on it; "soft_gains": lower position, velocity and integral gains."""
     s = load_scenario(DIAGRAMS / "position_hold.yaml")
     s.simulation.initial_offset_m = [0.05, -0.05, 0.05]
     s.simulation.initial_yaw_offset_deg = 0.0
+    if variant == "slow_rates":
+        s.camera.rate_hz, s.link.rate_hz, s.link.delay_s = 90, 60, 0.02
+    elif variant == "soft_gains":
+        s.controller.kp_position = [1.2, 1.2, 1.5]
+        s.controller.kp_velocity = [4.0, 4.0, 5.0]
+        s.controller.ki_velocity = [2.0, 2.0, 3.0]
+    return s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["position_hold", "slow_rates", "soft_gains"])
+def test_margins_predict_the_simulated_instability_within_10_percent(variant):
+    """The link delay at which the model's margins predict instability, τ* (today's
+    delay + the smallest delay margin): the nonlinear loop is stable at 0.9 τ* and
+    unstable at 1.1 τ*, on three loops of different gains, rates and latency."""
+    s = _crosscheck_scenario(variant)
     tau = predicted_critical_link_delay(s)
     assert 0.2 < tau < 2.0
-    assert growth_ratio(s, 0.75 * tau) < 1.0
-    assert growth_ratio(s, 1.25 * tau) > 1.0
+    assert growth_ratio(s, 0.9 * tau) < 1.0
+    assert growth_ratio(s, 1.1 * tau) > 1.0
 
 
 def test_the_seed_is_swept_with_seeds_not_param():
