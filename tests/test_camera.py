@@ -6,7 +6,6 @@ import dataclasses
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from oracles import camera as oracle
 
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.geometry.frames import R_WO_from_yaw
@@ -14,6 +13,8 @@ from hsvs_drake.sensors.camera import Camera, TrueCamera
 from hsvs_drake.sensors.camera_model import R_BC, CameraModel, default_plate, led_positions_C
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.world.target import TARGET_STATE, TARGET_STATE_SIZE
+
+from oracles import camera as oracle
 
 SLICES = (STATE_Q_WB, STATE_P_WB, STATE_V_WB, STATE_W_WB, TARGET_STATE.p_WO, TARGET_STATE.v_WO)
 

@@ -4,12 +4,13 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from oracles.control import rate_control_reference
-from oracles.ekf import inject_reference, propagate_state_reference
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
 from hsvs_drake.control.rate import RateGains, rate_control_step
 from hsvs_drake.estimation.ekf import inject, propagate_state
+
+from oracles.control import rate_control_reference
+from oracles.ekf import inject_reference, propagate_state_reference
 
 C, V = ControllerConfig(), VehicleConfig()
 RG = RateGains.from_config(C, V)

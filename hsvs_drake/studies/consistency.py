@@ -41,6 +41,7 @@ from hsvs_drake.estimation.ekf import (
     nees,
 )
 from hsvs_drake.geometry.frames import GRAVITY, quat_times_exp_floats, wrap_angle
+from hsvs_drake.seeding import stream
 
 
 @dataclass
@@ -152,7 +153,7 @@ def simulate_run(
     """
     imu = imu or ImuConfig()
     ekf = ekf or EkfConfig()
-    rng = np.random.default_rng([seed, 77])
+    rng = stream(seed, "consistency")
     dt = 1.0 / imu.rate_hz
     n = int(round(duration_s * imu.rate_hz))
     motion, inputs = _truth(rng, n, dt, ekf)

@@ -26,6 +26,7 @@ from hsvs_drake.estimation.ekf import (
     skew,
 )
 from hsvs_drake.geometry.frames import wrap_angle
+
 from oracles import quaternions as drake_q
 
 
