@@ -409,15 +409,7 @@ def _hand_and_derived(scenario, blocks=None):
                 "5 dB off it (test_measured)",
             ),
         ),
-        pytest.param(
-            "position_hold",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="the derived loop has the EKF's velocity (discrete-state EKF): within "
-                "0.03 dB / 3.3 deg of the hand model, which assumes ideal velocity (the "
-                "measured loop is the judge: test_measured)",
-            ),
-        ),
+        "position_hold",  # the EKF's velocity, near ideal in band
     ],
 )
 def test_the_derived_loop_agrees_with_the_hand_model(name):
