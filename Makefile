@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 RESULTS ?= results
 
-.PHONY: reproduce test lint format benchmark clean
+.PHONY: reproduce test check-studies lint format benchmark clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,8 +29,14 @@ lint: $(STAMP)
 # module-scoped simulations run once. The browser test runs alone afterwards: headless
 # Chromium stalled (over 3 min) beside a busy worker, and takes 40 s on its own.
 test: lint
-	$(BIN)/python -m pytest -n auto --dist loadscope -m "not browser"
+	$(BIN)/python -m pytest -n auto --dist loadscope -m "not browser and not study" --durations=15
 	$(BIN)/python -m pytest -m browser
+
+# The studies' own checks: the measured loop response of the whole nonlinear diagram
+# against the model on every axis of position_hold, position_hold_vision, tracking_fast
+# and position_hold_truth, and the critical link delay on three loops (~20 min on 2 cores).
+check-studies: $(STAMP)
+	$(BIN)/python -m pytest -m study -v
 
 format: $(STAMP)
 	$(BIN)/ruff format .

@@ -159,7 +159,7 @@ def test_a_moving_target_or_wind_makes_the_measurement_subtract_an_unexcited_run
     assert needs_unexcited_run(load_scenario(DIAGRAMS / "position_hold_realistic.yaml"))
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_the_measured_truth_loop_agrees_with_the_model(hold_truth):
     gaps = model_against_measured(hold_truth, measured_margins(hold_truth))
     for axis, g in gaps.items():
@@ -168,7 +168,7 @@ def test_the_measured_truth_loop_agrees_with_the_model(hold_truth):
         assert g["min_coherence"] > 0.99  # truth feedback: only the excitation drives the loop
 
 
-@pytest.mark.slow
+@pytest.mark.study
 @pytest.mark.parametrize(
     "name",
     [

@@ -174,7 +174,7 @@ def test_diagram_has_the_vision_estimator_and_smoothing_filter():
 def test_sweep_takes_the_filter_name(value):
     from hsvs_drake.config.overrides import apply_value
 
-    assert apply_value(Scenario(), "vision.smoothing", value).vision.smoothing == value
+    assert apply_value(Scenario(feedback="vision_ekf"), "vision.smoothing", value).vision.smoothing == value
 
 
 def test_sweep_refuses_an_unknown_filter():
@@ -184,4 +184,4 @@ def test_sweep_refuses_an_unknown_filter():
     with pytest.raises(
         ConfigError, match="vision.smoothing: 'median' is not allowed; must be one of moving_average"
     ):
-        apply_value(Scenario(), "vision.smoothing", "median")
+        apply_value(Scenario(feedback="vision_ekf"), "vision.smoothing", "median")

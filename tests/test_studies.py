@@ -56,6 +56,7 @@ def test_drake_plant_gives_g_over_s_squared():
     np.testing.assert_allclose(x / th, GRAVITY / (1j * w) ** 2, rtol=1e-9)
 
 
+@pytest.mark.study
 def test_margins_fall_with_latency_and_rise_with_rate():
     s = load_scenario(DIAGRAMS / "tracking_fast.yaml")
     base = min(m.phase_margin_deg for m in margins(s))
@@ -80,6 +81,7 @@ def test_cli_margins_and_plots(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.study
 def test_cli_margins_against_rates_and_delays(tmp_path, capsys):
     argv = ["margins", str(DIAGRAMS / "position_hold.yaml"), "--out", str(tmp_path)]
     assert main([*argv, "--delays", "0.004,0.1"]) == 0
@@ -226,7 +228,7 @@ def _crosscheck_scenario(variant: str):
     return s
 
 
-@pytest.mark.slow
+@pytest.mark.study
 @pytest.mark.parametrize("variant", ["position_hold", "slow_rates", "soft_gains"])
 def test_margins_predict_the_simulated_instability_within_10_percent(variant):
     """The link delay at which the model's margins predict instability, τ* (today's
