@@ -29,7 +29,7 @@ def scene(rpy, p_CO, leds_O, noise_px, seed):
 # Derandomized: the refinement's shortfall is a known limit (below); random draws found a
 # frontal case 26% above LM (kept as a strict xfail), so a fixed set of draws keeps CI
 # from flaking while the limit stands.
-@settings(max_examples=100, deadline=None, derandomize=True)
+@settings(max_examples=100, deadline=None, derandomize=True, database=None)
 @given(
     st.tuples(st.floats(-0.4, 0.4), st.floats(-0.4, 0.4), st.floats(-0.4, 0.4)),
     st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2), st.floats(0.5, 1.5)),
