@@ -26,7 +26,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
 
@@ -36,6 +35,7 @@ from hsvs_drake.loop.link import add_transport_delay
 from hsvs_drake.loop.ports import Wiring
 from hsvs_drake.sensors.camera import FEATURES, FRAME_INFO, SNAPSHOT
 from hsvs_drake.sensors.imu import IMU
+from hsvs_drake.sim.simulate import configured_simulator
 from hsvs_drake.vision.estimator import COUNTERS, SAMPLE
 from hsvs_drake.vision.smoothing import MEASUREMENT
 from hsvs_drake.world.plant import add_quadrotor
@@ -111,18 +111,7 @@ def build_floor(s: Scenario, python: bool = False):
 
 
 def real_time_factor(diagram, s: Scenario, duration: float) -> float:
-    simulator = Simulator(diagram)
-    m = s.simulation
-    ApplySimulatorConfig(
-        SimulatorConfig(
-            integration_scheme=m.integration_scheme,
-            max_step_size=m.max_step_s,
-            use_error_control=False,
-            target_realtime_rate=0.0,
-            publish_every_time_step=False,
-        ),
-        simulator,
-    )
+    simulator = configured_simulator(diagram, s.simulation)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(duration)

@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import ApplySimulatorConfig, InitializeParams, Simulator, SimulatorConfig
+from pydrake.systems.analysis import InitializeParams, Simulator
 
 from hsvs_drake.config import (
     CameraConfig,
@@ -22,7 +22,7 @@ from hsvs_drake.estimation.ekf_system import EKF_STATS, EkfSystem
 from hsvs_drake.feedback.vision_feedback import VisionFeedback
 from hsvs_drake.geometry.frames import GRAVITY
 from hsvs_drake.loop.diagram import build_diagram
-from hsvs_drake.sim.simulate import run, run_built
+from hsvs_drake.sim.simulate import configured_simulator, run, run_built
 from hsvs_drake.vision.estimator import SAMPLE
 from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
 
@@ -162,18 +162,10 @@ def test_the_whole_diagram_and_its_clone_advanced_side_by_side_agree_with_a_stra
     ):
         assert required in stateful
 
-    def configured(sim):
+    def started():
         # The runs' fixed-step integrator: an error-controlled one keeps its step-size
         # estimate on the integrator, not in the Context, so a clone would step differently.
-        m = s.simulation
-        config = SimulatorConfig(
-            integration_scheme=m.integration_scheme, max_step_size=m.max_step_s, use_error_control=False
-        )
-        ApplySimulatorConfig(config, sim)
-        return sim
-
-    def started():
-        sim = configured(Simulator(built.diagram))
+        sim = configured_simulator(built.diagram, s.simulation)
         seed_all(built.diagram, sim.get_mutable_context(), 3)
         set_initial_conditions(built, s, sim.get_mutable_context())
         sim.Initialize()
@@ -189,7 +181,7 @@ def test_the_whole_diagram_and_its_clone_advanced_side_by_side_agree_with_a_stra
     first = started()
     first.AdvanceTo(0.1013)
     # Configured before it takes the clone: ApplySimulatorConfig puts the time back to 0.
-    second = configured(Simulator(built.diagram))
+    second = configured_simulator(built.diagram, s.simulation)
     second.reset_context(first.get_context().Clone())
     second.Initialize(InitializeParams(suppress_initialization_events=True))
     for t in stops:

@@ -49,6 +49,24 @@ class Simulated(NamedTuple):
     failure: str | None
 
 
+def configured_simulator(diagram, simulation) -> Simulator:
+    """A Simulator of `diagram` with the scenario's fixed-step integrator (`simulation`:
+    scheme and max step; no error control, no real-time pacing). Configure before giving
+    it a context: ApplySimulatorConfig puts the context's time back to 0."""
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(
+        SimulatorConfig(
+            integration_scheme=simulation.integration_scheme,
+            max_step_size=simulation.max_step_s,
+            use_error_control=False,
+            target_realtime_rate=0.0,
+            publish_every_time_step=False,
+        ),
+        simulator,
+    )
+    return simulator
+
+
 def simulate(scenario: Scenario, built: BuiltDiagram | None = None, seed: int | None = None) -> Simulated:
     """Advance the diagram to the scenario's duration in a fresh context.
 
@@ -68,18 +86,8 @@ def simulate(scenario: Scenario, built: BuiltDiagram | None = None, seed: int | 
         simulator's error as one line if it stopped early (None otherwise).
     """
     built = built or build_diagram(scenario)
-    simulator = Simulator(built.diagram)
+    simulator = configured_simulator(built.diagram, scenario.simulation)
     m = scenario.simulation
-    ApplySimulatorConfig(
-        SimulatorConfig(
-            integration_scheme=m.integration_scheme,
-            max_step_size=m.max_step_s,
-            use_error_control=False,
-            target_realtime_rate=0.0,
-            publish_every_time_step=False,
-        ),
-        simulator,
-    )
     context = simulator.get_mutable_context()
     seed_all(built.diagram, context, m.seed if seed is None else seed)
     set_initial_conditions(built, scenario, context)
