@@ -15,8 +15,9 @@ refusing e.g. 2.0 for an integer field), so the walk now builds the scenario its
 
 import dataclasses as dc
 import re
+import sys
 import typing
-from collections.abc import Iterator
+from collections.abc import Hashable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -29,10 +30,16 @@ from hsvs_drake.config.validation import validate
 
 MAX_SCENARIO_BYTES = 1_000_000  # a scenario is a page of YAML, not a data file
 MAX_YAML_NODES = 20_000  # mappings, lists and scalars, counting each alias use
+# A scenario nests 4 levels (camera.occlusions[i].led); the deepest allowed is far more
+# than any file needs and far less than PyYAML's recursion (about 300 levels) can read.
+MAX_YAML_DEPTH = 16
+MAX_FLOW_DEPTH = 64  # [ ] { } counted in the text before parsing, a looser first look
 
 # YAML 1.2 numbers that PyYAML (YAML 1.1) reads as strings, e.g. 5e-4 (no dot); Drake's
 # own loader reads them as numbers.
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+_QUOTED_OR_COMMENT = re.compile(r'"(?:[^"\\]|\\.)*"|\'(?:[^\']|\'\')*\'|(?:^|(?<=\s))#[^\n]*', re.M)
+_BRACKET = re.compile(r"[\[\]{}]")
 
 
 def load_scenario(filename: str | Path) -> Scenario:
@@ -142,36 +149,114 @@ def _type_name(tp: object) -> str:
 
 class _UniqueKeyLoader(yaml.SafeLoader):
     """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML would
-    keep the last silently)."""
+    keep the last silently; a key merged in by `<<:` may be given again) and a key that
+    is not a single value (a list, a mapping)."""
 
     def construct_mapping(self, node, deep=False):
         seen = set()
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # `<<: *base`: its keys may be given again here (PyYAML merges them)
+            line = key_node.start_mark.line + 1
+            if not isinstance(key_node, yaml.ScalarNode):
+                kind = "a list" if isinstance(key_node, yaml.SequenceNode) else "a mapping"
+                raise ConfigError(f"line {line}: a key must be a name, got {kind}")
             key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, Hashable):
+                raise ConfigError(f"line {line}: a key must be a name, got {short(key)}")
             if key in seen:
-                raise ConfigError(
-                    f"{short(key)}: given twice (line {key_node.start_mark.line + 1}); give each key once"
-                )
+                raise ConfigError(f"{short(key)}: given twice (line {line}); give each key once")
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
 
-def _count_nodes(node, budget: list[int]) -> None:
-    budget[0] -= 1
-    if budget[0] < 0:
-        raise ConfigError(f"more than {MAX_YAML_NODES} values (nested aliases?); a scenario is far smaller")
-    if isinstance(node, dict):
-        for k, v in node.items():
-            _count_nodes(k, budget)
-            _count_nodes(v, budget)
-    elif isinstance(node, list):
-        for v in node:
-            _count_nodes(v, budget)
+def _flow_depth(text: str) -> int:
+    """How deep the [ ] and { } of `text` nest, outside quoted strings and comments: a
+    cheap look before PyYAML, whose composer recurses once per level (and whose scanner
+    slows with the square of the depth)."""
+    bare = _QUOTED_OR_COMMENT.sub("", text)
+    depth = deepest = 0
+    for m in _BRACKET.finditer(bare):
+        depth = depth + 1 if m.group() in "[{" else max(depth - 1, 0)
+        deepest = max(deepest, depth)
+    return deepest
+
+
+def _check_tree(root: object) -> None:
+    """ConfigError for a parsed document that is not a small tree of text and numbers: a
+    node that contains itself (a recursive alias), nesting deeper than `MAX_YAML_DEPTH`,
+    more than `MAX_YAML_NODES` values counting each alias use, or text that is not
+    Unicode (a lone surrogate such as "\\ud800"). Iterative: no depth blows the stack."""
+    budget, on_path = MAX_YAML_NODES, set()
+    # (node, its dotted path, depth, leaving: its subtree is done, is a key)
+    stack: list[tuple[object, str, int, bool, bool]] = [(root, "scenario", 1, False, False)]
+    while stack:
+        node, where, depth, leaving, is_key = stack.pop()
+        if leaving:
+            on_path.discard(id(node))
+            continue
+        budget -= 1
+        if budget < 0:
+            raise ConfigError(
+                f"more than {MAX_YAML_NODES} values (nested aliases?); a scenario is far smaller"
+            )
+        if isinstance(node, str):
+            _check_text(node, where, is_key)
+        if not isinstance(node, (dict, list)):
+            continue
+        if id(node) in on_path:
+            raise ConfigError(f"{where}: an alias refers to a node that contains it (a recursive alias)")
+        if depth > MAX_YAML_DEPTH:
+            raise ConfigError(f"{where}: nested deeper than {MAX_YAML_DEPTH} levels; a scenario nests 4")
+        on_path.add(id(node))
+        stack.append((node, where, depth, True, False))
+        for key, value in node.items() if isinstance(node, dict) else enumerate(node):
+            label = (
+                f"[{key}]"
+                if isinstance(node, list)
+                else f".{key if isinstance(key, str) else short(key, 40)}"
+            )
+            stack.append((value, (where + label).removeprefix("scenario."), depth + 1, False, False))
+            if isinstance(node, dict):  # checked before its value: its text is in the value's path
+                stack.append((key, where, depth + 1, False, True))
+
+
+def _check_text(text: str, where: str, is_key: bool) -> None:
+    """ConfigError unless `text` is Unicode (encodes as UTF-8)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        what = "a key" if is_key else "the text"
+        raise ConfigError(
+            f"{short(where, 80)}: {what} holds {text[e.start]!a}, a lone surrogate, which is not Unicode text"
+        ) from None
+
+
+def _parse(text: str) -> object:
+    """PyYAML's parse of `text`, each way it can fail as one ConfigError line."""
+    if _flow_depth(text) > MAX_FLOW_DEPTH:
+        raise ConfigError(f"[ ] or {{ }} nested deeper than {MAX_FLOW_DEPTH} levels; a scenario nests 4")
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except ConfigError:
+        raise
+    except yaml.YAMLError as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"not valid YAML ({short(first, 120)})") from None
+    except RecursionError:
+        raise ConfigError("nested too deeply for the YAML reader; a scenario nests 4 levels") from None
+    except ValueError as e:  # a number of more digits than Python converts, a date like 2001-02-30
+        digits = "digits" in str(e) and "limit" in str(e)
+        problem = (
+            f"a number of more than {sys.get_int_max_str_digits()} digits" if digits else short(str(e), 80)
+        )
+        raise ConfigError(f"not valid YAML ({problem})") from None
 
 
 def read_yaml(path: Path) -> dict:
     """The raw YAML of a scenario file: UTF-8 text of bounded size, each key once, a
-    bounded number of values; ConfigError naming the file otherwise.
+    bounded number of values nested a bounded number of levels, no recursive alias;
+    ConfigError naming the file otherwise.
 
     Parameters
     ----------
@@ -184,23 +269,23 @@ def read_yaml(path: Path) -> dict:
         The parsed document ({} for an empty file or one of only comments; any other
         root, e.g. `false` or a list, is returned as it is for the caller to refuse).
     """
-    size = path.stat().st_size
-    if size > MAX_SCENARIO_BYTES:
-        raise ConfigError(f"{path}: {size} bytes; a scenario file must be under {MAX_SCENARIO_BYTES} bytes")
     try:
+        size = path.stat().st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise ConfigError(
+                f"{path}: {size} bytes; a scenario file must be under {MAX_SCENARIO_BYTES} bytes"
+            )
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
         raise ConfigError(
             f"{path}: not UTF-8 text (byte {e.start}); a scenario is a YAML text file"
         ) from None
     except OSError as e:
-        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+        raise ConfigError(
+            f"{short(str(path), 100)}: cannot be read ({e.strerror or type(e).__name__})"
+        ) from None
     with _in_file(path):
-        try:
-            raw = yaml.load(text, Loader=_UniqueKeyLoader)
-        except yaml.YAMLError as e:
-            first = str(e).strip().splitlines()[0]
-            raise ConfigError(f"not valid YAML ({short(first, 120)})") from None
+        raw = _parse(text)
         raw = {} if raw is None else raw  # an empty file (or only comments); `false` is not
-        _count_nodes(raw, [MAX_YAML_NODES])
+        _check_tree(raw)
     return raw
