@@ -166,3 +166,9 @@ def checked(default: object, rule: Rule | VectorRule) -> dc.Field:
 
 
 RATE_HZ = integer(1, 100_000, "rate in Hz")
+
+# s, the integrator's largest step. A microsecond is a tenth of the shortest period any
+# periodic block may have (RATE_HZ: 100 kHz, 10 µs), so a smaller step resolves nothing
+# more; and far below it the step vanishes against the time it is added to (1e-300 s:
+# t + h == t, the run never ends).
+STEP_S = between(1e-6, 1.0)

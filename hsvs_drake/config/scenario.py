@@ -11,6 +11,7 @@ from hsvs_drake.config.rules import (
     NONNEGATIVE,
     POSITIVE,
     RATE_HZ,
+    STEP_S,
     ConfigError,
     between,
     checked,
@@ -33,12 +34,13 @@ class SimulationConfig:
     """How long and how the diagram is integrated, and the initial condition."""
 
     duration_s: float = checked(15.0, between(0.0, 3600.0, "(]"))  # s, at most an hour
-    # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m).
-    initial_offset_m: list[float] = checked(lambda: [0.2, -0.2, 0.1], vector(3))
+    # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m); within ±100 m
+    # per axis (at the controller's 5 m/s, 20 s to close; beyond, a typo, not a start)
+    initial_offset_m: list[float] = checked(lambda: [0.2, -0.2, 0.1], vector(3, between(-100.0, 100.0)))
     initial_yaw_offset_deg: float = checked(10.0, FINITE)  # deg
     # fixed step between the periodic events
     integration_scheme: str = checked("runge_kutta2", one_of(*INTEGRATION_SCHEMES))
-    max_step_s: float = checked(0.001, POSITIVE)  # s, at most the fastest controller period
+    max_step_s: float = checked(0.001, STEP_S)  # s, at most the fastest controller period
     log_rate_hz: int = checked(250, RATE_HZ)  # Hz, VectorLogSink publish rate
     # seeds every random source of the run (held as a double in the Context, and seeding
     # Drake's 32-bit generator: 0..2³²-1)

@@ -3,7 +3,13 @@ relate its fields (`check_together`), depth first."""
 
 import dataclasses as dc
 
+from hsvs_drake.config.rules import ConfigError
 from hsvs_drake.config.scenario import Scenario
+
+# The most integration steps (duration_s / max_step_s) a run may take: about 5 minutes of
+# computing at the ~35 000 steps/s measured for feedback: truth on one core (a vision
+# loop adds its own events). The default run takes 15 000; an hour at 1 ms, 3.6 million.
+MAX_STEPS = 10_000_000
 
 
 def check_fields(obj: object, where: str = "") -> None:
@@ -49,3 +55,10 @@ def validate(s: Scenario) -> None:
     None
     """
     check_fields(s)
+    m = s.simulation
+    steps = m.duration_s / m.max_step_s
+    if steps > MAX_STEPS:
+        raise ConfigError(
+            f"simulation.max_step_s: {m.max_step_s!r} over duration_s {m.duration_s!r} makes {steps:.3g}"
+            f" integration steps; at most {MAX_STEPS:,} (about 5 minutes of computing)"
+        )

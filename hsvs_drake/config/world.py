@@ -12,6 +12,7 @@ from hsvs_drake.config.rules import (
     between,
     checked,
     integer,
+    short,
     vector,
 )
 from hsvs_drake.geometry.frames import GRAVITY
@@ -53,6 +54,14 @@ class VehicleConfig:
         return self.hover_thrust_n() / 4.0
 
     def check_together(self, where: str) -> None:
+        moments = self.inertia_kgm2
+        for i in range(3):
+            others = [moments[j] for j in range(3) if j != i]
+            if moments[i] > sum(others):  # Drake's RotationalInertia refuses it (IsPhysicallyValid)
+                raise ConfigError(
+                    f"{where}inertia_kgm2: {short(moments)} is no rigid body's; each principal moment must be at"
+                    f" most the sum of the other two ({moments[i]:g} > {others[0]:g} + {others[1]:g})"
+                )
         if self.thrust_min_per_rotor_n >= self.thrust_max_per_rotor_n:
             raise ConfigError(f"{where}thrust_min_per_rotor_n: must be below {where}thrust_max_per_rotor_n")
         hover = self.hover_thrust_per_rotor_n()
