@@ -16,12 +16,13 @@ import argparse
 import os
 import sys
 
-from hsvs_drake.commands.common import EXIT_BAD_INPUT, EXIT_RUN_FAILED
+from hsvs_drake.commands.common import EXIT_BAD_INPUT, EXIT_RUN_FAILED, check_path_arguments
 from hsvs_drake.commands.margins import add_margins_parser
 from hsvs_drake.commands.simulate import add_diagram_parser, add_metrics_parser, add_simulate_parser
 from hsvs_drake.commands.studies import add_budget_parser, add_sweep_parser
 from hsvs_drake.commands.track import add_track_parser
 from hsvs_drake.config import ConfigError
+from hsvs_drake.config.rules import short
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_RUN_FAILED", "main", "make_parser"]
 
@@ -58,6 +59,15 @@ def make_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _print_names_as_given() -> None:
+    """Let stdout print a file name that is not UTF-8 (Python holds its bytes as lone
+    surrogates, from the command line) as the bytes it was given, under any encoding."""
+    try:
+        sys.stdout.reconfigure(errors="surrogateescape")
+    except (AttributeError, ValueError):  # not a text stream that can say so: leave it
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the `hsvs` command line: parse the arguments and run the chosen subcommand.
 
@@ -70,10 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     -------
     int
         Exit code: the subcommand's (0 on success), 2 for bad input (reported in one line on
-        stderr), 130 if interrupted. A bad argument exits through argparse with code 2.
+        stderr, as is a file that cannot be used), 130 if interrupted. A bad argument exits through argparse with code 2.
     """
+    _print_names_as_given()
     args = make_parser().parse_args(argv)
     try:
+        check_path_arguments(args)
         return args.func(args)
     except ConfigError as e:
         print(f"hsvs: {e}", file=sys.stderr)
@@ -85,6 +97,11 @@ def main(argv: list[str] | None = None) -> int:
         # `hsvs ... | head`: the reader left; say nothing more (Python's documented recipe).
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as e:
+        # A file the checks did not foresee (each command checks its own first): one line.
+        where = f"{short(str(e.filename), 100)}: " if e.filename else ""
+        print(f"hsvs: {where}{e.strerror or type(e).__name__}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -5,18 +5,66 @@ run, the options (and their checks) of the commands that run many simulations, a
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hsvs_drake.config import ConfigError, Scenario
+from hsvs_drake.config.rules import short
 
 if TYPE_CHECKING:
     from hsvs_drake.loop.blocks_file import BlocksFile
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3  # the run diverged or the simulator stopped; outputs are written
+
+# The arguments that name a file or folder (argparse's dest -> how `hsvs --help` names it,
+# and what to give instead of nothing).
+PATH_ARGUMENTS = {
+    "scenario": ("SCENARIO", "a scenario YAML such as diagrams/position_hold.yaml"),
+    "frames": ("FRAMES", "a video or a folder of frames"),
+    "out": ("--out", "a folder or file name such as out/run"),
+    "video": ("--video", "a file name such as out/camera.avi"),
+    "blocks": ("--blocks", "a Python file such as examples/notch_rate_controller.py"),
+    "calibration": ("--calibration", "an OpenCV calibration YAML"),
+    "timestamps": ("--timestamps", "a CSV with a time_s column"),
+    "target": ("--target", "a target YAML with led_positions_m"),
+}
+NAME_MAX = 255  # bytes in one file or folder name (ext4, XFS, Btrfs, tmpfs)
+PATH_MAX = 4096  # bytes in a whole path (Linux)
+
+
+def check_path_arguments(args: argparse.Namespace) -> None:
+    """Refuse, before anything runs, a file or folder argument that is empty or that no
+    file system can hold (a name over `NAME_MAX` bytes, a path over `PATH_MAX`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        A subcommand's parsed arguments; those named in `PATH_ARGUMENTS` are checked.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the argument and what is allowed.
+    """
+    for dest, (option, example) in PATH_ARGUMENTS.items():
+        value = getattr(args, dest, None)
+        if not isinstance(value, str):
+            continue
+        if not value.strip():
+            raise ConfigError(f"{option}: empty; give {example}")
+        raw = os.fsencode(value)
+        longest = max(len(part) for part in raw.split(b"/"))
+        if longest > NAME_MAX:
+            problem = f"a name {longest} bytes long; file and folder names are at most {NAME_MAX} bytes"
+        elif len(raw) >= PATH_MAX:
+            problem = f"a path {len(raw)} bytes long; a path is under {PATH_MAX} bytes"
+        else:
+            continue
+        raise ConfigError(f"{option} {short(value, 80)}: {problem}")
 
 
 def writable_dir(path: str | Path, option: str = "--out") -> Path:
@@ -40,15 +88,18 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
     ConfigError
         If `path` exists and is not a directory, or cannot be created or written to.
     """
+    if not str(path).strip():
+        raise ConfigError(f"{option}: empty; give a folder such as out/run")
     out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{option} {out}: exists and is not a directory; give a directory")
     try:
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"{option} {out}: exists and is not a directory; give a directory")
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=out):
             pass
     except OSError as e:
-        raise ConfigError(f"{option} {out}: cannot write there ({e.strerror or type(e).__name__})") from None
+        reason = e.strerror or type(e).__name__
+        raise ConfigError(f"{option} {short(str(out), 100)}: cannot write there ({reason})") from None
     return out
 
 

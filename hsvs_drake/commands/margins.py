@@ -185,10 +185,10 @@ def _margins(args: argparse.Namespace) -> int:
     from hsvs_drake.studies.margins import margins, plot_margins
 
     scenario = load_scenario(args.scenario)
-    out = writable_dir(args.out or f"results/margins/{Path(args.scenario).stem}")
-    varied = _varied(scenario, args)
+    varied = _varied(scenario, args)  # every argument checked before anything is computed or created
     _check_measurement(scenario, args)
     blocks = checked_blocks(args, scenario)
+    out = writable_dir(args.out or f"results/margins/{Path(args.scenario).stem}")
     model = margins(scenario, blocks=blocks)
     broken = "broken at the position measurement" + (f", with the blocks of {args.blocks}" if blocks else "")
     print(f"{scenario.name}: position loop, {broken}")

@@ -8,7 +8,10 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hsvs_drake.commands.common import (
     EXIT_RUN_FAILED,
@@ -18,6 +21,9 @@ from hsvs_drake.commands.common import (
     writable_dir,
 )
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from hsvs_drake.sim.results import SimulationResult
 
 
 def render_svg(dot_source: str) -> bytes:
@@ -71,18 +77,53 @@ def _video_path(text: str, scenario: Scenario) -> Path:
     return path
 
 
+def _write(result: SimulationResult, out: Path, replay: bool) -> tuple[list[Path], str | None]:
+    """The run's outputs in `out`; if `out` cannot take them (made read-only during the
+    run, the disk full), all of them in a fresh folder beside the system's temporary files
+    instead, so that no finished run is lost. Returns the paths written and, when `out`
+    failed, one line saying which files it lacks and where they are."""
+    from hsvs_drake.sim.simulate import write_outputs
+
+    start = time.time()
+    try:
+        return write_outputs(result, out, replay=replay), None
+    except OSError as e:
+        reason = e.strerror or type(e).__name__
+    try:
+        rescue = Path(tempfile.mkdtemp(prefix="hsvs-simulate-"))
+        paths = write_outputs(result, rescue, replay=replay)
+    except OSError as e:
+        return [], (
+            f"--out {out}: cannot write the outputs there ({reason}) nor in {tempfile.gettempdir()}"
+            f" ({e.strerror or type(e).__name__}); nothing written"
+        )
+    missing = [p.name for p in paths if not _written_since(out / p.name, start)]
+    return paths, (
+        f"--out {out}: {', '.join(missing) or 'no file'} could not be written there ({reason});"
+        f" every output is in {rescue} instead"
+    )
+
+
+def _written_since(path: Path, start: float) -> bool:
+    try:
+        return path.stat().st_mtime >= start - 1.0
+    except OSError:
+        return False
+
+
 def _simulate(args: argparse.Namespace) -> int:
-    """`hsvs simulate SCENARIO --out DIR [--blocks FILE.py]`: 0, or `EXIT_RUN_FAILED` if the run diverged or failed."""
-    from hsvs_drake.sim.simulate import run, write_outputs
+    """`hsvs simulate SCENARIO --out DIR [--blocks FILE.py]`: 0, or `EXIT_RUN_FAILED` if the
+    run diverged or failed, or its outputs could not all be written in DIR."""
+    from hsvs_drake.sim.simulate import run
 
     scenario = load_scenario(args.scenario)
-    writable_dir(args.out)
     if args.video is not None and not args.video.strip():
         raise ConfigError("--video: empty; give a file name such as out/camera.avi")
     video = _video_path(args.video, scenario) if args.video else None
     blocks = checked_blocks(args, scenario)
+    out = writable_dir(args.out)
     result = run(scenario, video=video, blocks=blocks)
-    paths = write_outputs(result, args.out, replay=not args.no_replay) + result.files
+    written, unwritten = _write(result, out, replay=not args.no_replay)
     m = result.metrics
     if blocks:
         print(f"{scenario.name}: with the blocks {', '.join(blocks)} of {args.blocks}")
@@ -91,21 +132,27 @@ def _simulate(args: argparse.Namespace) -> int:
         f" z {m['pos_error_mean_mm'][2]:.2f}; yaw {m['yaw_error_mean_deg']:.3f} deg;"
         f" {m['real_time_factor']:.1f}x real time"
     )
-    for p in paths:
+    for p in written + result.files:
         print(f"  wrote {p}")
-    if m["status"] in ("diverged", "failed"):
-        print(
-            f"hsvs: {scenario.name}: {m['status']} at t = {m['status_time_s']:.2f} s ({m['status_reason']}); "
-            f"outputs written to {args.out}",
-            file=sys.stderr,
-        )
-        return EXIT_RUN_FAILED
-    return 0
+    if unwritten:
+        print(f"hsvs: {unwritten}", file=sys.stderr)
+    where = f"outputs written to {written[0].parent}" if written else "no output written"
+    if m["status"] in ("diverged", "failed", "target_lost"):
+        print(f"hsvs: {scenario.name}: {_status_text(m)}; {where}", file=sys.stderr)
+    return EXIT_RUN_FAILED if unwritten or m["status"] in ("diverged", "failed") else 0
+
+
+def _status_text(m: dict) -> str:
+    """A run's status as one phrase: "diverged at t = 1.20 s (why)", "target_lost at ..."."""
+    t = m.get("status_time_s")
+    at = f" at t = {t:.2f} s" if isinstance(t, (int, float)) else ""
+    return f"{m['status']}{at} ({m['status_reason']})"
 
 
 def _diagram(args: argparse.Namespace) -> int:
     """`hsvs diagram SCENARIO --out FILE.svg|FILE.dot`: 0."""
     from hsvs_drake.io.dot import diagram_dot
+    from hsvs_drake.io.files import replace_file
     from hsvs_drake.loop.diagram import build_diagram
 
     scenario = load_scenario(args.scenario)
@@ -116,11 +163,8 @@ def _diagram(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise ConfigError(f"--out {out}: is a directory; give a file ending in .svg or .dot")
     dot_source = diagram_dot(build_diagram(scenario).diagram)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if out.suffix.lower() == ".dot":
-        out.write_text(dot_source)
-    else:
-        out.write_bytes(render_svg(dot_source))
+    # Replaced whole, through a temporary file: a link at `out` is replaced, not followed.
+    replace_file(out, dot_source if out.suffix.lower() == ".dot" else render_svg(dot_source))
     print(f"wrote {out}")
     return 0
 
@@ -129,8 +173,11 @@ def _metrics(args: argparse.Namespace) -> int:
     """`hsvs metrics SCENARIO`: 0, or `EXIT_RUN_FAILED` if the run diverged or failed."""
     from hsvs_drake.sim.simulate import run
 
-    metrics = run(load_scenario(args.scenario)).metrics
+    scenario = load_scenario(args.scenario)
+    metrics = run(scenario).metrics
     print(json.dumps(metrics, indent=2))
+    if metrics.get("status") in ("diverged", "failed", "target_lost"):
+        print(f"hsvs: {scenario.name}: {_status_text(metrics)}", file=sys.stderr)
     return EXIT_RUN_FAILED if metrics.get("status") in ("diverged", "failed") else 0
 
 
