@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -101,6 +102,57 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
         reason = e.strerror or type(e).__name__
         raise ConfigError(f"{option} {short(str(out), 100)}: cannot write there ({reason})") from None
     return out
+
+
+def write_or_rescue(
+    write: Callable[[Path], list[Path]], out: Path, command: str
+) -> tuple[list[Path], str | None]:
+    """Write a finished run's outputs into `out`; if `out` cannot take them (made
+    read-only during the run, the disk full), write them all into a fresh folder beside
+    the system's temporary files instead, so that no finished run is lost.
+
+    Parameters
+    ----------
+    write : callable
+        write(folder) -> the paths written there; raises OSError if it cannot.
+    out : Path
+        The --out folder.
+    command : str
+        The subcommand, for the fresh folder's name.
+
+    Returns
+    -------
+    paths : list of Path
+        The files written (in `out`, or all in the fresh folder).
+    problem : str or None
+        None if `out` took them all; otherwise one line naming the files `out` lacks, why,
+        and where they are (or that nothing could be written).
+    """
+    start = time.time()
+    try:
+        return write(out), None
+    except OSError as e:
+        reason = e.strerror or type(e).__name__
+    try:
+        rescue = Path(tempfile.mkdtemp(prefix=f"hsvs-{command}-"))
+        paths = write(rescue)
+    except OSError as e:
+        return [], (
+            f"--out {out}: cannot write the outputs there ({reason}) nor in {tempfile.gettempdir()}"
+            f" ({e.strerror or type(e).__name__}); nothing written"
+        )
+    missing = [p.name for p in paths if not _written_since(out / p.name, start)]
+    return paths, (
+        f"--out {out}: {', '.join(missing) or 'no file'} could not be written there ({reason});"
+        f" every output is in {rescue} instead"
+    )
+
+
+def _written_since(path: Path, start: float) -> bool:
+    try:
+        return path.stat().st_mtime >= start - 1.0
+    except OSError:
+        return False
 
 
 def add_scenario_command(

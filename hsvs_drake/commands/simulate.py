@@ -8,10 +8,7 @@ import json
 import shutil
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from hsvs_drake.commands.common import (
     EXIT_RUN_FAILED,
@@ -19,11 +16,9 @@ from hsvs_drake.commands.common import (
     add_scenario_command,
     checked_blocks,
     writable_dir,
+    write_or_rescue,
 )
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
-
-if TYPE_CHECKING:
-    from hsvs_drake.sim.results import SimulationResult
 
 
 def render_svg(dot_source: str) -> bytes:
@@ -77,44 +72,10 @@ def _video_path(text: str, scenario: Scenario) -> Path:
     return path
 
 
-def _write(result: SimulationResult, out: Path, replay: bool) -> tuple[list[Path], str | None]:
-    """The run's outputs in `out`; if `out` cannot take them (made read-only during the
-    run, the disk full), all of them in a fresh folder beside the system's temporary files
-    instead, so that no finished run is lost. Returns the paths written and, when `out`
-    failed, one line saying which files it lacks and where they are."""
-    from hsvs_drake.sim.simulate import write_outputs
-
-    start = time.time()
-    try:
-        return write_outputs(result, out, replay=replay), None
-    except OSError as e:
-        reason = e.strerror or type(e).__name__
-    try:
-        rescue = Path(tempfile.mkdtemp(prefix="hsvs-simulate-"))
-        paths = write_outputs(result, rescue, replay=replay)
-    except OSError as e:
-        return [], (
-            f"--out {out}: cannot write the outputs there ({reason}) nor in {tempfile.gettempdir()}"
-            f" ({e.strerror or type(e).__name__}); nothing written"
-        )
-    missing = [p.name for p in paths if not _written_since(out / p.name, start)]
-    return paths, (
-        f"--out {out}: {', '.join(missing) or 'no file'} could not be written there ({reason});"
-        f" every output is in {rescue} instead"
-    )
-
-
-def _written_since(path: Path, start: float) -> bool:
-    try:
-        return path.stat().st_mtime >= start - 1.0
-    except OSError:
-        return False
-
-
 def _simulate(args: argparse.Namespace) -> int:
     """`hsvs simulate SCENARIO --out DIR [--blocks FILE.py]`: 0, or `EXIT_RUN_FAILED` if the
     run diverged or failed, or its outputs could not all be written in DIR."""
-    from hsvs_drake.sim.simulate import run
+    from hsvs_drake.sim.simulate import run, write_outputs
 
     scenario = load_scenario(args.scenario)
     if args.video is not None and not args.video.strip():
@@ -123,7 +84,9 @@ def _simulate(args: argparse.Namespace) -> int:
     blocks = checked_blocks(args, scenario)
     out = writable_dir(args.out)
     result = run(scenario, video=video, blocks=blocks)
-    written, unwritten = _write(result, out, replay=not args.no_replay)
+    written, unwritten = write_or_rescue(
+        lambda folder: write_outputs(result, folder, replay=not args.no_replay), out, "simulate"
+    )
     m = result.metrics
     if blocks:
         print(f"{scenario.name}: with the blocks {', '.join(blocks)} of {args.blocks}")

@@ -12,16 +12,16 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from hsvs_drake.commands.common import writable_dir
+from hsvs_drake.commands.common import EXIT_RUN_FAILED, writable_dir, write_or_rescue
 from hsvs_drake.config import ConfigError
 
 if TYPE_CHECKING:  # imported where they run: `hsvs --help` and the other commands skip OpenCV
     from hsvs_drake.io.footage import CameraPose
-    from hsvs_drake.io.frames import FootageError
+    from hsvs_drake.io.frames import FootageError, FrameSource
     from hsvs_drake.sensors.calibration import CalibrationError
     from hsvs_drake.sensors.camera_model import CameraModel
     from hsvs_drake.vision.pnp import PnpResult
@@ -73,7 +73,8 @@ def _mavlink_sender(
 
 
 def _track(args: argparse.Namespace) -> int:
-    """`hsvs track FRAMES ...`: 0; bad input as a ConfigError naming the option that gave it."""
+    """`hsvs track FRAMES ...`: 0, or `EXIT_RUN_FAILED` if --out could not take the
+    outputs (they are written elsewhere); bad input as a ConfigError naming the option."""
     from hsvs_drake.io.frames import FootageError
     from hsvs_drake.sensors.calibration import CalibrationError
 
@@ -84,37 +85,34 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _track_footage(args: argparse.Namespace) -> int:
-    """Read the inputs, run `track` over the frames, write poses.csv and say what it found."""
+    """Check every input, then create --out, run `track` over the frames, write poses.csv
+    and say what it found."""
     from hsvs_drake.config import VisionConfig
-    from hsvs_drake.io.footage import CameraPose, load_target, parse_camera_pose, track, write_poses
-    from hsvs_drake.io.frames import frame_times, open_frames
-    from hsvs_drake.sensors.calibration import load_calibration
+    from hsvs_drake.io.footage import track, write_poses
 
-    writable_dir(args.out)
-    if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
-        raise ConfigError(f"--pixel-sigma {args.pixel_sigma}: must be a pixel noise in px, 0 < sigma < 100")
-    camera = load_calibration(args.calibration)
-    target = args.target if args.target is not None else _target_beside(args.frames)
-    leds_O = load_target(target)
-    pose = parse_camera_pose(args.camera_pose) if args.camera_pose else CameraPose.default()
-    frames = open_frames(args.frames)
-    times = frame_times(frames.count, args.fps, args.timestamps)
-    vision = VisionConfig()
+    inputs = _inputs(args)
     sender, on_pose = (None, None)
     if args.mavlink is not None:
-        if not args.mavlink.strip():
-            raise ConfigError("--mavlink: empty; give a URL such as udpout:127.0.0.1:14550")
-        sender, on_pose = _mavlink_sender(args, camera, leds_O, pose)
+        sender, on_pose = _mavlink_sender(args, inputs.camera, inputs.leds_O, inputs.pose)
     on_frame: Callable[[float], None] | None = sender.frame if sender else None
     try:
-        result = track(frames, camera, times, vision, leds_O, pose, on_pose, on_frame)
+        out = writable_dir(args.out)  # the last check, so that bad input creates no folder
+        frames = inputs.frames
+        result = track(
+            frames, inputs.camera, inputs.times, VisionConfig(), inputs.leds_O, inputs.pose, on_pose, on_frame
+        )
+        delivery = sender.delivery() if sender is not None else ""
     finally:
         if sender is not None:
             sender.close()
-    paths = write_poses(result, args.out, with_body=args.camera_pose is not None)
-    if target is not None and args.target is None:  # said once the run is through: errors stay one line
+    paths, unwritten = write_or_rescue(
+        lambda folder: write_poses(result, folder, with_body=args.camera_pose is not None), out, "track"
+    )
+    if (
+        inputs.target is not None and args.target is None
+    ):  # said once the run is through: errors stay one line
         print(
-            f"hsvs track: used the plate of {target}, found beside FRAMES (--target overrides it)",
+            f"hsvs track: used the plate of {inputs.target}, found beside FRAMES (--target overrides it)",
             file=sys.stderr,
         )
     s = result.summary
@@ -122,7 +120,7 @@ def _track_footage(args: argparse.Namespace) -> int:
     print(
         f"{frames.path.name}: {s['frames']} frames, {s['valid']} valid, rejected: {rejected};"
         f" {s['fps']:.0f} frames/s ({s['fps_without_decode']:.0f} without decoding)"
-        + (f"; {sender.sent} MAVLink poses to {args.mavlink}" if sender is not None else "")
+        + (f"; {delivery}" if delivery else "")
     )
     for p in paths:
         print(f"  wrote {p}")
@@ -131,7 +129,48 @@ def _track_footage(args: argparse.Namespace) -> int:
             f"hsvs track: every frame was rejected ({rejected}); check --calibration and --target",
             file=sys.stderr,
         )
+    if unwritten:
+        print(f"hsvs track: {unwritten}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0
+
+
+class _Inputs(NamedTuple):
+    """What `hsvs track` reads before it runs, each input checked."""
+
+    camera: CameraModel
+    target: Path | None
+    leds_O: np.ndarray
+    pose: CameraPose
+    frames: FrameSource
+    times: np.ndarray
+
+
+def _inputs(args: argparse.Namespace) -> _Inputs:
+    """Read and check every input of `hsvs track` (nothing is created yet)."""
+    from hsvs_drake.io.footage import CameraPose, load_target, parse_camera_pose
+    from hsvs_drake.io.frames import check_paced, first_frame_size, frame_times, open_frames
+    from hsvs_drake.sensors.calibration import load_calibration
+
+    if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
+        raise ConfigError(f"--pixel-sigma {args.pixel_sigma}: must be a pixel noise in px, 0 < sigma < 100")
+    if args.mavlink is not None and not args.mavlink.strip():
+        raise ConfigError("--mavlink: empty; give a URL such as udpout:127.0.0.1:14550")
+    camera = load_calibration(args.calibration)
+    target = args.target if args.target is not None else _target_beside(args.frames)
+    leds_O = load_target(target)
+    pose = parse_camera_pose(args.camera_pose) if args.camera_pose else CameraPose.default()
+    frames = open_frames(args.frames)
+    size = first_frame_size(frames)
+    if size is not None and size != (camera.width, camera.height):
+        raise ConfigError(
+            f"FRAMES {frames.path}: frames are {size[0]}x{size[1]} px, the calibration is for"
+            f" {camera.width}x{camera.height}"
+        )
+    times = frame_times(frames.count, args.fps, args.timestamps)
+    if args.mavlink is not None and not args.no_pace:
+        check_paced(times, args.fps, args.timestamps)
+    return _Inputs(camera, target, leds_O, pose, frames, times)
 
 
 def _target_beside(frames: str) -> Path | None:

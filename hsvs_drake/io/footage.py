@@ -261,6 +261,7 @@ def track(
     rows, rejected = [], {}
     bar = tqdm(total=frames.count, unit="frame", delay=3.0, disable=not sys.stderr.isatty())
     start = time.perf_counter()
+    sized = False  # whether a frame has been read: the first one read must have the calibration's size
     for k, image in frames:
         row = {"frame": k, "time_s": float(times[k]), "valid": 0, "reason": ""}
         if on_frame is not None:
@@ -268,16 +269,17 @@ def track(
         if image is None:
             row["reason"] = "unreadable"
         elif image.shape != (camera.height, camera.width):
-            if k == 0:
+            if not sized:
                 raise FootageError(
                     "frames",
                     frames.path,
-                    f"frames are {image.shape[1]}x{image.shape[0]} px, the calibration"
+                    f"frames are {image.shape[1]}x{image.shape[0]} px (frame {k}), the calibration"
                     f" is for {camera.width}x{camera.height}",
                 )
             row["reason"] = "size"
         else:
             _track_frame(row, image, state, camera, vision, leds_O, pose, on_pose)
+        sized = sized or image is not None
         if not row["valid"]:
             rejected[row["reason"]] = rejected.get(row["reason"], 0) + 1
         rows.append(row)
@@ -336,6 +338,12 @@ def _fmt(x) -> str:
     return f"{x:.9g}"
 
 
+def time_text(t: float) -> str:
+    """A time (s) as the shortest text that reads back to the same double: frames less
+    than a microsecond apart stay apart, at Unix times too (9 digits would not do)."""
+    return repr(float(t))
+
+
 def write_poses(result: TrackResult, out_dir: str | Path, with_body: bool) -> list[Path]:
     """poses.csv and summary.json in `out_dir`; the p_BT columns only `with_body`.
 
@@ -360,8 +368,7 @@ def write_poses(result: TrackResult, out_dir: str | Path, with_body: bool) -> li
     writer = csv.writer(buf)
     writer.writerow(columns)
     for r in result.rows:
-        # Microseconds at any epoch (Unix times too): 9 significant digits would not do.
-        line = [r["frame"], f"{r['time_s']:.6f}", r["valid"], r["reason"]]
+        line = [r["frame"], time_text(r["time_s"]), r["valid"], r["reason"]]
         if r["valid"]:
             line += [*map(_fmt, r["p_CO"]), _fmt(r["yaw_deg"]), _fmt(r["reprojection_rms_px"])]
             if with_body:

@@ -27,6 +27,14 @@ from hsvs_drake.config import ConfigError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MAX_TIME_S = 1e10  # s: Unix time until the year 2286
+# Frames of one run of `hsvs track`: 8 hours at 350 Hz. Each frame keeps a row (about a
+# kilobyte) until poses.csv is written, so this bounds the memory to some gigabytes.
+MAX_FRAMES = 10_000_000
+MAX_TIMESTAMPS_BYTES = 40 * MAX_FRAMES  # a time per line, at most 40 characters each
+# With pacing (`hsvs track --mavlink` without --no-pace), each frame waits for its time: a
+# longer pause than this between two frames is no recording played as live (one outlier
+# of 1e9 s would wait for decades).
+MAX_PACED_GAP_S = 10.0
 
 
 class FootageError(ConfigError):
@@ -119,6 +127,10 @@ def open_frames(path: str | Path) -> FrameSource:
         files = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
         if not files:
             raise FootageError("frames", path, "a folder with no .png/.jpg/.jpeg frames")
+        if len(files) > MAX_FRAMES:
+            raise FootageError(
+                "frames", path, f"{len(files)} frames; at most {MAX_FRAMES}, split the footage"
+            )
         unnumbered = [p.name for p in files if _frame_number(p) < 0]
         if unnumbered:
             raise FootageError("frames", path, f"frame {unnumbered[0]!r} has no number in its name")
@@ -126,15 +138,62 @@ def open_frames(path: str | Path) -> FrameSource:
         return FrameSource(path, len(files), files=files)
     if not path.is_file():
         raise FootageError("frames", path, "no such video file or folder")
+    count = _count_video_frames(path)
     with quiet_native_stderr():
         capture = cv2.VideoCapture(str(path))
-    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if capture.isOpened() else 0
-    if not capture.isOpened() or count <= 0:
-        capture.release()
+    return FrameSource(path, count, capture=capture)
+
+
+def _count_video_frames(path: Path) -> int:
+    """The frames a video holds, counted by reading its packets (no decoding): the
+    container's own count is a claim (a header may say 2147483647), not a fact."""
+    with quiet_native_stderr():
+        capture = cv2.VideoCapture(str(path))
+        count = 0
+        try:
+            while capture.isOpened() and count <= MAX_FRAMES and capture.grab():
+                count += 1
+        finally:
+            capture.release()
+    if count <= 0:
         raise FootageError(
             "frames", path, "OpenCV cannot read this video (e.g. MJPG .avi, .mp4 it can decode)"
         )
-    return FrameSource(path, count, capture=capture)
+    if count > MAX_FRAMES:
+        raise FootageError("frames", path, f"more than {MAX_FRAMES} frames; split the footage")
+    return count
+
+
+def first_frame_size(source: FrameSource) -> tuple[int, int] | None:
+    """(width, height) in px of the first frame of `source` that decodes, read apart from
+    `source` (which is not advanced); None if no frame decodes.
+
+    Parameters
+    ----------
+    source : FrameSource
+        From `open_frames`.
+
+    Returns
+    -------
+    (int, int) or None
+        The frame's width and height, px.
+    """
+    with quiet_native_stderr():
+        if source.files:
+            for f in source.files:
+                image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+                if image is not None:
+                    return image.shape[1], image.shape[0]
+            return None
+        capture = cv2.VideoCapture(str(source.path))
+        try:
+            for _ in range(source.count):
+                ok, image = capture.read()
+                if ok:
+                    return image.shape[1], image.shape[0]
+        finally:
+            capture.release()
+    return None
 
 
 def frame_times(count: int, fps: float | None, timestamps: str | Path | None) -> np.ndarray:
@@ -171,9 +230,15 @@ def frame_times(count: int, fps: float | None, timestamps: str | Path | None) ->
 def _read_timestamps(path: Path, count: int) -> np.ndarray:
     """One time (s) per frame from a CSV's time_s column or a list of numbers."""
     try:
+        size = path.stat().st_size
+        if size > MAX_TIMESTAMPS_BYTES:
+            raise FootageError(
+                "timestamps", path, f"{size} bytes; a timestamps file is under {MAX_TIMESTAMPS_BYTES}"
+            )
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
-        raise FootageError("timestamps", path, f"cannot read it ({type(e).__name__})") from None
+        reason = getattr(e, "strerror", None) or type(e).__name__
+        raise FootageError("timestamps", path, f"cannot read it ({reason})") from None
     rows = [r for r in csv.reader(io.StringIO(text)) if r]
     column = 0
     if rows and "time_s" in rows[0]:
@@ -193,3 +258,37 @@ def _read_timestamps(path: Path, count: int) -> np.ndarray:
             f"times must be increasing, in 0..{MAX_TIME_S:g} s (e.g. since the first frame, or Unix time)",
         )
     return t
+
+
+def check_paced(times: np.ndarray, fps: float | None, timestamps: str | Path | None) -> None:
+    """Refuse, before anything is sent, frame times that pacing would wait on for longer
+    than `MAX_PACED_GAP_S` between two frames.
+
+    Parameters
+    ----------
+    times : (N,) ndarray
+        The frame times, s, increasing (`frame_times`).
+    fps, timestamps
+        How they were given, to name the input in the message.
+
+    Raises
+    ------
+    FootageError
+        ``what`` "fps" or "timestamps": a gap longer than `MAX_PACED_GAP_S`.
+    """
+    if len(times) < 2:
+        return
+    gaps = np.diff(times)
+    k = int(np.argmax(gaps))
+    if gaps[k] <= MAX_PACED_GAP_S:
+        return
+    paced = "paced at the frame times (--no-pace sends at once)"
+    if timestamps is None:
+        raise FootageError(
+            "fps", fps, f"{gaps[k]:g} s between frames; {paced}, at most {MAX_PACED_GAP_S:g} s"
+        )
+    raise FootageError(
+        "timestamps",
+        timestamps,
+        f"{gaps[k]:.6g} s between frames {k} and {k + 1}; {paced}, frames are at most {MAX_PACED_GAP_S:g} s apart",
+    )

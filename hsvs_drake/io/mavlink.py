@@ -135,23 +135,63 @@ class MavlinkOut:
         self._start_wall: float | None = None
         self._start_frame = 0.0
         self._next_heartbeat = -math.inf
-        self.sent = 0
+        self.url = url
+        self.sent = 0  # VISION_POSITION_ESTIMATE messages handed to the link
+        self.heard = 0  # MAVLink messages received from the other end
 
     def frame(self, time_s: float) -> None:
         """A frame captured at `time_s` (s) comes in, accepted or not: wait for its time
-        (with pacing) and send the 1 Hz HEARTBEAT when it is due, so a long target loss
-        does not silence the link."""
+        (with pacing), sending the 1 Hz HEARTBEAT through the wait as it falls due, so a
+        long target loss or a pause in the footage does not silence the link."""
         if self._start_wall is None:
             self._start_wall, self._start_frame = time.perf_counter(), time_s
-        if self._pace:
-            wait = self._start_wall + (time_s - self._start_frame) - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
+        self._heartbeat(self._frame_now() if self._pace else time_s)
+        while self._pace and self._frame_now() < time_s:
+            time.sleep(max(0.0, min(time_s, self._next_heartbeat) - self._frame_now()))
+            self._heartbeat(min(time_s, self._frame_now()))
+        self._heartbeat(time_s)
+        self._drain()
+
+    def _frame_now(self) -> float:
+        """The frame time the wall clock has reached since the first frame, s."""
+        return self._start_frame + time.perf_counter() - self._start_wall
+
+    def _heartbeat(self, time_s: float) -> None:
         if time_s >= self._next_heartbeat:
             self.connection.mav.heartbeat_send(
                 self._mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self._mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
             )
             self._next_heartbeat = time_s + HEARTBEAT_PERIOD_S
+
+    def _drain(self, limit: int = 100) -> None:
+        """Read what the other end sent (without waiting): a UDP link learns from it that
+        someone listens (`heard`), and `udpin` whom to send to."""
+        for _ in range(limit):
+            try:
+                message = self.connection.recv_msg()
+            except OSError:  # a closed TCP peer, a port the kernel says is closed
+                return
+            if message is None:
+                return
+            if message.get_type() != "BAD_DATA":
+                self.heard += 1
+
+    def delivery(self) -> str:
+        """What can be said of the poses' delivery, for the summary line: how many were
+        sent, and whether the other end was ever heard (UDP itself cannot tell whether
+        anyone received them)."""
+        self._drain()
+        clients = getattr(self.connection, "clients", None)
+        if getattr(self.connection, "udp_server", False) and not clients:
+            return f"no MAVLink pose sent to {self.url}: nobody connected to it"
+        heard = (
+            f"{self.heard} MAVLink messages came back"
+            if self.heard
+            else "nothing came back, and UDP cannot tell whether anyone received them"
+            if self.url.startswith("udp")
+            else "nothing came back"
+        )
+        return f"{self.sent} MAVLink poses sent to {self.url} ({heard})"
 
     def send(self, time_s: float, p_TB: np.ndarray, R_TB: np.ndarray, covariance: list[float]) -> None:
         """One VISION_POSITION_ESTIMATE for the frame captured at `time_s` (s); `frame`
@@ -161,7 +201,8 @@ class MavlinkOut:
         self.connection.mav.vision_position_estimate_send(
             int(round(time_s * 1e6)), x, y, z, roll, pitch, yaw, covariance, 0
         )
-        self.sent += 1
+        if not getattr(self.connection, "udp_server", False) or getattr(self.connection, "clients", None):
+            self.sent += 1  # a udpin link with no client yet drops it
 
     def close(self) -> None:
         """Close the connection (the last messages are sent)."""

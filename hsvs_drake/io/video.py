@@ -25,7 +25,7 @@ from pydrake.systems.sensors import ImageGrey8U
 from hsvs_drake.config import CameraConfig
 from hsvs_drake.geometry.frames import quat_to_matrix, yaw_of_rotation
 from hsvs_drake.io.files import replace_file
-from hsvs_drake.io.footage import write_target
+from hsvs_drake.io.footage import time_text, write_target
 from hsvs_drake.sensors.calibration import write_calibration
 from hsvs_drake.sensors.camera import FRAME_INFO, SNAPSHOT
 from hsvs_drake.sensors.camera_model import CameraModel, default_plate
@@ -158,11 +158,11 @@ class VideoRecorder(LeafSystem):
         write_calibration(model, extra["calibration"])
         write_target(self._leds_O, extra["target"])
         buf = io.StringIO()
-        csv.writer(buf).writerows([["frame", "time_s"], *([r[0], f"{r[1]:.9g}"] for r in self._truth)])
+        csv.writer(buf).writerows([["frame", "time_s"], *([r[0], time_text(r[1])] for r in self._truth)])
         replace_file(extra["timestamps"], buf.getvalue())
         buf = io.StringIO()
         writer = csv.writer(buf)
         writer.writerow(TRUTH_COLUMNS)
-        writer.writerows([r[0], *(f"{v:.9g}" for v in r[1:])] for r in self._truth)
+        writer.writerows([r[0], time_text(r[1]), *(f"{v:.9g}" for v in r[2:])] for r in self._truth)
         replace_file(extra["truth"], buf.getvalue())
         return [self._path, *extra.values()]

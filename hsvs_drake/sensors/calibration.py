@@ -111,6 +111,18 @@ def _read_calibration(fs: cv2.FileStorage, path: Path) -> CameraModel:
         raise CalibrationError(path, "no camera_matrix (a 3x3 !!opencv-matrix)")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise CalibrationError(path, f"camera_matrix is {K.shape}, must be a finite 3x3 matrix")
+    # The model has fx, fy, cx, cy only: a skew or another bottom row would be dropped.
+    if K[0, 1] != 0 or K[1, 0] != 0 or list(K[2]) != [0.0, 0.0, 1.0]:
+        bad = (
+            f"a skew of {K[0, 1]:g}"
+            if K[0, 1] != 0
+            else f"row 2 [{', '.join(f'{v:g}' for v in K[1])}]"
+            if K[1, 0] != 0
+            else f"row 3 [{', '.join(f'{v:g}' for v in K[2])}]"
+        )
+        raise CalibrationError(
+            path, f"camera_matrix has {bad}; must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)"
+        )
     model = fs.getNode("distortion_model")
     if model.isString() and model.string() not in ("plumb_bob", "rational_polynomial"):
         raise CalibrationError(
