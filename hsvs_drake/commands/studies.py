@@ -5,7 +5,9 @@ own blocks if --blocks names a file. (`hsvs margins` is in `hsvs_drake.commands.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from hsvs_drake.commands.common import (
@@ -16,68 +18,144 @@ from hsvs_drake.commands.common import (
     checked_blocks,
     writable_dir,
 )
-from hsvs_drake.config import load_scenario
+from hsvs_drake.config import ConfigError, load_scenario
+
+
+def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Callable:
+    """Decorate a study command: inside `stop_on_signals`, SIGINT gives exit 130 and
+    SIGTERM 143, each with one line saying how many runs finished and where they are kept
+    (the executor has killed its workers by then)."""
+
+    def wrap(run: Callable[[], int]) -> int:
+        from hsvs_drake.studies.executor import Terminated, stop_on_signals
+
+        try:
+            with stop_on_signals():
+                return run()
+        except (KeyboardInterrupt, Terminated) as e:
+            name, code = ("SIGTERM", 143) if isinstance(e, Terminated) else ("SIGINT", 130)
+            n = counts.get("finished")
+            now = "every run finished" if n is None else f"{n} run{'s' * (n != 1)} finished now"
+            print(
+                f"hsvs: {study} stopped by {name}: workers stopped, {now} kept in {table()}"
+                " with the earlier ones; run the same command to resume",
+                file=sys.stderr,
+            )
+            return code
+
+    return wrap
+
+
+def _check_seed_count(seeds: int, runs_per_seed: int) -> None:
+    """--seeds N runs seeds 0..N-1: N at most 2**32 (seeds are 32-bit), and at most
+    `MAX_RUNS` runs in all; ConfigError otherwise, before anything is built."""
+    from hsvs_drake.studies.executor import MAX_RUNS, MAX_SEED
+
+    if seeds > MAX_SEED + 1:
+        raise ConfigError(f"--seeds {seeds}: seeds 0..N-1 must fit 32 bits (N at most {MAX_SEED + 1})")
+    if seeds * runs_per_seed > MAX_RUNS:
+        raise ConfigError(
+            f"--seeds {seeds}: {seeds} × {runs_per_seed} = {seeds * runs_per_seed} runs, "
+            f"at most {MAX_RUNS} in one study; split it"
+        )
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    """`hsvs sweep SCENARIO --param FIELD=V1,V2,...`, every value over every seed: 0."""
+    """`hsvs sweep SCENARIO --param FIELD=V1,V2,...`, every value over every seed: 0
+    (130 on SIGINT, 143 on SIGTERM, the finished runs kept)."""
     from hsvs_drake.config.overrides import normalized_values, parse_param
-    from hsvs_drake.studies.sweep import plot_sweep, summarize, sweep
+    from hsvs_drake.studies.sweep import RESULTS_FILE, plot_sweep, summarize, sweep
 
     check_run_options(args)
     field, values = parse_param(args.param)
-    out = writable_dir(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
+    out = Path(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
     scenario = load_scenario(args.scenario)
-    normalized_values(scenario, field, values)  # every value checked before the blocks are built
+    values = normalized_values(scenario, field, values)  # every value checked before the blocks are built
+    _check_seed_count(args.seeds, len(values))
+    out = writable_dir(out)
     blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
     counts: dict = {}
-    table = sweep(
-        args.scenario,
-        field,
-        values,
-        range(args.seeds),
-        out,
-        args.workers,
-        args.scheduler,
-        counts=counts,
-        blocks=blocks,
-    )
-    rows = [r for r in table if r["param"] == field]  # another --param's rows are not this summary's
+
+    def run() -> int:
+        rows = sweep(
+            args.scenario,
+            field,
+            values,
+            range(args.seeds),
+            out,
+            args.workers,
+            args.scheduler,
+            counts=counts,
+            blocks=blocks,
+        )
+        _print_sweep(rows, field, values, out, counts, time.perf_counter() - start, plot_sweep, summarize)
+        return 0
+
+    return _interruptible("sweep", lambda: out / RESULTS_FILE, counts)(run)
+
+
+def _print_sweep(
+    rows: list[dict],
+    field: str,
+    values: list[str],
+    out: Path,
+    counts: dict,
+    elapsed: float,
+    plot_sweep: Callable,
+    summarize: Callable,
+) -> None:
+    """Draw sweep.png and print the summary, both of exactly `rows` (the runs asked for):
+    one line per value, in the order asked."""
     plot = plot_sweep(rows, field, out / "sweep.png")
     print(
         f"{len(rows)} runs of {field} in {out / 'results.csv'}: {counts['ran']} run now, {counts['reused']} reused"
         + (
-            f", {counts['stale']} stale rows rerun (scenario, value or version changed)"
+            f", {counts['stale']} rows of an earlier scenario, value or version not used (kept in the file)"
             if counts["stale"]
             else ""
         )
-        + f" ({time.perf_counter() - start:.0f} s); plot {plot}"
+        + f" ({elapsed:.0f} s); plot {plot}"
     )
     if counts["ran"]:
         print(
             f"  {counts['built']} diagrams built ({counts['build_s']:.1f} s) for {counts['ran']} runs"
             f" ({counts['run_s']:.1f} s simulating): each worker reuses a diagram across seeds"
         )
-    for value, (mean, std, lo, hi) in summarize(rows, "pos_error_mean_z_mm").items():
+    stats = summarize(rows, "pos_error_mean_z_mm")
+    for value in (v for v in values if v in stats):
+        mean, std, lo, hi = stats[value]
         print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f})")
-    return 0
 
 
 def _budget(args: argparse.Namespace) -> int:
-    """`hsvs budget SCENARIO`: ideal, each wind/uncertainty source alone, all: 0."""
-    from hsvs_drake.studies.budget import budget
+    """`hsvs budget SCENARIO`: ideal, each wind/uncertainty source alone, all: 0 (130 on
+    SIGINT, 143 on SIGTERM, the finished runs kept)."""
+    from hsvs_drake.studies.budget import RUNS_FILE, budget, budget_cases
 
     check_run_options(args)
-    out = writable_dir(args.out or f"results/budget/{Path(args.scenario).stem}")
     scenario = load_scenario(args.scenario)
+    _check_seed_count(args.seeds, len(budget_cases(scenario)))
+    out = writable_dir(args.out or f"results/budget/{Path(args.scenario).stem}")
     blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
-    rows, counts = budget(scenario, range(args.seeds), out, args.workers, args.scheduler, blocks=blocks)
+    counts: dict = {}
+
+    def run() -> int:
+        rows, done = budget(scenario, range(args.seeds), out, args.workers, args.scheduler, blocks=blocks)
+        counts.update(done)
+        _print_budget(rows, done, Path(args.scenario).name, out, time.perf_counter() - start)
+        return 0
+
+    return _interruptible("budget", lambda: out / RUNS_FILE, counts)(run)
+
+
+def _print_budget(rows: list[dict], counts: dict, name: str, out: Path, elapsed: float) -> None:
+    """Print the budget's summary: one line per case."""
     print(
-        f"budget of {Path(args.scenario).name}: {counts['ran']} runs, {counts['reused']} reused"
+        f"budget of {name}: {counts['ran']} runs, {counts['reused']} reused"
         + (f", {counts['stale']} stale rows dropped (scenario or version changed)" if counts["stale"] else "")
-        + f" ({time.perf_counter() - start:.0f} s); {out / 'budget.csv'}, {out / 'budget.png'}"
+        + f" ({elapsed:.0f} s); {out / 'budget.csv'}, {out / 'budget.png'}"
     )
     for r in rows:
         if "truth_mean_x_mm" in r:
@@ -86,7 +164,6 @@ def _budget(args: argparse.Namespace) -> int:
             print(
                 f"  {r['case']:>24}: truth {truth} mm, estimate {est} mm, yaw {r['yaw_truth_mean_deg']:.3f} deg"
             )
-    return 0
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

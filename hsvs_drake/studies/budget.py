@@ -2,8 +2,10 @@
 `uncertainty:` sections alone, and with all of them, over seeds.
 
 Each run is appended to `budget_runs.csv` at once with the identity of what made it (a
-hash of the case's resolved scenario, the seed, the package version), so an interrupted
-budget resumes, and an edited scenario reruns only what changed. `budget.csv` has a row
+hash of the case's resolved scenario, the seed, the package version) and a checksum of
+its cells, so an interrupted budget resumes, and an edited scenario reruns only what
+changed; a row that does not parse or whose checksum fails is set aside to
+`budget_runs.rejected.csv` and its run redone (`hsvs_drake.studies.table.load_table`). `budget.csv` has a row
 per case (means over the seeds), `budget.png` the contributions per axis and source
 with the all-sources total beside the root-sum-square of the singles.
 """
@@ -15,6 +17,7 @@ import dataclasses as dc
 import gc
 import math
 import os
+import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -22,9 +25,9 @@ import numpy as np
 
 from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scenario, validate
 from hsvs_drake.io.plots import new_figure, save_figure
-from hsvs_drake.studies.executor import executor, progress_bar, wait_all
+from hsvs_drake.studies.executor import checked_seeds, executor, progress_bar, wait_all
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.table import append_row, drop_torn_tail, read_table, rewrite_table
+from hsvs_drake.studies.table import append_row, load_table, rewrite_table
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -205,10 +208,9 @@ def budget(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs_path = out / RUNS_FILE
-    seeds = sorted({int(s) for s in seeds})
+    seeds = sorted(checked_seeds(seeds, len(cases)))
     wanted = {(c, seed): scenario_identity(s, seed, blocks) for c, s in cases.items() for seed in seeds}
-    drop_torn_tail(runs_path)  # a row torn by an interruption; the next one must not join it
-    existing = read_table(runs_path)
+    existing = load_runs(runs_path)
     kept = [r for r in existing if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
     done = {(r["case"], int(r["seed"])) for r in kept}
     stale = len(existing) - len(kept)
@@ -219,13 +221,50 @@ def budget(
         n = workers or min(len(todo), os.cpu_count() or 1)
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
             futures = [pool.submit(run_case, c, cases[c], seed, blocks) for c, seed in todo]
-            for fut in wait_all(pool, futures, "budget"):
-                append_row(runs_path, fut.result(), RUN_COLUMNS)
-                bar.update()
-    rows = summarize_budget(read_table(runs_path), list(cases))
-    rewrite_table(out / BUDGET_FILE, rows, _summary_columns(rows))
+            written: set = set()
+            try:
+                for fut in wait_all(pool, futures, "budget"):
+                    append_row(runs_path, fut.result(), RUN_COLUMNS)
+                    written.add(fut)
+                    bar.update()
+            finally:  # interrupted: keep what finished, then the executor stops the workers
+                for fut in futures:
+                    if fut not in written and fut.done() and not fut.cancelled() and fut.exception() is None:
+                        append_row(runs_path, fut.result(), RUN_COLUMNS)
+    runs = [r for r in load_runs(runs_path) if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
+    rows = summarize_budget(runs, list(cases))
+    rewrite_table(out / BUDGET_FILE, rows, _summary_columns(rows), checksum=False)
     plot_budget(rows, out / "budget.png", scenario.name)
     return rows, {"reused": len(done), "ran": len(todo), "stale": stale}
+
+
+def _run_problem(row: dict) -> str | None:
+    """Why a checksummed budget run row cannot be used (None if it can)."""
+    seed = row["seed"]
+    if not (seed.isdigit() and seed.isascii() and int(seed) < 2**32):
+        return "with a seed that is not a 32-bit integer"
+    if not row["case"] or not row["status"] or len(row["identity"]) != 16:
+        return "without a case, status or identity"
+    for col in RUN_COLUMNS[4:]:
+        try:
+            row[col] and float(row[col])
+        except ValueError:
+            return f"with a {col} that is not a number"
+    return None
+
+
+def load_runs(path: Path) -> list[dict]:
+    """The trusted rows of budget_runs.csv (`hsvs_drake.studies.table.load_table`): rows
+    that do not parse, whose checksum fails or that duplicate another run are set aside to
+    budget_runs.rejected.csv, with one line on stderr saying so; ConfigError if the path
+    is not a regular file."""
+    read = load_table(
+        path, RUN_COLUMNS, ("case", "seed", "identity"), _run_problem, volatile=("wall_time_s",)
+    )
+    note = read.note(path)
+    if note:
+        print(note, file=sys.stderr, flush=True)
+    return read.rows
 
 
 def _summary_columns(rows: list[dict]) -> tuple[str, ...]:

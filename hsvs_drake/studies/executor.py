@@ -3,15 +3,23 @@
 worker (`wait_all`) and a progress bar.
 
 Local workers end with their parent, even a parent killed with SIGKILL (a watchdog thread
-in each worker); a Dask task whose worker dies is rerun elsewhere, and a cluster left with
-no worker at all for `WORKER_WAIT_S` stops the study with one line, its finished rows kept.
+in each worker); they ignore SIGINT (a Ctrl-C reaches the parent, which stops them), and
+when the parent leaves `executor` on an exception (KeyboardInterrupt, or the SystemExit
+`stop_on_signals` turns SIGTERM into) they are killed at once, not waited for. A Dask
+scheduler that does not answer as one within `CONNECT_WAIT_S` is one line; a Dask task
+whose worker dies is rerun elsewhere, and a cluster left with no worker at all for
+`WORKER_WAIT_S` stops the study with one line, its finished rows kept.
 """
 
+import asyncio
+import itertools
+import operator
 import os
+import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from multiprocessing import get_context
@@ -21,6 +29,87 @@ from tqdm import tqdm
 from hsvs_drake.config import ConfigError
 
 WORKER_WAIT_S = 45.0  # s, how long a Dask cluster may have no worker (with start-up: a reply within 60 s)
+CONNECT_WAIT_S = 10.0  # s, how long a Dask scheduler may take to answer its handshake
+MAX_SEED = 2**32 - 1  # seeds are 32-bit (`simulation.seed`)
+MAX_RUNS = 100_000  # runs in one study command: past this, enumerating them alone takes minutes
+KILL_WAIT_S = 5.0  # s, how long a killed worker may take to be reaped
+
+
+class Terminated(SystemExit):
+    """SIGTERM received (`stop_on_signals`): a SystemExit with code 143 (128 + SIGTERM),
+    so a caller that does not catch it exits with that code and no traceback."""
+
+    def __init__(self) -> None:
+        super().__init__(128 + signal.SIGTERM)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While inside: SIGTERM raises `Terminated` in the main thread (as SIGINT raises
+    KeyboardInterrupt), so a study unwinds, its executor kills its workers and the rows
+    finished so far are kept. The previous handler is restored on exit; off the main
+    thread (where Python cannot set handlers) nothing changes.
+
+    Yields
+    ------
+    None
+        Use as ``with stop_on_signals(): ...``; catch KeyboardInterrupt (exit 130) and
+        `Terminated` (exit 143) around it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminated(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def checked_seeds(seeds: Iterable[int], runs_per_seed: int = 1) -> list[int]:
+    """The seeds of a study, each once in the order given, checked before anything runs.
+
+    Parameters
+    ----------
+    seeds : iterable of int
+        The seeds (a `range` is checked by its ends without being listed).
+    runs_per_seed : int, optional
+        Runs made with each seed (the sweep's values, the budget's cases).
+
+    Returns
+    -------
+    list of int
+        The distinct seeds.
+
+    Raises
+    ------
+    ConfigError
+        If a seed is not an integer 0..MAX_SEED (32 bits), or the study would make more
+        than MAX_RUNS runs.
+    """
+    if isinstance(seeds, range) and len(seeds) and max(seeds[0], seeds[-1]) > MAX_SEED:
+        raise ConfigError(f"seed {max(seeds[0], seeds[-1])}: seeds must fit 32 bits (0..{MAX_SEED})")
+    taken = list(itertools.islice(seeds, MAX_RUNS + 1))
+    for s in taken:
+        try:
+            ok = not isinstance(s, bool) and 0 <= operator.index(s) <= MAX_SEED
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ConfigError(f"seed {s!r:.40}: seeds must be integers that fit 32 bits (0..{MAX_SEED})")
+    if len(taken) > MAX_RUNS:
+        raise ConfigError(f"more than {MAX_RUNS} seeds: at most {MAX_RUNS} runs in one study; split it")
+    out = list(dict.fromkeys(operator.index(s) for s in taken))
+    runs = len(out) * max(runs_per_seed, 1)
+    if runs > MAX_RUNS:
+        raise ConfigError(
+            f"{len(out)} seeds × {runs_per_seed} runs each = {runs} runs: at most {MAX_RUNS} in one study; split it"
+        )
+    return out
 
 
 class Pool(Executor):
@@ -71,34 +160,69 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
     ------
     context manager of Pool
         Use as ``with executor(...) as pool``; the pool (or the Dask client) is shut
-        down on exit. ConfigError if the scheduler cannot be reached.
+        down on exit, after its runs. Left on an exception (KeyboardInterrupt, the
+        `Terminated` of `stop_on_signals`, any error), local workers are killed at once
+        and the futures not finished are cancelled (a Dask client cancels its pending
+        tasks; a task already running on a Dask worker cannot be stopped from here).
+        ConfigError if the scheduler cannot be reached or does not answer as a Dask
+        scheduler within `CONNECT_WAIT_S`.
     """
     if scheduler:
         with _dask_client(scheduler) as client:
             # A task whose worker dies is rerun elsewhere (retries); a cluster left with
             # no worker at all is noticed by `wait_all`.
             inner = client.get_executor(pure=False, retries=2)
-            yield Pool(inner, lambda: bool(client.scheduler_info().get("workers")))
+            try:
+                yield Pool(inner, lambda: bool(client.scheduler_info().get("workers")))
+            except BaseException:
+                inner.shutdown(wait=False, cancel_futures=True)
+                raise
         return
     # spawn, not fork: the parent has pydrake (and maybe threads) loaded already. The
     # workers end with their parent, even one killed with SIGKILL.
-    with ProcessPoolExecutor(
+    inner = ProcessPoolExecutor(
         max_workers=workers or os.cpu_count() or 1,
         mp_context=get_context("spawn"),
         initializer=_end_with_parent,
         initargs=(os.getpid(),),
-    ) as inner:
+    )
+    try:
         yield Pool(inner, lambda: True)
+    except BaseException:
+        kill_workers(inner)
+        raise
+    inner.shutdown(wait=True)
+
+
+def kill_workers(pool: ProcessPoolExecutor) -> None:
+    """Stop a process pool now: cancel what has not started, SIGKILL every worker process
+    (a run is Drake C++ code that no softer signal interrupts in time) and reap them, for
+    at most KILL_WAIT_S.
+
+    Parameters
+    ----------
+    pool : concurrent.futures.ProcessPoolExecutor
+        The pool; unusable afterwards.
+    """
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in processes:
+        if proc.is_alive():
+            proc.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + KILL_WAIT_S
+    for proc in processes:
+        proc.join(max(deadline - time.monotonic(), 0.0))
 
 
 @contextmanager
 def _dask_client(scheduler: str) -> Iterator[object]:
     """A Dask client of the scheduler with at least one worker; ConfigError if there is
-    none within `WORKER_WAIT_S` or the scheduler does not answer."""
+    none within `WORKER_WAIT_S` or the scheduler does not answer (`_probe_scheduler`)."""
     from distributed import Client
 
+    _probe_scheduler(scheduler)
     try:
-        client = Client(scheduler, timeout="10s")
+        client = Client(scheduler, timeout=f"{CONNECT_WAIT_S}s")
     except (OSError, TimeoutError) as e:
         raise ConfigError(f"--scheduler {scheduler}: cannot connect ({type(e).__name__})") from None
     with client:
@@ -111,9 +235,52 @@ def _dask_client(scheduler: str) -> Iterator[object]:
         yield client
 
 
+def _probe_scheduler(scheduler: str) -> None:
+    """ConfigError unless a Dask scheduler answers at `scheduler` within CONNECT_WAIT_S.
+
+    `distributed.Client` bounds the TCP connection but not the handshake that follows: a
+    server of another protocol (an HTTP server, say) that accepts and then waits would
+    hold it for ever. The handshake is done here first, under a deadline."""
+    from distributed.comm import connect
+
+    async def handshake() -> None:
+        # connect() retries a refused connection for CONNECT_WAIT_S; the deadline after it
+        # is for the handshake of a server that accepted.
+        comm = await asyncio.wait_for(connect(scheduler, timeout=CONNECT_WAIT_S), 1.5 * CONNECT_WAIT_S)
+        await comm.close()
+
+    failed: list[BaseException] = []
+
+    def probe() -> None:  # in a thread of its own: the caller may be running an event loop
+        try:
+            asyncio.run(handshake())
+        except BaseException as e:
+            failed.append(e)
+
+    thread = threading.Thread(target=probe, daemon=True)
+    thread.start()
+    thread.join(1.5 * CONNECT_WAIT_S + 5.0)
+    if thread.is_alive() or (failed and isinstance(failed[0], TimeoutError)):
+        raise ConfigError(
+            f"--scheduler {scheduler}: connected, but no Dask scheduler answered within "
+            f"{1.5 * CONNECT_WAIT_S:.0f} s (is it a Dask scheduler's address?)"
+        )
+    if failed:  # refused, closed, a reply that is not Dask's, a bad address
+        why = str(failed[0]).splitlines()[0][:120] if str(failed[0]) else ""
+        raise ConfigError(
+            f"--scheduler {scheduler}: cannot connect ({type(failed[0]).__name__}{': ' * bool(why)}{why})"
+        )
+
+
 def _end_with_parent(parent_pid: int) -> None:
-    """In a worker process: exit as soon as the parent is gone (a killed parent's pool
-    would otherwise leave its workers running, re-parented)."""
+    """In a worker process: ignore SIGINT (a Ctrl-C goes to the whole process group; the
+    parent stops its workers itself) and exit as soon as the parent is gone (a killed
+    parent's pool would otherwise leave its workers running, re-parented). A run's tqdm
+    bar gets a thread lock, not tqdm's default semaphore shared between processes: a
+    worker killed mid-run would leave that semaphore behind, and Python's resource
+    tracker would print a warning about it after the study's last line."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tqdm.set_lock(threading.RLock())
 
     def watch() -> None:
         while os.getppid() == parent_pid:

@@ -2,9 +2,13 @@
 `vision.smoothing`) × seeds, on local processes or a Dask cluster
 (`hsvs_drake.studies.executor`).
 
-Each finished run is appended to `results.csv` at once (`hsvs_drake.studies.table`), so
-an interrupted sweep resumes without redoing or losing runs: on start, the (value, seed)
-pairs already in the table with a matching identity (`run_identity`) are skipped. A worker
+Each finished run is appended to `results.csv` at once with a checksum of its own cells
+(`hsvs_drake.studies.table`), so an interrupted sweep resumes without redoing or losing
+runs: on start, the (value, seed) pairs already in the table with a matching identity
+(`run_identity`) are skipped. What a sweep returns, prints and draws is exactly the runs
+asked for (`requested_rows`): rows of other values, seeds, parameters or an earlier
+scenario stay in the file untouched and are never shown; a row that does not parse or
+whose checksum fails is set aside to `results.rejected.csv` and its run redone. A worker
 builds each distinct diagram once and reuses it for every seed it is given (the seed
 lives in the Context; `hsvs_drake.sim.simulate.run_reusing`), unless the seed draws the
 true world (dispersion), and collects garbage between runs (Drake's C++ memory is
@@ -13,7 +17,9 @@ invisible to Python's GC otherwise).
 
 import gc
 import os
+import sys
 from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +27,9 @@ import numpy as np
 from hsvs_drake.config import Scenario, load_scenario
 from hsvs_drake.config.overrides import apply_value, normalized_values
 from hsvs_drake.io.plots import new_figure, save_figure
-from hsvs_drake.studies.executor import executor, progress_bar, wait_all
+from hsvs_drake.studies.executor import checked_seeds, executor, progress_bar, wait_all
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.table import append_row, drop_torn_tail, read_table, rewrite_table
+from hsvs_drake.studies.table import append_row, load_table
 
 RESULTS_FILE = "results.csv"
 KEY_COLUMNS = ("param", "value", "seed", "identity")
@@ -121,6 +127,79 @@ def run_one(scenario: Scenario, param: str, value: str, seed: int, blocks: Mappi
     return row
 
 
+def requested_identities(
+    scenario: Scenario, param: str, values: list[str], seeds: list[int], blocks: Mapping | None = None
+) -> dict[tuple[str, int], str]:
+    """{(value, seed): identity} of every run asked for (`run_identity`, the scenario
+    resolved once per value), in the order values × seeds."""
+    wanted = {}
+    for v in values:
+        resolved = apply_value(scenario, param, v)
+        wanted.update({(v, s): scenario_identity(resolved, s, blocks) for s in seeds})
+    return wanted
+
+
+def requested_rows(rows: list[dict], param: str, wanted: Mapping[tuple[str, int], str]) -> list[dict]:
+    """Exactly the rows of the runs asked for: this parameter, one of these values and
+    seeds, made by the identity each should have; nothing else (rows of another
+    parameter, value, seed or scenario stay in the file and are not shown).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Trusted table rows (`load_table`'s: no two of one key), values as text.
+    param : str
+        The swept field's path.
+    wanted : mapping of (str, int) to str
+        {(value text, seed): identity} (`requested_identities`).
+
+    Returns
+    -------
+    list of dict
+        The matching rows in the table's order (the order the runs finished), at most one
+        per (value, seed).
+    """
+    by_text = {(v, str(s)): ident for (v, s), ident in wanted.items()}
+    out, seen = [], set()
+    for r in rows:
+        k = (r.get("value"), r.get("seed"))
+        if r.get("param") == param and k in by_text and r.get("identity") == by_text[k] and k not in seen:
+            seen.add(k)
+            out.append(r)
+    return out
+
+
+def _row_problem(row: dict) -> str | None:
+    """Why a checksummed sweep row cannot be a run (None if it can)."""
+    seed = row["seed"]
+    if not (seed.isdigit() and seed.isascii() and int(seed) < 2**32):
+        return "with a seed that is not a 32-bit integer"
+    if not row["param"] or not row["value"] or not row["status"]:
+        return "without a parameter, value or status"
+    if len(row["identity"]) != 16 or any(c not in "0123456789abcdef" for c in row["identity"]):
+        return "without a run identity"
+    for col in METRIC_COLUMNS:
+        if col not in ("status", "diverged") and row[col] and not _is_number(row[col]):
+            return f"with a {col} that is not a number"
+    return None
+
+
+def load_results(table: Path, warn: Callable[[str], None] | None = None) -> list[dict]:
+    """The trusted rows of a sweep's results.csv (`hsvs_drake.studies.table.load_table`):
+    rows that do not parse, whose checksum fails, or that duplicate another run are set
+    aside to results.rejected.csv and `warn` is given one line saying so (default: it is
+    printed on stderr). A results.csv that is not a regular file: ConfigError."""
+    read = load_table(table, COLUMNS, KEY_COLUMNS, _row_problem, volatile=("wall_time_s",))
+    note = read.note(table)
+    if note:
+        (warn or _print_stderr)(note)
+    return read.rows
+
+
+def _print_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def sweep(
     scenario_file: str | Path,
     param: str,
@@ -134,7 +213,7 @@ def sweep(
     counts: dict | None = None,
     blocks: Mapping | None = None,
 ) -> list[dict]:
-    """Run the sweep (resuming what `out_dir` already holds); return the whole table.
+    """Run the sweep (resuming what `out_dir` already holds); return exactly its rows.
 
     Parameters
     ----------
@@ -145,7 +224,7 @@ def sweep(
     values : list of str
         Its values, as text; all are checked before anything runs.
     seeds : iterable of int
-        Seeds run for every value.
+        Seeds run for every value, each 0..2**32-1 (`checked_seeds`: ConfigError else).
     out_dir : str or Path
         Directory of results.csv (created if missing).
     workers : int, optional
@@ -157,61 +236,84 @@ def sweep(
     on_row : callable, optional
         Called with each finished row, in the order the runs finish.
     counts : dict, optional
-        Filled with {"reused", "ran", "stale", "built", "build_s", "run_s"}: rows reused
-        because their identity (see `run_identity`) matches, runs made now, rows dropped
-        because the scenario, the value or the package changed since they were made, and
-        how many diagrams the workers built, in how long, against the runs' own time (s).
+        Filled with {"reused", "ran", "stale", "finished", "built", "build_s", "run_s"}:
+        rows reused because their identity (see `run_identity`) matches, runs to make
+        now, rows of the runs asked for that another scenario, value text or package
+        made (kept in the file, not used), runs finished and written so far (kept up to
+        date, so an interrupted caller can say how many), and how many diagrams the
+        workers built, in how long, against the runs' own time (s).
     blocks : mapping of str to callable, optional
         The user's own blocks, in every run and in its identity.
 
     Returns
     -------
     list of dict
-        Every row of results.csv (earlier runs and other parameters included), values
-        as the text csv.DictReader reads.
+        The rows of the runs asked for (`requested_rows`: these values × these seeds of
+        this scenario, nothing else of results.csv), in the table's order, values as
+        text. Rows set aside as untrustworthy (`load_results`) are redone, never used.
+        On KeyboardInterrupt or SystemExit the workers are stopped at once and every run
+        finished until then is in the table (see `hsvs_drake.studies.executor`).
     """
     scenario = load_scenario(scenario_file)
     values = normalized_values(scenario, param, values)  # every value checked before anything runs
+    seeds = checked_seeds(seeds, len(values))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = out / RESULTS_FILE
-    drop_torn_tail(table)
-    seeds = list(dict.fromkeys(int(s) for s in seeds))
-    wanted = {(v, s): run_identity(scenario, param, v, s, blocks) for v in values for s in seeds}
-    rows = read_table(table)
+    wanted = requested_identities(scenario, param, values, seeds, blocks)
+    rows = load_results(table)
+    done = {(r["value"], int(r["seed"])) for r in requested_rows(rows, param, wanted)}
+    stale = sum(  # rows of these runs made by another scenario, value text or version
+        wanted.get((r["value"], int(r["seed"]))) not in (None, r["identity"])
+        for r in rows
+        if r["param"] == param
+    )
+    todo = [key for key in wanted if key not in done][:stop_after]
+    counts = {} if counts is None else counts
+    counts.update(reused=len(done), ran=len(todo), stale=stale, finished=0, built=0, build_s=0.0, run_s=0.0)
+    if todo:
+        _run(scenario, param, todo, blocks, table, (workers, scheduler, len(done)), counts, on_row)
+    return requested_rows(load_results(table), param, wanted)
 
-    def is_stale(r: dict) -> bool:  # made by another scenario, value text or version
-        if not r.get("identity"):
-            return True
-        key = (r["value"], int(r["seed"]))
-        return r["param"] == param and key in wanted and r["identity"] != wanted[key]
 
-    stale = [r for r in rows if is_stale(r)]
-    if stale:
-        rows = [r for r in rows if not is_stale(r)]
-        rewrite_table(table, rows, COLUMNS)
-    done = {(r["value"], int(r["seed"])) for r in rows if r["param"] == param} & set(wanted)
-    todo = [key for key in wanted if key not in done]
-    if stop_after is not None:
-        todo = todo[:stop_after]
-    if counts is not None:
-        counts.update(reused=len(done), ran=len(todo), stale=len(stale), built=0, build_s=0.0, run_s=0.0)
-    if not todo:
-        return read_table(table)
+def _run(
+    scenario: Scenario,
+    param: str,
+    todo: list[tuple[str, int]],
+    blocks: Mapping | None,
+    table: Path,
+    where: tuple[int | None, str | None, int],
+    counts: dict,
+    on_row: Callable[[dict], None] | None,
+) -> None:
+    """Run `todo` ((value, seed) pairs) on `where` = (workers, scheduler, runs already
+    done), each row appended to `table` as it finishes; on an interruption, the rows of
+    runs that finished before it are written too before the workers are stopped."""
+    workers, scheduler, done = where
     n = workers or min(len(todo), os.cpu_count() or 1)
-    with executor(n, scheduler) as pool, progress_bar(len(done) + len(todo), len(done)) as bar:
+    written: set[Future] = set()
+
+    def write(fut: Future) -> None:
+        row = fut.result()
+        append_row(table, row, COLUMNS)
+        written.add(fut)
+        counts["finished"] += 1
+        counts["built"] += row.get("build_time_s", 0.0) > 0
+        counts["build_s"] += row.get("build_time_s", 0.0)
+        counts["run_s"] += row.get("wall_time_s") or 0.0
+
+    with executor(n, scheduler) as pool, progress_bar(done + len(todo), done) as bar:
         futures = [pool.submit(run_one, scenario, param, v, s, blocks) for v, s in todo]
-        for fut in wait_all(pool, futures, "sweep"):
-            row = fut.result()
-            append_row(table, row, COLUMNS)
-            bar.update()
-            if counts is not None:
-                counts["built"] += row.get("build_time_s", 0.0) > 0
-                counts["build_s"] += row.get("build_time_s", 0.0)
-                counts["run_s"] += row.get("wall_time_s") or 0.0
-            if on_row:
-                on_row(row)
-    return read_table(table)
+        try:
+            for fut in wait_all(pool, futures, "sweep"):
+                write(fut)
+                bar.update()
+                if on_row:
+                    on_row(fut.result())
+        finally:  # interrupted: keep what finished, then the executor stops the workers
+            for fut in futures:
+                if fut not in written and fut.done() and not fut.cancelled() and fut.exception() is None:
+                    write(fut)
 
 
 def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, float, float]]:
