@@ -74,5 +74,7 @@ class ControllerConfig:
 class SetpointConfig:
     """Where the UAV holds itself relative to the target (paper §6.2)."""
 
-    p_BT_m: list[float] = checked(lambda: [0.6, 0.1, 0.1], vector(3))  # m, LED 1 from B, in T
+    # m, LED 1 from B, in T; within ±100 m per axis: farther, no camera resolves the plate
+    # (0.21 m at 100 m is under 1 px at the paper's optics) and a study means a typo
+    p_BT_m: list[float] = checked(lambda: [0.6, 0.1, 0.1], vector(3, between(-100.0, 100.0)))
     yaw_deg: float = checked(0.0, FINITE)  # deg, relative yaw of B in T

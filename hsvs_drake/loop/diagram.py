@@ -37,6 +37,7 @@ from hsvs_drake.loop.vision_chain import VisionChain
 from hsvs_drake.sensors.baro import Barometer
 from hsvs_drake.sensors.imu import ImuSampler, add_imu
 from hsvs_drake.sensors.truth import TruthFeedback, add_truth_feedback
+from hsvs_drake.sim.monitor import DivergenceMonitor
 from hsvs_drake.world.plant import Quadrotor, add_quadrotor
 from hsvs_drake.world.target import TARGET_STATE, target_kinematics, target_trajectory
 from hsvs_drake.world.uncertainty import TrueWorld, has_dispersion, true_world
@@ -63,6 +64,7 @@ class BuiltDiagram:
     wind: WindField | None = None
     world_seed: int | None = None  # the seed the true world was drawn for (None: no dispersion)
     video: VideoRecorder | None = None  # with `build_diagram(..., video=PATH)`
+    monitor: DivergenceMonitor | None = None  # the run's divergence verdict (`sim.monitor`)
     blocks: Mapping[str, BlockFactory] | None = None  # the user's blocks it was built with
 
     @property
@@ -166,6 +168,7 @@ def build_diagram(
         for port in ("image", "frame_info", "snapshot"):
             w.connect(built.vision.GetOutputPort(port), built.video.GetInputPort(port))
     built.loggers = _add_loggers(w, scenario, built, feedback, target_lost)
+    built.monitor = _add_monitor(w, scenario, built)
     built.diagram = w.builder.Build()
     built.diagram.set_name(scenario.name or "hsvs")
     return built
@@ -195,6 +198,18 @@ def _add_loggers(w: Wiring, scenario: Scenario, built: BuiltDiagram, feedback, t
         loggers[name] = LogVectorOutput(port, w.builder, period)
         loggers[name].set_name(f"log_{name}")
     return loggers
+
+
+def _add_monitor(w: Wiring, scenario: Scenario, built: BuiltDiagram) -> DivergenceMonitor:
+    """The divergence monitor on the plant's and the target's states, at the position
+    controller's rate (it feeds nothing)."""
+    monitor = w.add(
+        "divergence_monitor",
+        DivergenceMonitor(scenario.controller.position_rate_hz, built.R_WT, scenario.setpoint.p_BT_m),
+    )
+    w.connect(built.quad.plant.get_state_output_port(), monitor.GetInputPort("plant_state"))
+    w.connect(built.target.get_output_port(), monitor.GetInputPort("target_state"))
+    return monitor
 
 
 def _add_drag_and_wind(w: Wiring, scenario: Scenario, quad: Quadrotor, world: TrueWorld) -> WindField | None:

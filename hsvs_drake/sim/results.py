@@ -3,6 +3,7 @@ that carries both. Pure post-processing of the loggers; no simulation here."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +21,7 @@ from hsvs_drake.geometry.frames import (
     yaw_of_quat,
     yaw_of_rotation,
 )
+from hsvs_drake.sim.monitor import MONITOR, divergence_reason
 from hsvs_drake.world.plant import STATE_P_WB, STATE_Q_WB, STATE_V_WB, STATE_W_WB
 from hsvs_drake.world.target import TARGET_STATE
 
@@ -157,25 +159,36 @@ def settling_time(
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
-# A run counts as diverged once the vehicle is this far from its setpoint or this tilted.
-DIVERGED_DISTANCE_M = 1.0
-DIVERGED_TILT_DEG = 80.0
+def run_status(log: dict[str, np.ndarray], monitor: np.ndarray, failure: str | None = None) -> dict:
+    """How the run ended: "diverged" (the monitor's verdict, `sim.monitor`: judged on the
+    plant's state at the controller rate, not on the log), "failed" (the simulator
+    stopped), "target_lost" (vision lost at the end) or "ok"; with the reason and the
+    time (s) it began (None when ok).
 
+    Parameters
+    ----------
+    log : dict of str to (N,) ndarray
+        The columns of `build_log` (for the target-lost flag and the last time).
+    monitor : (6,) ndarray
+        The divergence monitor's `MONITOR` vector at the end of the run.
+    failure : str, optional
+        Why the simulator stopped early, as one line.
 
-def run_status(log: dict[str, np.ndarray], failure: str | None = None) -> dict:
-    """How the run ended: "ok", "diverged" (too far or too tilted, or not finite),
-    "target_lost" (vision lost at the end) or "failed" (the simulator stopped), with the
-    reason and the time (s) it began."""
+    Returns
+    -------
+    dict
+        "status", "status_reason" (one clause; "" when ok) and "status_time_s" (s or None).
+    """
     t = log["time"]
+    if monitor[MONITOR.tripped]:
+        reason = divergence_reason(monitor) + (f"; then {failure}" if failure else "")
+        return {
+            "status": "diverged",
+            "status_reason": reason,
+            "status_time_s": float(monitor[MONITOR.time_s]),
+        }
     if failure:
         return {"status": "failed", "status_reason": failure, "status_time_s": float(t[-1])}
-    dist = np.linalg.norm(np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in AXES]), axis=1)
-    tilt = log["tilt_deg"]
-    bad = ~np.isfinite(dist) | (dist > DIVERGED_DISTANCE_M) | (tilt > DIVERGED_TILT_DEG)
-    if bad.any():
-        k = int(np.argmax(bad))
-        reason = f"{dist[k]:.2f} m from the setpoint, tilt {tilt[k]:.0f} deg (limits {DIVERGED_DISTANCE_M} m, {DIVERGED_TILT_DEG:.0f} deg)"
-        return {"status": "diverged", "status_reason": reason, "status_time_s": float(t[k])}
     if "target_lost" in log and log["target_lost"][-1] > 0.5:
         lost = log["target_lost"] > 0.5
         k = len(lost) - int(np.argmax(~lost[::-1])) if (~lost).any() else 0
@@ -187,14 +200,28 @@ def run_status(log: dict[str, np.ndarray], failure: str | None = None) -> dict:
     return {"status": "ok", "status_reason": "", "status_time_s": None}
 
 
+def finite_or_null(value: object) -> object:
+    """`value` with every non-finite float (NaN, ±inf) replaced by None, lists and dicts
+    walked: what JSON can hold (metrics.json has no Infinity or NaN)."""
+    if isinstance(value, dict):
+        return {k: finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_null(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def compute_metrics(
     log: dict[str, np.ndarray],
     scenario: Scenario,
     wall: float,
+    monitor: np.ndarray,
     frames: dict[str, int] | None = None,
     failure: str | None = None,
 ) -> dict:
-    """The metrics (metrics.json) from a run's log, over the evaluation window.
+    """The metrics (metrics.json) from a run's log, over the evaluation window; every
+    number finite or None (a diverged run's log can hold NaN or inf).
 
     Parameters
     ----------
@@ -204,6 +231,8 @@ def compute_metrics(
         Evaluation window and tolerances, vehicle thrust limits, rates, name and seed.
     wall : float
         Wall-clock time of the simulation, s.
+    monitor : (6,) ndarray
+        The divergence monitor's verdict (`sim.monitor.MONITOR`) at the end of the run.
     frames : dict of str to int, optional
         The vision estimator's frame counters (`frames_summary`); None without vision.
     failure : str, optional
@@ -215,59 +244,63 @@ def compute_metrics(
         Metric name -> value: position errors per axis in mm (lists of 3), yaw errors in
         deg, settling time and durations in s, rates in Hz, fractions, frame counts.
     """
-    t = log["time"]
-    err_mm = 1000.0 * np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
-    yaw_err_deg = np.degrees(wrap_angle(np.radians(log["yaw_deg"] - log["yaw_sp_deg"])))
-    est_err_mm = 1000.0 * np.column_stack([log[f"p_BT_est_{a}"] - log[f"p_BT_{a}"] for a in "xyz"])
-    ev = scenario.evaluation
-    end = ev.end_s or scenario.simulation.duration_s
-    w = (t >= ev.start_s - 1e-9) & (t <= end + 1e-9)
-    if not w.any():  # a run that stopped before its window: what exists
-        w = np.ones(len(t), dtype=bool)
-    abs_err = np.abs(err_mm[w])
-    abs_yaw = np.abs(yaw_err_deg[w])
-    v = scenario.vehicle
-    rotors = np.column_stack([log[f"rotor{i}_cmd_n"] for i in range(1, 5)])
-    at_limit = (rotors >= v.thrust_max_per_rotor_n - 1e-6) | (rotors <= v.thrust_min_per_rotor_n + 1e-6)
-    sat = at_limit.any(axis=1)
-    longest = 0
-    run_len = 0
-    for s in sat:
-        run_len = run_len + 1 if s else 0
-        longest = max(longest, run_len)
-    dt_log = 1.0 / scenario.simulation.log_rate_hz
-    sim_time = float(t[-1]) if failure else float(scenario.simulation.duration_s)
-    return {
-        "scenario": scenario.name,
-        **run_status(log, failure),
-        "feedback": scenario.feedback,
-        "recognition_rate_hz": None if scenario.feedback == "truth" else scenario.camera.rate_hz,
-        "feedback_rate_hz": scenario.truth_feedback.rate_hz if scenario.feedback == "truth" else None,
-        "evaluation_window_s": [ev.start_s, end],
-        "pos_error_mean_mm": abs_err.mean(axis=0).tolist(),
-        "pos_error_std_mm": abs_err.std(axis=0).tolist(),
-        "pos_error_rms_mm": np.sqrt((err_mm[w] ** 2).mean(axis=0)).tolist(),
-        "pos_error_max_mm": abs_err.max(axis=0).tolist(),
-        "yaw_error_mean_deg": float(abs_yaw.mean()),
-        "yaw_error_std_deg": float(abs_yaw.std()),
-        "yaw_error_max_deg": float(abs_yaw.max()),
-        "est_error_rms_mm": np.sqrt((est_err_mm[w] ** 2).mean(axis=0)).tolist(),
-        **_paper_metrics(log, err_mm, w),
-        "settling_time_s": settling_time(
-            t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg
-        ),
-        "max_tilt_deg": float(log["tilt_deg"].max()),
-        "rotor_saturation_fraction": float(sat[w].mean()),
-        "rotor_saturation_longest_s": longest * dt_log,
-        **_lost_metrics(log),
-        "frames": frames["frames"] if frames else None,
-        "frames_rejected": frames["rejected"] if frames else None,
-        "frames_detail": frames,
-        "sim_time_s": sim_time,
-        "wall_time_s": wall,
-        "real_time_factor": sim_time / wall if wall > 0 else None,
-        "seed": scenario.simulation.seed,
-    }
+    # A diverged run's log can hold inf or NaN: its metrics are None, without warnings.
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        t = log["time"]
+        err_mm = 1000.0 * np.column_stack([log[f"p_BT_{a}"] - log[f"p_BT_sp_{a}"] for a in "xyz"])
+        yaw_err_deg = np.degrees(wrap_angle(np.radians(log["yaw_deg"] - log["yaw_sp_deg"])))
+        est_err_mm = 1000.0 * np.column_stack([log[f"p_BT_est_{a}"] - log[f"p_BT_{a}"] for a in "xyz"])
+        ev = scenario.evaluation
+        end = ev.end_s or scenario.simulation.duration_s
+        w = (t >= ev.start_s - 1e-9) & (t <= end + 1e-9)
+        if not w.any():  # a run that stopped before its window: what exists
+            w = np.ones(len(t), dtype=bool)
+        abs_err = np.abs(err_mm[w])
+        abs_yaw = np.abs(yaw_err_deg[w])
+        v = scenario.vehicle
+        rotors = np.column_stack([log[f"rotor{i}_cmd_n"] for i in range(1, 5)])
+        at_limit = (rotors >= v.thrust_max_per_rotor_n - 1e-6) | (rotors <= v.thrust_min_per_rotor_n + 1e-6)
+        sat = at_limit.any(axis=1)
+        longest = 0
+        run_len = 0
+        for s in sat:
+            run_len = run_len + 1 if s else 0
+            longest = max(longest, run_len)
+        dt_log = 1.0 / scenario.simulation.log_rate_hz
+        sim_time = float(t[-1]) if failure else float(scenario.simulation.duration_s)
+        return finite_or_null(
+            {
+                "scenario": scenario.name,
+                **run_status(log, monitor, failure),
+                "feedback": scenario.feedback,
+                "recognition_rate_hz": None if scenario.feedback == "truth" else scenario.camera.rate_hz,
+                "feedback_rate_hz": scenario.truth_feedback.rate_hz if scenario.feedback == "truth" else None,
+                "evaluation_window_s": [ev.start_s, end],
+                "pos_error_mean_mm": abs_err.mean(axis=0).tolist(),
+                "pos_error_std_mm": abs_err.std(axis=0).tolist(),
+                "pos_error_rms_mm": np.sqrt((err_mm[w] ** 2).mean(axis=0)).tolist(),
+                "pos_error_max_mm": abs_err.max(axis=0).tolist(),
+                "yaw_error_mean_deg": float(abs_yaw.mean()),
+                "yaw_error_std_deg": float(abs_yaw.std()),
+                "yaw_error_max_deg": float(abs_yaw.max()),
+                "est_error_rms_mm": np.sqrt((est_err_mm[w] ** 2).mean(axis=0)).tolist(),
+                **_paper_metrics(log, err_mm, w),
+                "settling_time_s": settling_time(
+                    t, err_mm, yaw_err_deg, ev.settle_tolerance_mm, ev.settle_tolerance_deg
+                ),
+                "max_tilt_deg": float(log["tilt_deg"].max()),
+                "rotor_saturation_fraction": float(sat[w].mean()),
+                "rotor_saturation_longest_s": longest * dt_log,
+                **_lost_metrics(log),
+                "frames": frames["frames"] if frames else None,
+                "frames_rejected": frames["rejected"] if frames else None,
+                "frames_detail": frames,
+                "sim_time_s": sim_time,
+                "wall_time_s": wall,
+                "real_time_factor": sim_time / wall if wall > 0 else None,
+                "seed": scenario.simulation.seed,
+            }
+        )
 
 
 def _paper_metrics(log: dict[str, np.ndarray], err_mm: np.ndarray, w: np.ndarray) -> dict:

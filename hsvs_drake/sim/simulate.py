@@ -129,7 +129,8 @@ def _result(run: Simulated, scenario: Scenario) -> SimulationResult:
     if built.estimator is not None:
         ctx = built.estimator.GetMyContextFromRoot(context)
         frames = frames_summary(built.estimator.GetOutputPort("counters").Eval(ctx))
-    metrics = compute_metrics(log, scenario, wall, frames, run.failure)
+    verdict = built.monitor.GetOutputPort("divergence").Eval(built.monitor.GetMyContextFromRoot(context))
+    metrics = compute_metrics(log, scenario, wall, verdict, frames, run.failure)
     if built.ekf is not None:
         stats = built.ekf.GetOutputPort("stats").Eval(built.ekf.GetMyContextFromRoot(context))
         metrics["ekf"] = {
@@ -294,7 +295,8 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, replay: bool = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "metrics.json", out / "log.csv"]
-    replace_file(paths[0], json.dumps(result.metrics, indent=2) + "\n")
+    # allow_nan=False: a non-finite number (none should be left) fails here, not in a reader
+    replace_file(paths[0], json.dumps(result.metrics, indent=2, allow_nan=False) + "\n")
     names = list(result.log)
     cols = np.column_stack([result.log[k] for k in names])
     buf = io.StringIO()

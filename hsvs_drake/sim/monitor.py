@@ -1,0 +1,178 @@
+"""Whether a run diverged, judged on the simulation itself: a monitor of the plant's
+state at the position controller's rate (not of the log, whose samples can miss an
+excursion), relative to where the run is going.
+
+`divergence_step` is the rule as a function of one tick; `DivergenceMonitor` the thin
+system that applies it every position-controller tick and holds the verdict, which
+`sim.results.run_status` reads from the final context.
+
+The rule: the state is not finite; or the tilt is past `DIVERGED_TILT_DEG`; or the
+distance from the setpoint has grown `DIVERGED_DISTANCE_M` beyond the closest the run
+has come to it. A run that starts far away (`simulation.initial_offset_m`) and closes
+in is converging, however far it started: only growth counts, so the start transient
+is no divergence, and once near the setpoint the bound is the distance itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from hsvs_drake.geometry.vectors import VectorLayout
+from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB
+from hsvs_drake.world.target import TARGET_STATE
+
+# A run counts as diverged once the vehicle has moved this much farther from its setpoint
+# than the closest it came to it, or is tilted this much.
+DIVERGED_DISTANCE_M = 1.0
+DIVERGED_TILT_DEG = 80.0
+
+# Why the monitor tripped (`MONITOR.cause`).
+CAUSE_NONE, CAUSE_DISTANCE, CAUSE_TILT, CAUSE_NOT_FINITE = 0.0, 1.0, 2.0, 3.0
+
+# [tripped (0/1), time it tripped (s), cause (CAUSE_*), distance from the setpoint then
+# (m), the closest the run had come (m), tilt then (deg)]; while not tripped, distance
+# and tilt are the latest tick's and closest the running minimum.
+MONITOR = VectorLayout("divergence", tripped=1, time_s=1, cause=1, distance_m=1, closest_m=1, tilt_deg=1)
+
+
+def divergence_step(memory: np.ndarray, t: float, distance_m: float, tilt_deg: float, finite: bool) -> bool:
+    """Apply the divergence rule at one tick; update `memory` in place.
+
+    Parameters
+    ----------
+    memory : (6,) ndarray
+        The `MONITOR` vector; nothing changes once it has tripped.
+    t : float
+        The tick's time, s.
+    distance_m : float
+        The vehicle's distance from its setpoint, m.
+    tilt_deg : float
+        The angle between body z and the vertical, deg.
+    finite : bool
+        Whether the plant's and the target's states are all finite.
+
+    Returns
+    -------
+    bool
+        Whether the run has diverged (at this tick or before).
+    """
+    M = MONITOR
+    if memory[M.tripped]:
+        return True
+    closest = min(memory[M.closest_m], distance_m) if finite else memory[M.closest_m]
+    if not finite:
+        cause = CAUSE_NOT_FINITE
+    elif tilt_deg > DIVERGED_TILT_DEG:
+        cause = CAUSE_TILT
+    elif distance_m - closest > DIVERGED_DISTANCE_M:
+        cause = CAUSE_DISTANCE
+    else:
+        cause = CAUSE_NONE
+    memory[M.distance_m], memory[M.closest_m], memory[M.tilt_deg] = distance_m, closest, tilt_deg
+    if cause != CAUSE_NONE:
+        memory[M.tripped], memory[M.time_s], memory[M.cause] = 1.0, t, cause
+    return cause != CAUSE_NONE
+
+
+def divergence_reason(memory: np.ndarray) -> str:
+    """The tripped monitor's verdict as one clause ("" if it has not tripped)."""
+    M = MONITOR
+    if not memory[M.tripped]:
+        return ""
+    d, closest, tilt = memory[M.distance_m], memory[M.closest_m], memory[M.tilt_deg]
+    if memory[M.cause] == CAUSE_NOT_FINITE:
+        return "the plant's state is not finite (NaN or infinite position, attitude or velocity)"
+    where = f"{d:.2f} m from the setpoint"
+    if memory[M.cause] == CAUSE_TILT:
+        return f"tilt {tilt:.0f} deg, past {DIVERGED_TILT_DEG:.0f} deg ({where})"
+    return (
+        f"{where}, {d - closest:.2f} m farther than the closest it came ({closest:.2f} m; bound "
+        f"{DIVERGED_DISTANCE_M:g} m); tilt {tilt:.0f} deg"
+    )
+
+
+class DivergenceMonitor(LeafSystem):
+    """Applies `divergence_step` to the plant's state at `rate_hz`.
+
+    .. pydrake_system::
+
+        name: DivergenceMonitor
+        input_ports:
+        - plant_state
+        - target_state
+        output_ports:
+        - divergence
+
+    - ``plant_state``: [q_WB (w, x, y, z), p_WB (m), w_WB (rad/s), v_WB (m/s)], in W.
+    - ``target_state``: `TARGET_STATE`, [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
+    - ``divergence``: `MONITOR`, the verdict (held state).
+
+    Ticks at the position controller's rate, from t = 0 (an initialization update
+    takes the start's distance as the closest so far). Reads nothing the loop uses and
+    feeds nothing: the run is the same with or without it.
+    """
+
+    def __init__(self, rate_hz: int, R_WT: np.ndarray, p_BT_sp: list[float]):
+        super().__init__()
+        self._R_TW = np.asarray(R_WT, dtype=float).T.tolist()
+        self._sp = [float(v) for v in p_BT_sp]
+        self._plant = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
+        self._target = self.DeclareVectorInputPort("target_state", TARGET_STATE.size)
+        initial = np.zeros(MONITOR.size)
+        initial[MONITOR.closest_m] = math.inf
+        self._memory = self.DeclareDiscreteState(initial)
+        self.DeclareStateOutputPort("divergence", self._memory)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+
+    def _update(self, context, discrete_state) -> None:
+        memory = discrete_state.get_mutable_value(self._memory)
+        if memory[MONITOR.tripped]:
+            return
+        x = self._plant.Eval(context)
+        p_WO = self._target.Eval(context)[TARGET_STATE.p_WO]
+        finite = bool(np.isfinite(x).all() and np.isfinite(p_WO).all())
+        distance, tilt = (
+            relative_distance_and_tilt(x.tolist(), p_WO.tolist(), self._R_TW, self._sp)
+            if finite
+            else (math.nan, math.nan)
+        )
+        divergence_step(memory, context.get_time(), distance, tilt, finite)
+
+
+def relative_distance_and_tilt(
+    x: list[float], p_WO: list[float], R_TW: list[list[float]], p_BT_sp: list[float]
+) -> tuple[float, float]:
+    """The vehicle's distance from its setpoint and its tilt, from the plant's state.
+
+    Parameters
+    ----------
+    x : list of 13 float
+        The plant's state [q_WB, p_WB (m), w_WB, v_WB], in W.
+    p_WO : list of 3 float
+        The target's origin in W, m (T's origin: LED 1).
+    R_TW : 3 × 3 nested list
+        Orientation of W in T.
+    p_BT_sp : list of 3 float
+        The setpoint: T's origin from B, in T, m.
+
+    Returns
+    -------
+    (float, float)
+        |p_BT - p_BT_sp| (m), with p_BT = R_TW (p_WO - p_WB); and the tilt, deg: the angle
+        between body z and W's z (T is levelled: the same in T).
+    """
+    w, qx, qy, qz = x[STATE_Q_WB]
+    bx, by, bz = x[STATE_P_WB]
+    dx, dy, dz = p_WO[0] - bx, p_WO[1] - by, p_WO[2] - bz
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_TW
+    ex = r00 * dx + r01 * dy + r02 * dz - p_BT_sp[0]
+    ey = r10 * dx + r11 * dy + r12 * dz - p_BT_sp[1]
+    ez = r20 * dx + r21 * dy + r22 * dz - p_BT_sp[2]
+    n2 = w * w + qx * qx + qy * qy + qz * qz
+    # R_WB[2, 2] = (w² - x² - y² + z²) / |q|²: the cosine of the tilt
+    cos_tilt = max(-1.0, min(1.0, (w * w - qx * qx - qy * qy + qz * qz) / n2)) if n2 > 0 else math.nan
+    return math.sqrt(ex * ex + ey * ey + ez * ez), math.degrees(math.acos(cos_tilt))
