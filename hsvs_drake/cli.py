@@ -60,12 +60,21 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def _print_names_as_given() -> None:
-    """Let stdout print a file name that is not UTF-8 (Python holds its bytes as lone
-    surrogates, from the command line) as the bytes it was given, under any encoding."""
-    try:
-        sys.stdout.reconfigure(errors="surrogateescape")
-    except (AttributeError, ValueError):  # not a text stream that can say so: leave it
-        pass
+    """Let the process's stdout print a file name that is not UTF-8 (Python holds its
+    bytes as lone surrogates, from the command line) as the bytes it was given, under any
+    encoding. A stream put in its place (a test's capture) is left as it is."""
+    if sys.stdout is sys.__stdout__:
+        try:
+            sys.stdout.reconfigure(errors="surrogateescape")
+        except (AttributeError, ValueError):  # not a text stream that can say so
+            pass
+
+
+def _say(message: str) -> None:
+    """One line on stderr: a line break in a name shown as \\n, a name that is not
+    Unicode escaped (\\udcff)."""
+    line = message.replace("\r", "\\r").replace("\n", "\\n")
+    print(line.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,10 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         check_path_arguments(args)
         return args.func(args)
     except ConfigError as e:
-        print(f"hsvs: {e}", file=sys.stderr)
+        _say(f"hsvs: {e}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("hsvs: interrupted", file=sys.stderr)
+        _say("hsvs: interrupted")
         return 130
     except BrokenPipeError:
         # `hsvs ... | head`: the reader left; say nothing more (Python's documented recipe).
@@ -100,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         # A file the checks did not foresee (each command checks its own first): one line.
         where = f"{short(str(e.filename), 100)}: " if e.filename else ""
-        print(f"hsvs: {where}{e.strerror or type(e).__name__}", file=sys.stderr)
+        _say(f"hsvs: {where}{e.strerror or type(e).__name__}")
         return EXIT_BAD_INPUT
 
 

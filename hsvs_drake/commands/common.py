@@ -57,7 +57,12 @@ def check_path_arguments(args: argparse.Namespace) -> None:
             continue
         if not value.strip():
             raise ConfigError(f"{option}: empty; give {example}")
-        raw = os.fsencode(value)
+        try:
+            raw = os.fsencode(value)
+        except UnicodeEncodeError:  # text no command line gives (a lone surrogate, say)
+            raise ConfigError(f"{option} {ascii(value)[:80]}: not a name a file system can hold") from None
+        if b"\0" in raw:
+            raise ConfigError(f"{option} {ascii(value)[:80]}: holds a NUL byte, which no file name can")
         longest = max(len(part) for part in raw.split(b"/"))
         if longest > NAME_MAX:
             problem = f"a name {longest} bytes long; file and folder names are at most {NAME_MAX} bytes"
