@@ -66,6 +66,11 @@ BAD_SCENARIOS = {
     "set_of_lists": ("name: !!set {? [1] }\n", "a key must be a name"),
     "401_digit_duration": ("simulation: {duration_s: " + "9" * 401 + "}\n", "is too large for a number"),
     "5001_digit_seed": ("simulation: {seed: " + "9" * 5001 + "}\n", "more than 4300 digits"),
+    "hex_integer_of_5000_digits": (
+        "simulation: {seed: 0x" + "f" * 5000 + "}\n",
+        "seed: a number of more than 4300",
+    ),
+    "base_60_integer": ("simulation: {seed: " + "1:" * 3000 + "1}\n", "seed: a number of more than 4300"),
     "5001_digit_float": ("simulation: {duration_s: " + "9" * 5001 + ".0}\n", "duration_s: inf"),
     "impossible_date": ("name: 2001-02-30\n", "day is out of range"),
     "inertia_far_off": (

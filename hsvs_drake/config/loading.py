@@ -34,6 +34,9 @@ MAX_YAML_NODES = 20_000  # mappings, lists and scalars, counting each alias use
 # than any file needs and far less than PyYAML's recursion (about 300 levels) can read.
 MAX_YAML_DEPTH = 16
 MAX_FLOW_DEPTH = 64  # [ ] { } counted in the text before parsing, a looser first look
+# Python turns integers of at most sys.get_int_max_str_digits() (4300) decimal digits into
+# text; PyYAML reads longer ones in hexadecimal or base 60 all the same.
+_MAX_INT_BITS = int(sys.get_int_max_str_digits() * 3.32)
 
 # YAML 1.2 numbers that PyYAML (YAML 1.1) reads as strings, e.g. 5e-4 (no dot); Drake's
 # own loader reads them as numbers.
@@ -202,6 +205,10 @@ def _check_tree(root: object) -> None:
             )
         if isinstance(node, str):
             _check_text(node, where, is_key)
+        if isinstance(node, int) and node.bit_length() > _MAX_INT_BITS:  # 0x..., 1:2:3 (base 60)
+            raise ConfigError(
+                f"{short(where, 80)}: a number of more than {sys.get_int_max_str_digits()} digits"
+            )
         if not isinstance(node, (dict, list)):
             continue
         if id(node) in on_path:
