@@ -134,6 +134,23 @@ def test_out_with_a_300_character_name_is_one_line(tmp_path, capsys, where):
     assert "--out " in err and "a name 300 bytes long; file and folder names are at most 255 bytes" in err
 
 
+@pytest.mark.parametrize("name", ["z" * 251 + ".dot", "é" * 125 + ".svg", "p" * 251 + ".png"])
+def test_a_name_of_the_longest_length_is_written(tmp_path, capsys, name):
+    """A 255-byte name is allowed, and its temporary twin (written first, renamed over
+    it) must fit too."""
+    from hsvs_drake.io.plots import new_figure, save_figure
+
+    assert len(os.fsencode(name)) in (254, 255)
+    if name.endswith(".png"):
+        fig = new_figure()
+        fig.add_subplot().plot([0, 1], [0, 1])
+        assert save_figure(fig, tmp_path / name).stat().st_size > 1000
+        return
+    assert main(["diagram", str(write(tmp_path, SHORT_TRUTH)), "--out", str(tmp_path / name)]) == 0
+    assert (tmp_path / name).stat().st_size > 100 and not list(tmp_path.glob(".*"))
+    capsys.readouterr()
+
+
 def test_a_scenario_with_a_300_character_name_is_one_line(tmp_path, capsys):
     err, _ = one_line(["metrics", tmp_path / ("y" * 300 + ".yaml")], capsys)
     assert err.startswith("hsvs: SCENARIO ") and "305 bytes long" in err

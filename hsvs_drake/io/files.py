@@ -14,6 +14,17 @@ def default_file_mode() -> int:
     return 0o666 & ~mask
 
 
+# A temporary file's name: "." + the name's first characters + "." + mkstemp's 8 random
+# ones + a suffix, within the 255 bytes a file name may have when the name itself has 255.
+_PREFIX_BYTES = 200
+
+
+def temporary_prefix(name: str) -> str:
+    """The prefix of the temporary file written beside `name`: hidden, recognisable, and
+    short enough that a name of the longest allowed length still has a temporary twin."""
+    return "." + os.fsdecode(os.fsencode(name)[:_PREFIX_BYTES]) + "."  # bytes kept as bytes
+
+
 def replace_file(path: Path, data: str | bytes) -> None:
     """Write `data` to a temporary file beside `path`, then rename it over `path`: a
     reader never sees half a file, and a symbolic link at `path` is replaced, never
@@ -28,7 +39,7 @@ def replace_file(path: Path, data: str | bytes) -> None:
         The whole contents (text is written as UTF-8 with the newlines given).
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temporary_prefix(path.name), suffix=".tmp")
     try:
         if isinstance(data, bytes):
             with os.fdopen(fd, "wb") as f:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from hsvs_drake.io.files import default_file_mode
+from hsvs_drake.io.files import default_file_mode, temporary_prefix
 from hsvs_drake.sim.results import SimulationResult
 
 
@@ -39,7 +39,7 @@ def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # Through a temporary file and a rename: a link at `path` is replaced, not followed.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temporary_prefix(path.stem), suffix=path.suffix)
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=dpi)
