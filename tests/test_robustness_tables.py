@@ -386,14 +386,20 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_parent_stops_the_workers_and_keeps_the_finished_rows(tmp_path, signum, code):
-    """Three 8 s runs on one worker: once the first row is written, the signal goes to
-    the parent alone. The run in progress is not waited for (no second row appears), no
-    worker survives, the finished row is kept and trusted, and one line says so."""
+    """A 1 s run, then a 200 s one (about a minute of wall time) on one worker: once the
+    first row is written, the signal goes to the parent alone. The sweep ends long before
+    the long run could (it is killed, not waited for), no worker survives, the finished
+    row is kept and trusted, and the last line on stderr says so."""
     f = tmp_path / "s.yaml"
-    f.write_text("feedback: truth\nsimulation: {duration_s: 8.0}\nevaluation: {start_s: 1.0}\n")
+    f.write_text("feedback: truth\nsimulation: {duration_s: 1.0}\nevaluation: {start_s: 0.5}\n")
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "hsvs_drake.cli", *sweep_cli(f, out, values=["0.9"], seeds=3)]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    argv = ["sweep", str(f), "--param", "simulation.duration_s=1,200", "--seeds", "1", "--workers", "1"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hsvs_drake.cli", *argv, "--out", str(out)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+    )
     table = out / RESULTS_FILE
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -405,7 +411,11 @@ def test_a_signal_to_the_parent_stops_the_workers_and_keeps_the_finished_rows(tm
         proc.kill()
         pytest.fail(f"the sweep did not start or ended early: {proc.communicate()[1][-800:]}")
     os.kill(proc.pid, signum)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=20)  # the 200 s run alone takes longer than this
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the sweep waited for its worker's run instead of stopping it")
     assert proc.returncode == code and "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert f"stopped by {signal.Signals(signum).name}" in last and "1 run finished now kept" in last
@@ -414,5 +424,55 @@ def test_a_signal_to_the_parent_stops_the_workers_and_keeps_the_finished_rows(tm
         time.sleep(0.2)
     assert not any(_alive(c) for c in children)
     read = load_table(table, COLUMNS, repair=False)
-    assert len(read.rows) == 1 and read.rejected == {} and read.rows[0]["status"] == "ok"
+    assert [(r["value"], r["status"]) for r in read.rows] == [("1.0", "ok")] and read.rejected == {}
     assert lines_of(table)[0].decode().rstrip().split(",")[-1] == CHECKSUM
+
+
+# --- the table format itself, and a scheduler that is not one -------------------------------
+
+
+def test_a_row_with_commas_quotes_and_a_line_break_round_trips_and_its_checksum_holds(tmp_path):
+    from hsvs_drake.studies.table import append_row
+
+    path, columns = tmp_path / "t.csv", ("a", "status")
+    append_row(path, {"a": 1.5, "status": 'failed: RuntimeError: x, "y"\nz'}, columns)
+    append_row(path, {"a": None, "status": "ok"}, columns)
+    read = load_table(path, columns)
+    assert read.rows == [{"a": "1.5", "status": 'failed: RuntimeError: x, "y" z'}, {"a": "", "status": "ok"}]
+    assert read.rejected == {} and not rejected_path(path).exists()
+
+
+def test_a_byte_order_mark_is_read_past_and_a_repeated_header_set_aside(copy):
+    _, _, table = copy
+    lines = lines_of(table)
+    table.write_bytes(b"\xef\xbb\xbf" + b"".join(lines[:3]) + lines[0] + b"".join(lines[3:]))
+    read = load_table(table, COLUMNS)
+    assert len(read.rows) == 4 and sum(read.rejected.values()) == 1 and "header" in next(iter(read.rejected))
+    assert lines_of(table) == lines  # rewritten clean
+
+
+def test_a_scheduler_address_where_an_http_server_listens_is_one_line_after_a_bounded_wait(
+    tmp_path, capsys, monkeypatch
+):
+    """distributed.Client bounds the connection, not the handshake after it: an HTTP
+    server accepts and then waits for a request line that never comes."""
+    import threading
+    from http.server import HTTPServer, SimpleHTTPRequestHandler
+
+    import hsvs_drake.studies.executor as ex
+
+    class Quiet(SimpleHTTPRequestHandler):
+        def log_message(self, *args):  # the server's own log is not the command's stderr
+            pass
+
+    monkeypatch.setattr(ex, "CONNECT_WAIT_S", 1.0)
+    server = HTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        f = tmp_path / "s.yaml"
+        f.write_text(SHORT)
+        argv = [*sweep_cli(f, tmp_path / "out", values=["0.9"], seeds=1)]
+        err = one_line_exit_2([*argv, "--scheduler", f"tcp://127.0.0.1:{server.server_port}"], capsys)
+    finally:
+        server.shutdown()
+    assert "no Dask scheduler answered within 2 s" in err

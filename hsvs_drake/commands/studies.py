@@ -5,6 +5,7 @@ own blocks if --blocks names a file. (`hsvs margins` is in `hsvs_drake.commands.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -33,6 +34,8 @@ def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Calla
             with stop_on_signals():
                 return run()
         except (KeyboardInterrupt, Terminated) as e:
+            for s in (signal.SIGINT, signal.SIGTERM):  # stopping already: a second signal changes nothing
+                signal.signal(s, signal.SIG_IGN)
             name, code = ("SIGTERM", 143) if isinstance(e, Terminated) else ("SIGINT", 130)
             n = counts.get("finished")
             now = "every run finished" if n is None else f"{n} run{'s' * (n != 1)} finished now"
@@ -111,7 +114,7 @@ def _print_sweep(
     print(
         f"{len(rows)} runs of {field} in {out / 'results.csv'}: {counts['ran']} run now, {counts['reused']} reused"
         + (
-            f", {counts['stale']} rows of an earlier scenario, value or version not used (kept in the file)"
+            f", {counts['stale']} rows of these runs made by another scenario or version not used (kept in the file)"
             if counts["stale"]
             else ""
         )

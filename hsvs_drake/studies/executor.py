@@ -204,14 +204,30 @@ def kill_workers(pool: ProcessPoolExecutor) -> None:
     pool : concurrent.futures.ProcessPoolExecutor
         The pool; unusable afterwards.
     """
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    for proc in processes:
-        if proc.is_alive():
-            proc.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-    deadline = time.monotonic() + KILL_WAIT_S
-    for proc in processes:
-        proc.join(max(deadline - time.monotonic(), 0.0))
+    with _signals_held():  # a second Ctrl-C must not cut this short
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in processes:
+            if proc.is_alive():
+                proc.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + KILL_WAIT_S
+        for proc in processes:
+            proc.join(max(deadline - time.monotonic(), 0.0))
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """While inside: SIGINT and SIGTERM are ignored (in the main thread; elsewhere
+    nothing changes), their handlers restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 @contextmanager

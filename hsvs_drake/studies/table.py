@@ -214,7 +214,7 @@ def load_table(
     data = _read_bytes(path)
     if not data:
         return TableRead()
-    lines = data.split(b"\n")
+    lines = data.removeprefix(b"\xef\xbb\xbf").split(b"\n")  # a UTF-8 byte order mark is no cell
     torn = lines.pop()  # b"" when the file ends with a newline
     header = ",".join((*columns, CHECKSUM)).encode()
     has_header = lines[:1] == [header] or lines[:1] == [header + b"\r"]
@@ -222,6 +222,9 @@ def load_table(
     found: list[tuple[bytes, dict]] = []
     for raw in lines[1:] if has_header else lines:
         if not raw.strip():
+            continue
+        if raw.rstrip(b"\r") in (header, header.removesuffix(f",{CHECKSUM}".encode())):
+            rejected.append((raw, "header lines (repeated, or of a table without checksums)"))
             continue
         row, reason = _parse_line(raw, columns, check)
         if row is None:
