@@ -120,7 +120,7 @@ def test_every_command_checks_the_blocks_before_it_runs(tmp_path, capsys, comman
     assert err.count("\n") == 1 and "missing_port.py" in err and "rate_controller" in err and "port" in err, (
         err
     )
-    assert [p.name for p in out.iterdir()] == []  # nothing computed, nothing written
+    assert not out.exists() or [p.name for p in out.iterdir()] == []  # nothing computed, nothing written
 
 
 def test_the_blocks_file_pickles_as_its_path_and_refuses_a_changed_file(tmp_path):
