@@ -212,6 +212,30 @@ def test_what_could_be_written_stays_and_only_the_rest_is_named(tmp_path, capsys
     shutil.rmtree(rescue)
 
 
+def test_margins_made_read_only_after_computing_writes_elsewhere(tmp_path, capsys, monkeypatch):
+    import hsvs_drake.studies.margins as study
+
+    out, compute, mkstemp = tmp_path / "m", study.margins, tempfile.mkstemp
+
+    def refusing_mkstemp(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir).resolve() == out.resolve():
+            raise PermissionError(errno.EACCES, "Permission denied", str(dir))
+        return mkstemp(*args, dir=dir, **kwargs)
+
+    def compute_then_lock(*args, **kwargs):
+        result = compute(*args, **kwargs)
+        monkeypatch.setattr(tempfile, "mkstemp", refusing_mkstemp)
+        return result
+
+    monkeypatch.setattr(study, "margins", compute_then_lock)
+    err, stdout = one_line(["margins", DIAGRAMS / "position_hold_truth.yaml", "--out", out], capsys, 3)
+    assert "margins.json, bode.png, nyquist.png could not be written there (Permission denied)" in err
+    rescue = Path(err.rsplit("every output is in ", 1)[1].split(" instead")[0])
+    assert json.loads((rescue / "margins.json").read_text())["model"]["x"]["phase_margin_deg"] > 0
+    assert "phase margin" in stdout and not list(out.iterdir())
+    shutil.rmtree(rescue)
+
+
 # --- §5: hangs and memory -------------------------------------------------------------
 
 

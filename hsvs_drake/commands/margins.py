@@ -14,10 +14,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
-from hsvs_drake.commands.common import add_blocks_option, add_scenario_command, checked_blocks, writable_dir
+from hsvs_drake.commands.common import (
+    EXIT_RUN_FAILED,
+    add_blocks_option,
+    add_scenario_command,
+    checked_blocks,
+    writable_dir,
+    write_or_rescue,
+)
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 
 MARGIN_KEYS = (
@@ -180,7 +188,8 @@ def _measure(scenario: Scenario, args: argparse.Namespace, blocks: object) -> di
 
 
 def _margins(args: argparse.Namespace) -> int:
-    """`hsvs margins SCENARIO [--measured] [--blocks FILE.py] --out DIR`: 0."""
+    """`hsvs margins SCENARIO [--measured] [--blocks FILE.py] --out DIR`: 0, or
+    `EXIT_RUN_FAILED` if DIR could not take the outputs (they are written elsewhere)."""
     from hsvs_drake.io.files import replace_file
     from hsvs_drake.studies.margins import margins, plot_margins
 
@@ -205,10 +214,18 @@ def _margins(args: argparse.Namespace) -> int:
             print(f"    {field}={value}: {cells}")
     measured = _measure(scenario, args, blocks) if args.measured else None
     doc = margins_document(scenario, model, measured, blocks)
-    replace_file(out / "margins.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
     points = {a: (m.loop.omega, m.loop.L) for a, m in measured.items()} if measured else None
-    for path in [out / "margins.json", *plot_margins(scenario, out, blocks=blocks, measured=points)]:
+
+    def write(folder: Path) -> list[Path]:
+        replace_file(folder / "margins.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        return [folder / "margins.json", *plot_margins(scenario, folder, blocks=blocks, measured=points)]
+
+    paths, unwritten = write_or_rescue(write, out, "margins")
+    for path in paths:
         print(f"  wrote {path}")
+    if unwritten:
+        print(f"hsvs: {unwritten}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0
 
 
