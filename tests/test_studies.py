@@ -376,10 +376,11 @@ def test_the_timing_rules_match_a_simulation(periods, delay_steps, hz, exact):
         blocks.append(DiscreteTimeDelay(0.001, delay_steps, 1))
     simulated, modelled = _chain_response(blocks, 2 * math.pi * hz)
     ratio = modelled / simulated
-    # Same-rate or whole-multiple chains are exact (to the fit's 1e-4); the others are
-    # the mean over the beat between the rates.
-    assert abs(20 * math.log10(abs(ratio))) < (0.002 if exact else 0.01)
-    assert abs(math.degrees(np.angle(ratio))) < (0.01 if exact else 0.3)
+    # Same-rate or whole-multiple chains are exact (to the fit's 1e-4). The others read
+    # each step at its age, tick by tick over the beat, also exact but for the fit: its
+    # 1.5 s window leaks the aliases of the slower staircase (measured up to 0.04°).
+    assert abs(20 * math.log10(abs(ratio))) < (0.002 if exact else 0.005)
+    assert abs(math.degrees(np.angle(ratio))) < (0.01 if exact else 0.06)
 
 
 def _hand_and_derived(scenario, blocks=None):
@@ -406,12 +407,20 @@ def _hand_and_derived(scenario, blocks=None):
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="the hand model assumes ideal velocity; the derived loop has the "
-                "alpha-beta filter (its models over a beat of the 350/250 Hz rates averaged) "
+                "alpha-beta filter (a periodic block over the beat of the 350/250 Hz rates) "
                 "and agrees with the measured loop within 0.12 dB / 1.2 deg, the hand model "
                 "5 dB off it (test_measured)",
             ),
         ),
-        "position_hold",  # the EKF's velocity, near ideal in band
+        pytest.param(
+            "position_hold",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the derived loop's EKF now fuses vision (a periodic block over its beat): "
+                "its velocity is not the hand model's ideal one (4.7 deg apart at 3 w_c on x); "
+                "the measured loop lies between (3.6 deg from the derived, test_measured)",
+            ),
+        ),
     ],
 )
 def test_the_derived_loop_agrees_with_the_hand_model(name):

@@ -169,6 +169,22 @@ class EkfSystem(LeafSystem):
             raise KeyError("EkfSystem: no height group without a barometer")
         return EKF_GROUPS.index(name)
 
+    def scheduled_discrete_state(self) -> list[tuple[int, slice]]:
+        """The entries that schedule the filter's gain rather than carry the loop's
+        signals: the covariance (``covariance_diagonal`` and the filter's ``delayed_P``),
+        as (group index, slice within the group).
+
+        A numerical linearization holds them at their operating values: the filter is
+        then linear at its operating gain, as a Kalman filter's steady-state gain is
+        taken for loop analysis (`studies.leaf_linear`). Perturbed, they are no signal:
+        one entry of P alone is not a covariance, and P's own map at a fusion tick
+        expands on such a perturbation (spectral radius ~2.6 measured).
+        """
+        return [
+            (int(self._cov), slice(0, ERROR_SIZE)),
+            (int(self._filter), self.filter_layout.delayed_P),
+        ]
+
     def set_initial_state(self, context, x0: np.ndarray) -> None:
         """Start the filter at x0 (the hand-over state) with the configured covariance;
         `context` is this system's or the root's."""

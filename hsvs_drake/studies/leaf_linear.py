@@ -1,15 +1,19 @@
 """The linear model of one leaf system from its own code: central differences through a
 Context of its own (`leaf_model`), and the mean of a leaf's models over the ticks of a
-beat between rates (`mean_model`).
+beat between rates as one periodic model (`periodic_model`).
 
 A discrete leaf is taken just before a tick, its inputs fixed to their values there:
 x⁺ = A x + B u from its periodic update, y = C x + D u from its vector outputs; a
-feedthrough leaf gives D alone.
+feedthrough leaf gives D alone. The entries a leaf names in
+``scheduled_discrete_state()`` (a filter's covariance: its gain's schedule, not a
+signal) are held at their operating values; an entry that jumps within the step (a
+time stamp selecting another buffered sample) is no derivative and is left 0
+(`_central_difference`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.systems.analysis import InitializeParams, Simulator
@@ -21,6 +25,9 @@ from pydrake.systems.framework import Context, PortDataType, System
 # move's, yaw 0.3 rad/m), and z's loop came out 0.5 dB over the measured one. At 0.003 px
 # the pose moves ~1e-5 m, still past the refinement's 1e-6 m stop; truncation O(h²) ~1e-10.
 STEP = 1e-5
+# An entry whose forward and backward quotients differ by more than KINK of their sum
+# (and KINK_FLOOR, in its own units per unit: far above the rounding of f/h) is a jump.
+KINK, KINK_FLOOR = 0.25, 1e-6
 Port = tuple[str, int]  # (leaf path name, port index)
 
 # The order in which Drake handles the updates of one tick: unrestricted, then discrete.
@@ -46,6 +53,11 @@ class LeafModel:
     period: float = 0.0  # s (discrete)
     offset: float = 0.0  # s, ticks at offset + k period
     order: int = 1  # of its update within a tick: 0 unrestricted, 1 discrete (Drake's order)
+    # A periodic leaf (`periodic_model`): (A_k, B_k) at each tick of its beat, in order;
+    # A and B are then their mean (the structure), empty for a time-invariant leaf.
+    ticks: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    start: float = 0.0  # s, the time of the first tick of its beat (discrete)
+    beat: int = 1  # ticks of its beat: the period of what it reads (`linearize.beat_ticks`)
 
 
 def _vector_ports(system: System, kind: str) -> list[int]:
@@ -83,6 +95,11 @@ class LeafProbe:
         self.x0 = np.concatenate(
             [self.base.get_discrete_state(g).value() for g in range(len(self.groups))] or [np.zeros(0)]
         )
+        # Entries the leaf declares its gain's schedule (a filter's covariance): held.
+        self.held = np.zeros(len(self.x0), dtype=bool)
+        starts = np.cumsum([0, *self.groups])
+        for g, where in getattr(system, "scheduled_discrete_state", lambda: [])():
+            self.held[starts[g] : starts[g + 1]][where] = True
         self.fast = (
             system.GetUniquePeriodicDiscreteUpdateAttribute() is not None
             and self.base.num_abstract_states() == 0
@@ -125,10 +142,16 @@ class LeafProbe:
         return y, np.concatenate([d.get_vector(g).value() for g in range(len(self.groups))])
 
 
-def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, size: int) -> np.ndarray:
-    """∂[x⁺, y]/∂v_j ≈ (f(v + h e_j) - f(v - h e_j)) / 2h, v = [x, u]; zeros where the
-    leaf's code refuses the perturbed value (a count or an index off its integer, which
-    is bookkeeping, not a signal of the loop)."""
+def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, f0: np.ndarray) -> np.ndarray:
+    """∂[x⁺, y]/∂v_j ≈ (f(v + h e_j) - f(v - h e_j)) / 2h, v = [x, u], where the leaf is
+    smooth at the scale of h; zeros elsewhere.
+
+    Zeros where the leaf's code refuses the perturbed value (a count or an index off its
+    integer, which is bookkeeping, not a signal of the loop), and in each entry whose
+    forward and backward quotients (f(v ± h e_j) - f(v)) / ±h disagree by more than
+    `KINK`: a jump in the leaf's code within ±h (a time stamp that selects another
+    buffered sample, a gate's threshold), whose quotient grows as 1/h and is no
+    derivative. Of a smooth entry they differ by h f'' (~1e-5 of f' here)."""
     nx = len(probe.x0)
     f = []
     for sign in (1.0, -1.0):
@@ -140,9 +163,12 @@ def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, size: 
         try:
             y, xp = probe.evaluate(x, u, update)
         except Exception:  # noqa: BLE001 - any refusal means the same: not differentiable
-            return np.zeros(size)
+            return np.zeros(len(f0))
         f.append(np.concatenate([xp, y]))
-    return (f[0] - f[1]) / (2.0 * h)
+    forward, backward = (f[0] - f0) / h, (f0 - f[1]) / h
+    central = 0.5 * (forward + backward)
+    kink = np.abs(forward - backward) > KINK * (np.abs(forward) + np.abs(backward)) + KINK_FLOOR
+    return np.where(kink, 0.0, central)
 
 
 def _differences(probe: LeafProbe, update: bool) -> tuple[np.ndarray, ...]:
@@ -152,11 +178,15 @@ def _differences(probe: LeafProbe, update: bool) -> tuple[np.ndarray, ...]:
     J0 = np.concatenate(probe.evaluate(x0, u0, update)[::-1])  # [x⁺, y] at the point itself
     columns = []
     for j in range(nx + len(u0)):
+        if j < nx and probe.held[j]:
+            columns.append(np.zeros(len(J0)))
+            continue
         v = x0[j] if j < nx else u0[j - nx]
         h = STEP * max(1.0, abs(v))
-        columns.append(_central_difference(probe, j, h, update, len(J0)))
+        columns.append(_central_difference(probe, j, h, update, J0))
     J = np.column_stack(columns) if columns else np.zeros((len(J0), 0))
     J[~np.isfinite(J)] = 0.0
+    J[:nx][probe.held] = 0.0  # held: x⁺ = x at the operating value, no deviation
     return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
 
 
@@ -199,40 +229,44 @@ def leaf_model(name: str, system: System, sub: Context, timing: tuple | None) ->
     return model, probe
 
 
-EXPANDING = 1e-3  # a tick's map with a spectral radius above 1 + this is left out of the mean
+# Two ticks' maps are the same map when they differ by less than this (relative).
+SAME_MAP = 1e-9
 
 
-def _spectral_radius(A: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+def periodic_model(models: list[LeafModel]) -> LeafModel:
+    """One leaf's models at the ticks of a beat as one model: periodic when they differ.
 
-
-def mean_model(models: list[LeafModel]) -> LeafModel:
-    """One leaf's models at several ticks as one time-invariant model: their mean, entry
-    by entry, over the ticks whose map does not expand.
-
-    The mean is the time-invariant part of a leaf that acts differently from tick to
-    tick (an alpha-beta filter's gains with the time between frames, or its update only
-    at the ticks a frame is new). A tick's map that expands (spectral radius above 1 +
-    `EXPANDING`) is one whose differences crossed a jump in its own code, not a signal's
-    effect: the EKF at a tick with a vision sample, whose replay of the IMU buffer takes
-    the samples a perturbed time entry selects (ρ up to ~500); it is left out (the EKF is
-    then its IMU propagation, the vision correction of its velocity not modelled).
+    A leaf that reads slower or unrelated rates acts differently from tick to tick (an
+    alpha-beta filter's gains with the time between frames, an EKF that pushes a vision
+    sample when it is new and fuses it ticks later from its queue): the maps of one beat
+    are a linear periodically time-varying system, kept as they are, in order, in
+    ``ticks`` (`loop_model` takes its response at ω over the whole period). A (and B)
+    then hold the mean, used for the structure only (which entry reaches which); C and D,
+    which the stock blocks keep constant, are the mean.
 
     Parameters
     ----------
     models : list of LeafModel
-        Of one leaf (the same ports and sizes), one per tick.
+        Of one leaf (the same ports and sizes), one per tick of its beat, in order.
 
     Returns
     -------
     LeafModel
-        The mean (the first's ports and timing); over all ticks if every map expands.
+        The first's ports and timing; ``ticks`` [(A_k, B_k)] when the maps differ.
     """
     if len(models) == 1:
-        return models[0]
-    keep = [m for m in models if _spectral_radius(m.A) <= 1.0 + EXPANDING] or models
+        return replace(models[0], beat=1)
 
     def mean(attr: str) -> np.ndarray:
-        return np.mean([getattr(m, attr) for m in keep], axis=0)
+        return np.mean([getattr(m, attr) for m in models], axis=0)
 
-    return replace(keep[0], A=mean("A"), B=mean("B"), C=mean("C"), D=mean("D"))
+    out = replace(models[0], A=mean("A"), B=mean("B"), C=mean("C"), D=mean("D"), beat=len(models))
+    scale = 1.0 + max(np.abs(m.A).max(initial=0.0) + np.abs(m.B).max(initial=0.0) for m in models)
+    varies = any(
+        np.abs(m.A - models[0].A).max(initial=0.0) + np.abs(m.B - models[0].B).max(initial=0.0)
+        > SAME_MAP * scale
+        for m in models[1:]
+    )
+    if varies:
+        out.ticks = [(m.A, m.B) for m in models]
+    return out

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
@@ -42,7 +42,7 @@ from hsvs_drake.studies.leaf_linear import (
     LeafProbe,
     Port,
     leaf_model,
-    mean_model,
+    periodic_model,
 )
 
 SETTLE_S = 0.3  # operating point: run this long from rest at the setpoint, s
@@ -297,10 +297,10 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
 
     Each discrete leaf is taken just before each of its ticks over one beat with the rates
     upstream of it (`beat_ticks`), from the first after the operating point's time, and
-    its models averaged (`mean_model`): a leaf that reads slower or unrelated rates (an
-    alpha-beta filter updated when a camera frame is new, an EKF when a vision sample
-    arrives) acts differently from tick to tick, and the mean is its time-invariant part
-    (as the sampling of `loop_model` takes the mean over a beat). The root simulator is
+    its models kept as one periodic model (`periodic_model`): a leaf that reads slower or
+    unrelated rates (an alpha-beta filter updated when a camera frame is new, an EKF that
+    queues a vision sample when it arrives and fuses it ticks later) acts differently from
+    tick to tick, and `loop_model` takes its response over the whole beat. The root simulator is
     advanced over the beats: `op` is used up.
 
     Parameters
@@ -350,4 +350,7 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
                 # the discrete updates of the same tick read what this one wrote.
                 probe.evaluate(probe.x0, probe.u0, True)
                 sub.SetStateAndParametersFrom(probe.context)
-    return models + [mean_model(taken[name]) for name in names if name in taken]
+    first = {name: min(p[0] for p in pending if p[2] == name) for name in taken}
+    return models + [
+        replace(periodic_model(taken[name]), start=first[name]) for name in names if name in taken
+    ]

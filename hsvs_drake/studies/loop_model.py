@@ -6,13 +6,17 @@ block's output a staircase), and only its component at ω is kept (no aliases):
 - a continuous block: Y = (C (jωI - A)⁻¹ B + D) U;
 - a discrete block of period T reads its input at its ticks and holds its state, so its
   state is the staircase X = T ZOH_T(jω) z (zI - A)⁻¹ B U_d, z = e^{jωT},
-  ZOH_T(jω) = (1 - e^{-jωT}) / (jωT), and Y = C X + D U. U_d is the sampled input:
-  U(jω)/T for an input that is continuous, faster, or held at a period that is not a
-  whole multiple of T; an input held at a whole multiple of T is read exactly, δ after
-  its step: U_d = e^{-jωδ} U(jω) / (T ZOH_T(jω)), δ ∈ [0, T]. For a step at the reader's
-  own tick, Drake's order decides: a source updated in the same phase (both discrete)
-  is read as it was (δ = T), an unrestricted update is handled first and read at once
-  (δ = 0);
+  ZOH_T(jω) = (1 - e^{-jωT}) / (jωT), and Y = C X + D U. U_d is what it reads, over the
+  beat of its rate with those upstream of it: U(jω)/T for an input that is no
+  staircase; of a staircase of period T_s, the step read at tick k is d_k old, so
+  U_d = mean_k e^{-jωd_k} U(jω) / (T ZOH_{T_s}(jω)) (exact: for T_s = T, or a whole
+  multiple, it is e^{-jωδ} U / (T ZOH_T)). For a step at the reader's own tick, Drake's
+  order decides: a source updated in the same phase (both discrete) is read as it was
+  (a step late), an unrestricted update is handled first and read at once;
+- a discrete block whose maps differ from tick to tick over its beat (a filter that
+  acts only at the ticks with a new sample) is periodic: its state's component at ω is
+  the mean over the beat of its periodic steady state, each tick's map with each tick's
+  read (`_periodic_resolvent`);
 - a feedthrough block: Y = D U.
 
 The interconnection is solved as one complex linear system per ω, the chosen input
@@ -82,6 +86,57 @@ def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np
     return CZ @ Y
 
 
+def _periodic_resolvent(
+    ticks: list[tuple[np.ndarray, np.ndarray]], C: np.ndarray, z: np.ndarray, read: np.ndarray
+) -> np.ndarray:
+    """(K, ny, nu) C mean_k ξ_k(z): the component at z of a periodic block's states.
+
+    x_{k+1} = A_k x_k + B_k u_k over the N ticks of a period, the input entry m read at
+    tick k as u_k = z^k read[k, m] u (its value's age at that tick, `LoopModel._reads`),
+    has the steady state x_k = z^k ξ_k with ξ periodic: z ξ_{k+1} = A_k ξ_k + B_k W_k u,
+    W_k = diag(read[:, k]). Its states' component at z (the rest goes to the harmonics
+    z e^{2πin/N}, dropped as aliases are) is the mean of ξ_k over the period. With
+    Φ_k = A_{k-1}⋯A_0 and Φ_{k,i} = A_{k-1}⋯A_i:
+        ξ_0 = (z^N I - Φ_N)⁻¹ Σ_i z^i Φ_{N,i+1} B_i W_i      (periodicity ξ_N = ξ_0)
+        ξ_k = z^{-k} Φ_k ξ_0 + Σ_{i<k} z^{-(k-i)} Φ_{k,i+1} B_i W_i
+    For N = 1 and read = 1 it is C (zI - A)⁻¹ B (`_resolvent`).
+
+    Parameters
+    ----------
+    ticks : list of (A_k, B_k)
+        The maps at the N ticks, in order.
+    C : (ny, n) ndarray
+    z : (K,) ndarray of complex
+        e^{jωT}.
+    read : (K, N, nu) ndarray of complex
+        Each input entry's read at each tick, relative to z^k u.
+    """
+    N, n = len(ticks), len(ticks[0][0])
+    Phi = [np.eye(n)]  # Φ_k
+    for A, _ in ticks:
+        Phi.append(A @ Phi[-1])
+    # Φ_{N,i+1} B_i, and C Φ_{i+d,i+1} B_i for each i and lag d >= 1.
+    tail = []
+    lag = np.zeros((N, N, C.shape[0], ticks[0][1].shape[1]))
+    for i in range(N):
+        v = ticks[i][1]
+        for k in range(i + 1, N):
+            lag[i, k - i] = C @ v
+            v = ticks[k][0] @ v
+        tail.append(v)
+    T, Z = scipy.linalg.schur(Phi[N].astype(complex), output="complex")
+    zi = z[:, None] ** np.arange(N)[None, :]  # (K, N) z^i
+    r = np.einsum("ki,kim,inm->knm", zi, read, Z.conj().T @ np.array(tail, dtype=complex))
+    w = z**N
+    Y = np.zeros_like(r)  # (w I - T) Y = r by back substitution, all z at once
+    for i in range(n - 1, -1, -1):
+        rest = np.einsum("j,kjm->km", T[i, i + 1 :], Y[:, i + 1 :, :]) if i + 1 < n else 0.0
+        Y[:, i, :] = (r[:, i, :] + rest) / (w - T[i, i])[:, None]
+    left = np.einsum("ki,iyn->kyn", 1.0 / zi, np.array([C @ P for P in Phi[:N]]) @ Z)  # Σ z^-k C Φ_k Z
+    direct = np.einsum("kd,kim,idym->kym", 1.0 / zi, read, lag)  # Σ_i Σ_d z^-d C Φ B_i W_i
+    return (left @ Y + direct) / N
+
+
 def _depends(m: LeafModel, reach: np.ndarray) -> np.ndarray:
     d = m.D != 0
     if m.A.size:
@@ -147,23 +202,26 @@ class LoopModel:
                 return grid
         return grid
 
-    def _sampling(self, b: _Block, s: np.ndarray) -> np.ndarray:
-        """(K, nu) U_d / U for each input entry of discrete block `b` (module docstring)."""
-        T, offset = b.model.period, b.model.offset
-        out = np.full((len(s), len(b.cols)), 1.0 / T, dtype=complex)
+    def _reads(self, b: _Block, s: np.ndarray) -> np.ndarray:
+        """(K, N, nu) U_d / U of each input entry of discrete block `b` at each tick of
+        its beat (module docstring): 1/T for an input that is no staircase; for a
+        staircase of period T_s, e^{-jω d_k} / (T ZOH_{T_s}(jω)), d_k the age at tick k
+        of the step it reads (a step at the tick itself is read at once if Drake handles
+        the source's update first, unrestricted before discrete, else a step late)."""
+        m = b.model
+        T, N = m.period, max(m.beat, 1)
+        t = m.start + T * np.arange(N)  # the ticks of its beat
+        out = np.full((len(s), N, len(b.cols)), 1.0 / T, dtype=complex)
         for j, c in enumerate(b.cols):
             g = self.grid[c] if c >= 0 else None
             if g is None:
                 continue
-            ratio = g[0] / T
-            if round(ratio) < 1 or abs(ratio - round(ratio)) > _GRID_TOL * ratio:
-                continue
-            delta = (offset - g[1]) % T
-            if delta < _GRID_TOL * T or delta > T * (1 - _GRID_TOL):
-                # A step at the tick itself: read at once if Drake handles the source's
-                # update first (unrestricted before discrete), else a tick later.
-                delta = 0.0 if g[2] < b.model.order else T
-            out[:, j] = np.exp(-s * delta) / (T * zoh(s, T))
+            Ts, offset, order = g
+            steps = np.floor((t - offset) / Ts + _GRID_TOL)  # the last step at or before t
+            on_tick = np.abs(t - offset - steps * Ts) < _GRID_TOL * min(T, Ts)
+            steps = steps - (on_tick & (order >= m.order))  # read as it was
+            age = t - offset - steps * Ts
+            out[:, :, j] = np.exp(-s[:, None] * age[None, :]) / (T * zoh(s, Ts))[:, None]
         return out
 
     def _transfer(self, b: _Block, rows: np.ndarray, cols: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -178,15 +236,17 @@ class LoopModel:
         )
         A, B, C = m.A[np.ix_(states, states)], m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
         if m.kind == "continuous":
-            w, scale = s, np.ones(len(s))
-        else:
-            T = m.period
-            w = np.exp(s * T)  # z
-            scale = T * zoh(s, T) * w  # T ZOH_T z
-        G = scale[:, None, None] * _resolvent(A, B, C, w)
-        if m.kind == "discrete":
-            G = G * self._sampling(b, s)[:, cols][:, None, :]
-        return G + D
+            return _resolvent(A, B, C, s) + D
+        T = m.period
+        w = np.exp(s * T)  # z
+        scale = T * zoh(s, T) * w  # T ZOH_T z
+        reads = self._reads(b, s)[:, :, cols]
+        if m.ticks:  # periodic: each tick's map with each tick's reads
+            ticks = [(Ak[np.ix_(states, states)], Bk[np.ix_(states, cols)]) for Ak, Bk in m.ticks]
+            G = _periodic_resolvent(ticks, C, w, reads)
+        else:  # time-invariant: what it reads over the beat, its component at ω
+            G = _resolvent(A, B, C, w) * reads.mean(axis=1)[:, None, :]
+        return scale[:, None, None] * G + D
 
     def response(self, omega: np.ndarray, inject: list[tuple[Port, int]], measure: int) -> np.ndarray:
         """Y_measure / excitation at each ω, the input entries `inject` driven by the

@@ -181,10 +181,10 @@ OMEGA_MIN_RAD_S = 0.2  # a tenth of the paper loop's crossovers (~2 rad/s)
 
 def default_omega() -> np.ndarray:
     """The frequencies the margins are read on: 2000 log-spaced from `OMEGA_MIN_RAD_S`
-    to 1e3 rad/s. Not lower: the model's EKF is its IMU propagation (`leaf_linear.mean_model`
-    leaves its vision ticks out), so well below the crossover, where the vision correction
-    of its velocity acts, the model is not the loop (its x loop of tracking_fast crossed
-    -180° at 0.014 rad/s, the realistic hold's x and y crossed 0 dB at 0.06-0.13 rad/s)."""
+    to 1e3 rad/s. Not lower: the measured response (`measured`) reaches down to 0.5
+    rad/s, so below that the model is not checked against the loop; and well below the
+    crossover the slow parts of the EKF (its bias states, learned over tens of seconds)
+    would set the margins of a loop that no flight holds long enough to show them."""
     return np.logspace(math.log10(OMEGA_MIN_RAD_S), 3, 2000)
 
 

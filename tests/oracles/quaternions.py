@@ -7,6 +7,8 @@ All quaternions are [w, x, y, z] arrays, Hamilton convention, as in the package.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis, Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -20,7 +22,7 @@ def _unit(q) -> Quaternion:
 def exp(theta) -> np.ndarray:
     """Exp(θ): the unit quaternion of the rotation by |θ| about θ/|θ| (Drake's AngleAxis)."""
     theta = np.asarray(theta, dtype=float)
-    angle = float(np.linalg.norm(theta))
+    angle = math.hypot(*theta)  # scaled: |θ|² of a 1e-162 angle underflows, hypot does not
     if angle == 0.0:
         return np.array([1.0, 0.0, 0.0, 0.0])
     return AngleAxis(angle, theta / angle).quaternion().wxyz()
