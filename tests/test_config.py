@@ -220,7 +220,7 @@ def test_simulate_by_absolute_path_from_another_directory(tmp_path):
         ["simulate", "SCENARIO", "--out", "/proc/no_such_dir"],
         ["diagram", "SCENARIO", "--out", "/dev/null/x/d.svg"],
         ["margins", "SCENARIO", "--out", "/dev/null/x"],
-        ["sweep", "SCENARIO", "--param", "camera.rate_hz=30", "--out", "/dev/null/x"],
+        ["sweep", "SCENARIO", "--param", "simulation.duration_s=10", "--out", "/dev/null/x"],
         ["budget", "SCENARIO", "--out", "/dev/null/x"],
     ],
 )
