@@ -1,7 +1,8 @@
 """The `hsvs` command: `simulate` a scenario, print its `metrics`, draw its `diagram`,
 read its `margins`, `sweep` a field over values and seeds, draw up the error `budget`
-of its wind and uncertainty sources, and `track` recorded footage with the simulation's
-estimator (poses.csv, MAVLink out). (The paper reproduction
+of its wind and uncertainty sources, find the design `envelope` that meets a
+requirement, and `track` recorded footage with the simulation's estimator (poses.csv,
+MAVLink out). (The paper reproduction
 is `analysis/reproduce.py` in the repository, which `make reproduce` runs.)
 
 This module parses the arguments and dispatches; each subcommand lives in
@@ -17,6 +18,7 @@ import os
 import sys
 
 from hsvs_drake.commands.common import EXIT_BAD_INPUT, EXIT_RUN_FAILED, check_path_arguments
+from hsvs_drake.commands.envelope import add_envelope_parser
 from hsvs_drake.commands.margins import add_margins_parser
 from hsvs_drake.commands.simulate import add_diagram_parser, add_metrics_parser, add_simulate_parser
 from hsvs_drake.commands.studies import add_budget_parser, add_sweep_parser
@@ -33,6 +35,7 @@ SUBCOMMANDS = (
     add_sweep_parser,
     add_budget_parser,
     add_margins_parser,
+    add_envelope_parser,
     add_track_parser,
     add_metrics_parser,
 )
