@@ -40,6 +40,9 @@ IMAGE_ONLY = (
     "vision.tracking_window_half_px",
     "vision.max_bright_pixels",
 )
+# The target-lost failsafe's escalation: it holds a world position on the IMU and the
+# barometer, so only `vision_ekf` with a barometer escalates.
+ESCALATION = ("target_lost.escalate_after_s", "target_lost.descent_rate_mps", "target_lost.safe_height_m")
 CAMERA_UNCERTAINTY = (
     "uncertainty.camera_rotation_deg",
     "uncertainty.camera_rotation_sigma_deg",
@@ -71,6 +74,19 @@ def _imu(s) -> bool:
 
 def _image(s) -> bool:
     return s.camera.mode == "image"
+
+
+def _escalates(s) -> bool:
+    return s.feedback == "vision_ekf" and s.baro.rate_hz > 0
+
+
+def _no_escalation(s) -> str:
+    if s.feedback == "vision_ekf":
+        return "baro.rate_hz is 0: without a barometer the failsafe brakes (target_lost.timeout_s) and never escalates"
+    return (
+        f"feedback: {s.feedback} has no IMU and barometer to hold a world position on: it brakes until vision "
+        "returns (target_lost.timeout_s); only vision_ekf escalates"
+    )
 
 
 def _no_link(s) -> str:
@@ -135,6 +151,7 @@ RULES: tuple[Rule, ...] = (
         )
         for f in IMAGE_ONLY
     ),
+    *((f, _escalates, _no_escalation) for f in ESCALATION),
     ("baro.noise_m", lambda s: s.baro.rate_hz > 0, lambda s: "baro.rate_hz is 0 (no barometer)"),
     ("baro.bandwidth_rad_s", lambda s: s.baro.rate_hz > 0, lambda s: "baro.rate_hz is 0 (no barometer)"),
     (

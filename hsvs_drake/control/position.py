@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from hsvs_drake.config import ControllerConfig, VehicleConfig
-from hsvs_drake.feedback.target_lost import TARGET_LOST
+from hsvs_drake.feedback.target_lost import TARGET_LOST, flies_failsafe
 from hsvs_drake.geometry.frames import GRAVITY, REL_P_BT, REL_V_TB, RELATIVE_STATE_SIZE, quat_from_columns
 from hsvs_drake.geometry.vectors import VectorLayout
 
@@ -203,12 +203,14 @@ def position_control_step(
     g: PositionGains,
     dt: float,
     brake: bool = False,
+    brake_velocity: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One tick of the position/velocity cascade (the one the 250 Hz loop runs).
 
-    With `brake` (target lost) the position loop is open: the velocity setpoint is zero
-    and the integrators hold, so the vehicle levels out as it stops and keeps its
-    setpoint for when the target is seen again.
+    With `brake` (target lost) the position loop is open: the velocity setpoint is
+    `brake_velocity` (zero unless the failsafe has escalated) and the integrators hold,
+    so the vehicle levels out as it stops and keeps its setpoint for when the target is
+    seen again.
 
     The D term acts on the measured velocity (no derivative kick on setpoint steps);
     anti-windup as PX4: vertical conditional integration, horizontal tracking.
@@ -232,7 +234,9 @@ def position_control_step(
     dt : float
         Position-loop period, s.
     brake : bool, optional
-        Target lost: zero velocity setpoint, integrators held.
+        Target lost: the velocity setpoint is `brake_velocity`, integrators held.
+    brake_velocity : (3,) array_like, optional
+        The failsafe's velocity setpoint in T's axes, m/s (default zero: stop).
 
     Returns
     -------
@@ -244,7 +248,10 @@ def position_control_step(
         The new filtered velocity derivative, m/s².
     """
     v, it = np.asarray(v_TB, dtype=float), np.asarray(integral, dtype=float)
-    v_sp = np.zeros(3) if brake else velocity_setpoint(np.asarray(p_TB, dtype=float), p_TB_sp, g)
+    if brake:
+        v_sp = np.zeros(3) if brake_velocity is None else np.asarray(brake_velocity, dtype=float)
+    else:
+        v_sp = velocity_setpoint(np.asarray(p_TB, dtype=float), p_TB_sp, g)
     # v̇_f += α ((v - v_prev) / dt - v̇_f): first-order low-pass of the derivative
     vdot = vdot + g.derivative_alpha * ((v - v_prev) / dt - vdot)
     e_v = v_sp - v
@@ -291,8 +298,11 @@ class PositionController(LeafSystem):
     - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
       v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)]; only p_BT and v_TB are used.
     - ``setpoint``: `SETPOINT`, [p_BT_sp (m, T), yaw_sp (rad)].
-    - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time (s), sequence number];
-      unconnected means the target is seen. While lost the controller brakes.
+    - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time (s), sequence number,
+      escalated (0/1), escalation time (s), the failsafe's velocity setpoint (m/s, T's
+      axes)]; unconnected means the target is seen. While lost or escalated the
+      controller flies the failsafe's velocity setpoint (zero: it brakes) on the
+      feedback's velocity, its integrators held.
     - ``attitude_setpoint``: `ATTITUDE_SETPOINT`, [q_TB_sp (w, x, y, z), collective
       thrust (N)].
     - ``thrust_T``: the thrust vector (N, in T).
@@ -315,12 +325,17 @@ class PositionController(LeafSystem):
         self.DeclareStateOutputPort("thrust_T", self._thrust)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
-    def _lost(self, context) -> bool:
+    def _failsafe(self, context) -> np.ndarray | None:
+        """The failsafe's velocity setpoint while it flies the vehicle, else None."""
         port = self._target_lost
-        return port.HasValue(context) and port.Eval(context)[TARGET_LOST.lost] > 0.5
+        if not port.HasValue(context):
+            return None
+        state = port.Eval(context)
+        return state[TARGET_LOST.v_sp] if flies_failsafe(state) else None
 
     def _update(self, context, discrete_state) -> None:
         M = POSITION_MEMORY
+        failsafe = self._failsafe(context)
         x = self._relative_state.Eval(context)
         sp = self._setpoint.Eval(context)
         memory = discrete_state.get_mutable_value(self._memory)
@@ -335,7 +350,8 @@ class PositionController(LeafSystem):
             memory[M.vdot],
             self._gains,
             self._dt,
-            self._lost(context),
+            failsafe is not None,
+            failsafe,
         )
         t = thrust.tolist()
         q = quat_from_columns(*attitude_axes(t[0], t[1], t[2], float(sp[SETPOINT.yaw])))

@@ -1,4 +1,5 @@
-"""When vision counts as lost: the rule both feedback systems share, as a numpy function."""
+"""When vision counts as lost: the rule both feedback systems share, as a numpy function,
+and the target-lost vector the controller reads (with the failsafe's escalation)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,16 @@ import numpy as np
 
 from hsvs_drake.geometry.vectors import VectorLayout
 
-# [lost (0/1), arrival time of the newest accepted measurement (s), its sequence number]
-TARGET_LOST = VectorLayout("target_lost", lost=1, arrival_s=1, seq=1)
+# [lost (0/1), arrival time of the newest accepted measurement (s), its sequence number,
+# escalated (0/1: the failsafe has escalated, latched), the time it escalated (s), the
+# failsafe's velocity setpoint while lost or escalated (m/s, T's axes; zero: the brake)]
+TARGET_LOST = VectorLayout("target_lost", lost=1, arrival_s=1, seq=1, escalated=1, escalated_s=1, v_sp=3)
+
+
+def flies_failsafe(state) -> bool:
+    """Whether the controller flies the failsafe's velocity setpoint (`TARGET_LOST.v_sp`)
+    instead of servoing: vision is lost, or the failsafe has escalated (latched)."""
+    return state[TARGET_LOST.lost] > 0.5 or state[TARGET_LOST.escalated] > 0.5
 
 
 def update_target_lost(state: np.ndarray, seq: float, t: float, timeout_s: float) -> bool:
@@ -19,9 +28,9 @@ def update_target_lost(state: np.ndarray, seq: float, t: float, timeout_s: float
 
     Parameters
     ----------
-    state : (3,) ndarray
-        The `TARGET_LOST` vector [lost (0/1), arrival time of the newest accepted
-        measurement (s), its sequence number]; updated in place.
+    state : ndarray
+        The `TARGET_LOST` vector; its lost flag, arrival time and sequence number are
+        updated in place (the failsafe's entries are `failsafe`'s).
     seq : float
         Sequence number of the newest accepted measurement now at the input.
     t : float

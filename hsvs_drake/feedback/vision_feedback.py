@@ -63,7 +63,9 @@ class VisionFeedback(LeafSystem):
     - ``relative_state``: the 13-vector of `hsvs_drake.geometry.frames`, [p_BT (m, T),
       v_TB (m/s, T), q_TB (w, x, y, z), w_B (rad/s, B)].
     - ``target_lost``: `TARGET_LOST`, [lost (0/1), arrival time of the newest accepted
-      measurement (s), its sequence number].
+      measurement (s), its sequence number, then the failsafe's escalation entries, all
+      0 here: without an IMU and a barometer there is no world position to hold, and a
+      loss never escalates].
 
     Runs at `rate_hz` (the position controller's rate). A new measurement (its sequence
     number changed) updates a critically damped alpha-beta filter of bandwidth

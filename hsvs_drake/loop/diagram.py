@@ -168,7 +168,7 @@ def build_diagram(
         for port in ("image", "frame_info", "snapshot"):
             w.connect(built.vision.GetOutputPort(port), built.video.GetInputPort(port))
     built.loggers = _add_loggers(w, scenario, built, feedback, target_lost)
-    built.monitor = _add_monitor(w, scenario, built)
+    built.monitor = _add_monitor(w, scenario, built, target_lost)
     built.diagram = w.builder.Build()
     built.diagram.set_name(scenario.name or "hsvs")
     return built
@@ -200,15 +200,22 @@ def _add_loggers(w: Wiring, scenario: Scenario, built: BuiltDiagram, feedback, t
     return loggers
 
 
-def _add_monitor(w: Wiring, scenario: Scenario, built: BuiltDiagram) -> DivergenceMonitor:
-    """The divergence monitor on the plant's and the target's states, at the position
-    controller's rate (it feeds nothing)."""
+def _add_monitor(w: Wiring, scenario: Scenario, built: BuiltDiagram, target_lost) -> DivergenceMonitor:
+    """The divergence monitor on the plant's and the target's states and the feedback's
+    target-lost flag, at the position controller's rate (it feeds nothing)."""
     monitor = w.add(
         "divergence_monitor",
-        DivergenceMonitor(scenario.controller.position_rate_hz, built.R_WT, scenario.setpoint.p_BT_m),
+        DivergenceMonitor(
+            scenario.controller.position_rate_hz,
+            built.R_WT,
+            scenario.setpoint.p_BT_m,
+            scenario.target_lost.safe_height_m,
+        ),
     )
     w.connect(built.quad.plant.get_state_output_port(), monitor.GetInputPort("plant_state"))
     w.connect(built.target.get_output_port(), monitor.GetInputPort("target_state"))
+    if target_lost is not None:
+        w.connect(target_lost, monitor.GetInputPort("target_lost"))
     return monitor
 
 

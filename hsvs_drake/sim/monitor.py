@@ -7,10 +7,14 @@ system that applies it every position-controller tick and holds the verdict, whi
 `sim.results.run_status` reads from the final context.
 
 The rule: the state is not finite; or the tilt is past `DIVERGED_TILT_DEG`; or the
-distance from the setpoint has grown `DIVERGED_DISTANCE_M` beyond the closest the run
-has come to it. A run that starts far away (`simulation.initial_offset_m`) and closes
-in is converging, however far it started: only growth counts, so the start transient
-is no divergence, and once near the setpoint the bound is the distance itself.
+distance from where the run is going has grown `DIVERGED_DISTANCE_M` beyond the closest
+it has come. While servoing that is the setpoint: a run that starts far away
+(`simulation.initial_offset_m`) and closes in is converging, however far it started, so
+the start transient is no divergence, and once near the setpoint the bound is the
+distance itself. While the target is lost the vehicle brakes and holds its world
+position: the distance is its stray from where it lost the target (after an
+escalation, descending to `target_lost.safe_height_m` is no stray). Each change of
+reference starts the closest afresh.
 """
 
 from __future__ import annotations
@@ -20,22 +24,47 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from hsvs_drake.feedback.target_lost import TARGET_LOST
 from hsvs_drake.geometry.vectors import VectorLayout
 from hsvs_drake.world.plant import PLANT_STATE_SIZE, STATE_P_WB, STATE_Q_WB
 from hsvs_drake.world.target import TARGET_STATE
 
-# A run counts as diverged once the vehicle has moved this much farther from its setpoint
-# than the closest it came to it, or is tilted this much.
+# A run counts as diverged once the vehicle has moved this much farther from where it is
+# going than the closest it came to it, or is tilted this much.
 DIVERGED_DISTANCE_M = 1.0
 DIVERGED_TILT_DEG = 80.0
 
 # Why the monitor tripped (`MONITOR.cause`).
-CAUSE_NONE, CAUSE_DISTANCE, CAUSE_TILT, CAUSE_NOT_FINITE = 0.0, 1.0, 2.0, 3.0
+CAUSE_NONE, CAUSE_DISTANCE, CAUSE_TILT, CAUSE_NOT_FINITE, CAUSE_STRAY = 0.0, 1.0, 2.0, 3.0, 4.0
+# What the run is doing (`MONITOR.mode`): servoing to the setpoint, braking with the
+# target lost, or escalated (the failsafe holds and descends, latched).
+SERVO, LOST, ESCALATED = 0.0, 1.0, 2.0
 
-# [tripped (0/1), time it tripped (s), cause (CAUSE_*), distance from the setpoint then
-# (m), the closest the run had come (m), tilt then (deg)]; while not tripped, distance
-# and tilt are the latest tick's and closest the running minimum.
-MONITOR = VectorLayout("divergence", tripped=1, time_s=1, cause=1, distance_m=1, closest_m=1, tilt_deg=1)
+# [tripped (0/1), time it tripped (s), cause (CAUSE_*), distance from where the run is
+# going then (m), the closest it had come (m), tilt then (deg), mode (SERVO, LOST,
+# ESCALATED), the world position where the target was lost (m) and the tick it was seen
+# lost (s), the time the failsafe escalated (s; -1: never)]; while not tripped, distance
+# and tilt are the latest tick's.
+MONITOR = VectorLayout(
+    "divergence",
+    tripped=1,
+    time_s=1,
+    cause=1,
+    distance_m=1,
+    closest_m=1,
+    tilt_deg=1,
+    mode=1,
+    lost_at_W=3,
+    lost_s=1,
+    escalated_s=1,
+)
+
+
+def initial_monitor() -> np.ndarray:
+    """A `MONITOR` vector before the first tick: servoing, nothing seen yet."""
+    m = np.zeros(MONITOR.size)
+    m[MONITOR.closest_m], m[MONITOR.escalated_s] = math.inf, -1.0
+    return m
 
 
 def divergence_step(memory: np.ndarray, t: float, distance_m: float, tilt_deg: float, finite: bool) -> bool:
@@ -43,12 +72,14 @@ def divergence_step(memory: np.ndarray, t: float, distance_m: float, tilt_deg: f
 
     Parameters
     ----------
-    memory : (6,) ndarray
-        The `MONITOR` vector; nothing changes once it has tripped.
+    memory : ndarray
+        The `MONITOR` vector (its mode says what `distance_m` is from); nothing changes
+        once it has tripped.
     t : float
         The tick's time, s.
     distance_m : float
-        The vehicle's distance from its setpoint, m.
+        The vehicle's distance from where the run is going (the setpoint; where it lost
+        the target), m.
     tilt_deg : float
         The angle between body z and the vertical, deg.
     finite : bool
@@ -68,7 +99,7 @@ def divergence_step(memory: np.ndarray, t: float, distance_m: float, tilt_deg: f
     elif tilt_deg > DIVERGED_TILT_DEG:
         cause = CAUSE_TILT
     elif distance_m - closest > DIVERGED_DISTANCE_M:
-        cause = CAUSE_DISTANCE
+        cause = CAUSE_DISTANCE if memory[M.mode] == SERVO else CAUSE_STRAY
     else:
         cause = CAUSE_NONE
     memory[M.distance_m], memory[M.closest_m], memory[M.tilt_deg] = distance_m, closest, tilt_deg
@@ -83,14 +114,20 @@ def divergence_reason(memory: np.ndarray) -> str:
     if not memory[M.tripped]:
         return ""
     d, closest, tilt = memory[M.distance_m], memory[M.closest_m], memory[M.tilt_deg]
-    if memory[M.cause] == CAUSE_NOT_FINITE:
+    cause = memory[M.cause]
+    if cause == CAUSE_NOT_FINITE:
         return "the plant's state is not finite (NaN or infinite position, attitude or velocity)"
-    where = f"{d:.2f} m from the setpoint"
-    if memory[M.cause] == CAUSE_TILT:
-        return f"tilt {tilt:.0f} deg, past {DIVERGED_TILT_DEG:.0f} deg ({where})"
+    if cause == CAUSE_TILT:
+        where = "the setpoint" if memory[M.mode] == SERVO else "where it lost the target"
+        return f"tilt {tilt:.0f} deg, past {DIVERGED_TILT_DEG:.0f} deg ({d:.2f} m from {where})"
+    if cause == CAUSE_STRAY:
+        return (
+            f"strayed {d:.2f} m in the world from where it lost the target (bound "
+            f"{DIVERGED_DISTANCE_M:g} m); tilt {tilt:.0f} deg"
+        )
     return (
-        f"{where}, {d - closest:.2f} m farther than the closest it came ({closest:.2f} m; bound "
-        f"{DIVERGED_DISTANCE_M:g} m); tilt {tilt:.0f} deg"
+        f"{d:.2f} m from the setpoint, {d - closest:.2f} m farther than the closest it came ({closest:.2f} m; "
+        f"bound {DIVERGED_DISTANCE_M:g} m); tilt {tilt:.0f} deg"
     )
 
 
@@ -103,11 +140,13 @@ class DivergenceMonitor(LeafSystem):
         input_ports:
         - plant_state
         - target_state
+        - target_lost (optional)
         output_ports:
         - divergence
 
     - ``plant_state``: [q_WB (w, x, y, z), p_WB (m), w_WB (rad/s), v_WB (m/s)], in W.
     - ``target_state``: `TARGET_STATE`, [p_WO (m), v_WO (m/s), a_WO (m/s²)], in W.
+    - ``target_lost``: the feedback's `TARGET_LOST` (unconnected: always servoing).
     - ``divergence``: `MONITOR`, the verdict (held state).
 
     Ticks at the position controller's rate, from t = 0 (an initialization update
@@ -115,32 +154,61 @@ class DivergenceMonitor(LeafSystem):
     feeds nothing: the run is the same with or without it.
     """
 
-    def __init__(self, rate_hz: int, R_WT: np.ndarray, p_BT_sp: list[float]):
+    def __init__(self, rate_hz: int, R_WT: np.ndarray, p_BT_sp: list[float], safe_height_m: float = 0.0):
         super().__init__()
         self._R_TW = np.asarray(R_WT, dtype=float).T.tolist()
         self._sp = [float(v) for v in p_BT_sp]
+        self._safe_height = float(safe_height_m)
         self._plant = self.DeclareVectorInputPort("plant_state", PLANT_STATE_SIZE)
         self._target = self.DeclareVectorInputPort("target_state", TARGET_STATE.size)
-        initial = np.zeros(MONITOR.size)
-        initial[MONITOR.closest_m] = math.inf
-        self._memory = self.DeclareDiscreteState(initial)
+        self._lost = self.DeclareVectorInputPort("target_lost", TARGET_LOST.size)
+        self._memory = self.DeclareDiscreteState(initial_monitor())
         self.DeclareStateOutputPort("divergence", self._memory)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
 
     def _update(self, context, discrete_state) -> None:
+        M = MONITOR
         memory = discrete_state.get_mutable_value(self._memory)
-        if memory[MONITOR.tripped]:
+        if memory[M.tripped]:
             return
         x = self._plant.Eval(context)
         p_WO = self._target.Eval(context)[TARGET_STATE.p_WO]
         finite = bool(np.isfinite(x).all() and np.isfinite(p_WO).all())
-        distance, tilt = (
-            relative_distance_and_tilt(x.tolist(), p_WO.tolist(), self._R_TW, self._sp)
-            if finite
-            else (math.nan, math.nan)
-        )
-        divergence_step(memory, context.get_time(), distance, tilt, finite)
+        if not finite:
+            divergence_step(memory, context.get_time(), math.nan, math.nan, False)
+            return
+        xs = x.tolist()
+        mode = self._mode(context, memory, xs)
+        distance, tilt = relative_distance_and_tilt(xs, p_WO.tolist(), self._R_TW, self._sp)
+        if mode != SERVO:
+            lower = memory[M.lost_at_W][2] if mode == LOST else min(memory[M.lost_at_W][2], self._safe_height)
+            distance = world_stray(xs[STATE_P_WB], memory[M.lost_at_W].tolist(), lower)
+        divergence_step(memory, context.get_time(), distance, tilt, True)
+
+    def _mode(self, context, memory: np.ndarray, x: list[float]) -> float:
+        """This tick's mode from the feedback's target-lost vector; a change of mode
+        starts the closest afresh (and a loss notes where it began)."""
+        M, L = MONITOR, TARGET_LOST
+        mode = SERVO
+        if self._lost.HasValue(context):
+            lost = self._lost.Eval(context)
+            mode = ESCALATED if lost[L.escalated] > 0.5 else LOST if lost[L.lost] > 0.5 else SERVO
+            if mode == ESCALATED and memory[M.escalated_s] < 0:
+                memory[M.escalated_s] = lost[L.escalated_s]
+        if mode != memory[M.mode]:
+            if memory[M.mode] == SERVO:
+                memory[M.lost_at_W], memory[M.lost_s] = x[STATE_P_WB], context.get_time()
+            memory[M.mode], memory[M.closest_m] = mode, math.inf
+        return mode
+
+
+def world_stray(p_WB: list[float], p_ref: list[float], lower_z: float) -> float:
+    """How far the vehicle is from holding its world position `p_ref` (m): horizontally,
+    and vertically above p_ref's height or below `lower_z` (m; where a descent may go)."""
+    dx, dy = p_WB[0] - p_ref[0], p_WB[1] - p_ref[1]
+    dz = max(p_WB[2] - p_ref[2], lower_z - p_WB[2], 0.0)
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 def relative_distance_and_tilt(

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hsvs_drake.config import Scenario
+from hsvs_drake.config import Scenario, TargetLostConfig
 from hsvs_drake.control.position import ATTITUDE_SETPOINT
 from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
 from hsvs_drake.estimation.ekf import V_ as EKF_V_TB
@@ -79,7 +79,7 @@ def build_log(t: np.ndarray, data: dict[str, np.ndarray], R_WT: np.ndarray, scen
     data : dict of str to (N, width) ndarray
         Logged samples by logger name (as `logged_data` gives them): "plant_state" (13),
         "target_state" (9), "feedback" (13), "attitude_setpoint" (5), "thrust_T" (3),
-        "rotor_thrust_cmd" (4), and optionally "target_lost" (3) and "ekf_estimate" (16).
+        "rotor_thrust_cmd" (4), and optionally "target_lost" (`TARGET_LOST`) and "ekf_estimate" (16).
     R_WT : (3, 3) ndarray
         Orientation of the servo frame T in W.
     scenario : Scenario
@@ -159,11 +159,16 @@ def settling_time(
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
-def run_status(log: dict[str, np.ndarray], monitor: np.ndarray, failure: str | None = None) -> dict:
+def run_status(
+    log: dict[str, np.ndarray],
+    monitor: np.ndarray,
+    failure: str | None = None,
+    lost_config: TargetLostConfig | None = None,
+) -> dict:
     """How the run ended: "diverged" (the monitor's verdict, `sim.monitor`: judged on the
     plant's state at the controller rate, not on the log), "failed" (the simulator
-    stopped), "target_lost" (vision lost at the end) or "ok"; with the reason and the
-    time (s) it began (None when ok).
+    stopped), "target_lost" (the failsafe escalated, at the time it did; or vision lost
+    at the end) or "ok"; with the reason and the time (s) it began (None when ok).
 
     Parameters
     ----------
@@ -173,6 +178,8 @@ def run_status(log: dict[str, np.ndarray], monitor: np.ndarray, failure: str | N
         The divergence monitor's `MONITOR` vector at the end of the run.
     failure : str, optional
         Why the simulator stopped early, as one line.
+    lost_config : TargetLostConfig, optional
+        The failsafe's settings, for the reason of an escalation.
 
     Returns
     -------
@@ -189,6 +196,12 @@ def run_status(log: dict[str, np.ndarray], monitor: np.ndarray, failure: str | N
         }
     if failure:
         return {"status": "failed", "status_reason": failure, "status_time_s": float(t[-1])}
+    if monitor[MONITOR.escalated_s] >= 0:
+        return {
+            "status": "target_lost",
+            "status_reason": escalation_reason(monitor, lost_config),
+            "status_time_s": float(monitor[MONITOR.escalated_s]),
+        }
     if "target_lost" in log and log["target_lost"][-1] > 0.5:
         lost = log["target_lost"] > 0.5
         k = len(lost) - int(np.argmax(~lost[::-1])) if (~lost).any() else 0
@@ -198,6 +211,17 @@ def run_status(log: dict[str, np.ndarray], monitor: np.ndarray, failure: str | N
             "status_time_s": float(t[k]),
         }
     return {"status": "ok", "status_reason": "", "status_time_s": None}
+
+
+def escalation_reason(monitor: np.ndarray, lost: TargetLostConfig | None) -> str:
+    """One clause: since when vision was lost, when the failsafe escalated and what it did
+    (the monitor's ticks, at the controller rate)."""
+    how = f", descending at {lost.descent_rate_mps:g} m/s to {lost.safe_height_m:g} m" if lost else ""
+    return (
+        f"vision lost from t = {monitor[MONITOR.lost_s]:.2f} s; the failsafe escalated at t = "
+        f"{monitor[MONITOR.escalated_s]:.2f} s (target_lost.escalate_after_s): level, holding its world "
+        f"position{how}"
+    )
 
 
 def finite_or_null(value: object) -> object:
@@ -271,7 +295,7 @@ def compute_metrics(
         return finite_or_null(
             {
                 "scenario": scenario.name,
-                **run_status(log, monitor, failure),
+                **run_status(log, monitor, failure, scenario.target_lost),
                 "feedback": scenario.feedback,
                 "recognition_rate_hz": None if scenario.feedback == "truth" else scenario.camera.rate_hz,
                 "feedback_rate_hz": scenario.truth_feedback.rate_hz if scenario.feedback == "truth" else None,
