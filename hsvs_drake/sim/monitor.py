@@ -172,15 +172,14 @@ class DivergenceMonitor(LeafSystem):
         memory = discrete_state.get_mutable_value(self._memory)
         if memory[M.tripped]:
             return
-        x = self._plant.Eval(context)
-        p_WO = self._target.Eval(context)[TARGET_STATE.p_WO]
-        finite = bool(np.isfinite(x).all() and np.isfinite(p_WO).all())
-        if not finite:
+        xs = self._plant.Eval(context).tolist()
+        p_WO = self._target.Eval(context)[TARGET_STATE.p_WO].tolist()
+        # A sum is NaN or infinite if any term is (or if finite terms pass 1e308: diverged too).
+        if not math.isfinite(sum(xs) + p_WO[0] + p_WO[1] + p_WO[2]):
             divergence_step(memory, context.get_time(), math.nan, math.nan, False)
             return
-        xs = x.tolist()
         mode = self._mode(context, memory, xs)
-        distance, tilt = relative_distance_and_tilt(xs, p_WO.tolist(), self._R_TW, self._sp)
+        distance, tilt = relative_distance_and_tilt(xs, p_WO, self._R_TW, self._sp)
         if mode != SERVO:
             lower = memory[M.lost_at_W][2] if mode == LOST else min(memory[M.lost_at_W][2], self._safe_height)
             distance = world_stray(xs[STATE_P_WB], memory[M.lost_at_W].tolist(), lower)
