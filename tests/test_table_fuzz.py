@@ -1,0 +1,77 @@
+"""Hypothesis fuzz of a sweep's run table (issue 19): whatever is done to results.csv's
+bytes, reading it never raises, trusts only rows whose checksum holds, keeps every
+untouched row, and a second read finds nothing more to set aside."""
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hsvs_drake.studies.sweep import COLUMNS, KEY_COLUMNS
+from hsvs_drake.studies.table import append_row, load_table, rejected_path
+
+
+def _rows(n: int) -> list[dict]:
+    return [
+        {c: (str(i) if c == "seed" else "x" if c == "identity" else f"{i}.5") for c in COLUMNS}
+        | {"param": "camera.rate_hz", "value": str(30 * (i + 1))}
+        for i in range(n)
+    ]
+
+
+# One corruption: (kind, position as a fraction of the file, payload bytes).
+EDITS = st.tuples(
+    st.sampled_from(["insert", "overwrite", "delete", "truncate", "duplicate_line", "swap_lines"]),
+    st.floats(0.0, 1.0),
+    st.binary(min_size=0, max_size=40),
+)
+
+
+def _corrupt(data: bytes, edits) -> bytes:
+    for kind, where, payload in edits:
+        at = int(where * len(data))
+        lines = data.split(b"\n")
+        if kind == "insert":
+            data = data[:at] + payload + data[at:]
+        elif kind == "overwrite":
+            data = data[:at] + payload + data[at + len(payload) :]
+        elif kind == "delete":
+            data = data[:at] + data[at + len(payload) :]
+        elif kind == "truncate":
+            data = data[:at]
+        elif kind == "duplicate_line" and lines:
+            k = int(where * (len(lines) - 1))
+            data = b"\n".join(lines[: k + 1] + [lines[k] + payload] + lines[k + 1 :])
+        elif kind == "swap_lines" and len(lines) > 2:
+            k = int(where * (len(lines) - 2))
+            lines[k], lines[k + 1] = lines[k + 1], lines[k]
+            data = b"\n".join(lines)
+    return data
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 6), edits=st.lists(EDITS, min_size=1, max_size=4))
+def test_a_corrupted_table_is_read_without_error_and_only_sound_rows_are_trusted(tmp_path, n, edits):
+    path = tmp_path / "results.csv"
+    for f in (path, rejected_path(path)):
+        f.unlink(missing_ok=True)
+    rows = _rows(n)
+    for r in rows:
+        append_row(path, r, COLUMNS)
+    original = path.read_bytes()
+    path.write_bytes(_corrupt(original, edits))
+    read = load_table(path, COLUMNS, KEY_COLUMNS, volatile=("wall_time_s",))
+    # Every trusted row is one that was written (a checksum is 64 bits: a corruption
+    # that keeps it valid and changes the row is not found by chance).
+    written = [{c: r[c] for c in COLUMNS} for r in rows]
+    for got in read.rows:
+        assert {c: got[c] for c in COLUMNS} in written
+    # Every line of the original that is still in the file, whole, once, and with no
+    # other line naming its run (which may disagree with it), is trusted.
+    lines = _corrupt(original, edits).split(b"\n")
+    trusted = [{c: got[c] for c in COLUMNS} for got in read.rows]
+    for ln, row in zip(original.split(b"\n")[1:], written, strict=False):
+        prefix = ln.split(b",")[:3]
+        if lines.count(ln) == 1 and sum(x.split(b",")[:3] == prefix for x in lines) == 1:
+            assert row in trusted, ln
+    # The table was repaired: a second read trusts the same rows and sets nothing aside.
+    again = load_table(path, COLUMNS, KEY_COLUMNS, volatile=("wall_time_s",))
+    assert again.rows == read.rows and not again.rejected and not again.header_restored
