@@ -232,7 +232,13 @@ def load_table(
         else:
             found.append((raw, row))
     if torn:
-        rejected.append((torn, "torn (the study was stopped while writing it)"))
+        # A last line without its newline: whole if its checksum holds (a write cut
+        # short loses the checksum or part of it), else torn.
+        row, _ = _parse_line(torn, columns, check)
+        if row is not None and torn.rstrip(b"\r") not in (header,):
+            found.append((torn, row))
+        else:
+            rejected.append((torn, "torn (the study was stopped while writing it)"))
     found = _without_duplicates(found, key, volatile, rejected)
     read = TableRead([row for _, row in found], {}, header_restored=not has_header and bool(found))
     for _, reason in rejected:
