@@ -348,3 +348,18 @@ def test_the_first_answer_agrees_with_the_rows_it_came_from(tiny):
             high = z.mean() + T975[len(z) - 1] * z.std(ddof=1) / math.sqrt(len(z))
             assert high <= 1000
         assert min(float(rows[0][f"phase_margin_{a}_deg"]) for a in "xyz") >= 30
+
+
+def test_the_cells_margins_are_those_of_hsvs_margins():
+    """The envelope reads the margins on a coarse grid refined at the crossovers; they are
+    `margins`' (2000 frequencies) to 0.01° and 0.1 % (a vision loop at 60 Hz)."""
+    from hsvs_drake.config import load_scenario
+    from hsvs_drake.studies.envelope_margins import cell_margins
+    from hsvs_drake.studies.margins import margins
+
+    s = load_scenario(DIAGRAMS / "position_hold_vision.yaml")
+    s.camera.mode, s.camera.rate_hz = "features", 60
+    for ours, dense in zip(cell_margins(s), margins(s)):
+        assert ours.phase_margin_deg == pytest.approx(dense.phase_margin_deg, abs=0.01)
+        for k in ("gain_margin_db", "crossover_rad_s", "phase_crossover_rad_s", "delay_margin_s"):
+            assert getattr(ours, k) == pytest.approx(getattr(dense, k), rel=1e-3)

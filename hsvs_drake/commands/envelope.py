@@ -5,6 +5,7 @@ the answer printed and written to envelope.json, with envelope.csv and envelope.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -111,7 +112,7 @@ def _envelope(args: argparse.Namespace) -> int:
     from hsvs_drake.studies.envelope_grid import latency_field, make_grid
     from hsvs_drake.studies.envelope_require import parse_requirement
 
-    start = time.perf_counter()
+    start, load = time.perf_counter(), os.getloadavg()
     check_run_options(args)
     bounds = parse_requirement(args.require)
     base = load_scenario(args.scenario)
@@ -143,6 +144,9 @@ def _envelope(args: argparse.Namespace) -> int:
         )
         _print_answers(outcome, grid, counts, out)
         print(f"  cost: {cost_line(counts, time.perf_counter() - start)}")
+        print(
+            f"  load average {load[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end ({os.cpu_count()} cores)"
+        )
         return 0
 
     return _interruptible("envelope", lambda: out / TABLE_FILE, counts)(run)

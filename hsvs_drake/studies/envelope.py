@@ -174,31 +174,59 @@ def _run_jobs(pool, bar, jobs: list[tuple[Callable, tuple, Path, tuple]], counts
                 write(fut)
 
 
+# A cell's model margins cost more than its runs from this latency on (the loop's delay
+# line and the EKF's horizon grow with it: tracking_fast's took ~1 min at 0.05 s, ~6 at 0.1).
+LONG_MARGINS_S = 0.05
+
+
+def _phase(jobs: list[tuple], label: str, workers: int | None, scheduler: str | None, counts: dict) -> None:
+    """Run one batch of jobs on a fresh pool, adding to the counts its jobs' time and the
+    wall time they would take spread perfectly over its workers ("ideal_s")."""
+    n = workers or min(len(jobs), os.cpu_count() or 1)
+    before = counts["job_s"]
+    with executor(n, scheduler) as pool, progress_bar(len(jobs), 0, label) as bar:
+        _run_jobs(pool, bar, jobs, counts)
+    counts["workers"] = max(counts.get("workers", 0), n)
+    counts["ideal_s"] += (counts["job_s"] - before) / n
+
+
 def _execute(plan: Plan, tables: Tables, confirm: bool, where: tuple, counts: dict) -> None:
-    """Run what the tables lack: the runs (by cell, so a worker reuses its diagram across
-    seeds) and the model margins; then, with `confirm`, the measured margins of the cells
-    near a margin bound."""
+    """Run what the tables lack, longest first (the model margins of the long latencies,
+    then the runs, fastest cameras first and the seeds of a cell together, so that a
+    worker reuses its diagram, then the other margins); then, with `confirm`, the
+    measured margins of the cells near a margin bound."""
     workers, scheduler = where
     out = tables.out
     runs = [(cell, seed) for (cell, seed), ident in plan.run_ids.items() if ident not in tables.runs]
     cells = [c for c, ident in plan.cell_ids.items() if (ident, "model") not in tables.margins]
     counts.update(runs_ran=len(runs), runs_reused=len(plan.run_ids) - len(runs), margins_ran=len(cells))
-    counts.update(margins_reused=len(plan.cell_ids) - len(cells), measured_ran=0, finished=0, job_s=0.0)
-    jobs = [(run_job, plan.run_args(c, s), out / TABLE_FILE, RUN_COLUMNS) for c, s in runs]
-    jobs += [margins_job_spec(plan, c, margins_job, out) for c in cells]
+    counts.update(
+        margins_reused=len(plan.cell_ids) - len(cells), measured_ran=0, finished=0, job_s=0.0, ideal_s=0.0
+    )
+    cells.sort(key=lambda c: -float(c.latency))
+    runs.sort(key=lambda cs: -float(cs[0].rate))  # stable: a cell's seeds stay together
+    spec = [margins_job_spec(plan, c, margins_job, out) for c in cells]
+    long = sum(float(c.latency) >= LONG_MARGINS_S for c in cells)
+    jobs = (
+        spec[:long]
+        + [(run_job, plan.run_args(c, s), out / TABLE_FILE, RUN_COLUMNS) for c, s in runs]
+        + spec[long:]
+    )
     if jobs:
-        counts["workers"] = workers or min(len(jobs), os.cpu_count() or 1)
-        with executor(counts["workers"], scheduler) as pool, progress_bar(len(jobs), 0, "envelope") as bar:
-            _run_jobs(pool, bar, jobs, counts)
+        _phase(jobs, "envelope", workers, scheduler, counts)
     if not confirm:
         return
     tables.load()
     near = [c for c in plan.near_cells(tables) if (plan.cell_ids[c], "measured") not in tables.margins]
     counts["measured_ran"] = len(near)
     if near:
-        counts["workers"] = workers or min(len(near), os.cpu_count() or 1)
-        with executor(counts["workers"], scheduler) as pool, progress_bar(len(near), 0, "measured") as bar:
-            _run_jobs(pool, bar, [margins_job_spec(plan, c, measured_job, out) for c in near], counts)
+        _phase(
+            [margins_job_spec(plan, c, measured_job, out) for c in near],
+            "measured",
+            workers,
+            scheduler,
+            counts,
+        )
 
 
 def margins_job_spec(plan: Plan, cell: Cell, fn: Callable, out: Path) -> tuple:
@@ -373,14 +401,14 @@ def envelope(
 
 
 def cost_line(counts: Mapping, wall_s: float) -> str:
-    """The cost check: the wall time against 1.15 × (the jobs' own times) / workers."""
+    """The cost check: the wall time against 1.15 × (the jobs' own times) / workers (the
+    sum over the batches, each over its own workers)."""
     if not counts.get("finished"):
         return f"{wall_s:.0f} s of wall time; nothing run: every run and margin reused from the tables"
-    n = counts.get("workers") or 1
-    budget = 1.15 * counts["job_s"] / n
-    verdict = "within" if wall_s <= budget else "over"
+    ideal = counts["ideal_s"]
+    verdict = "within" if wall_s <= 1.15 * ideal else "over"
     return (
-        f"{wall_s:.0f} s of wall time for {counts['finished']} jobs that took {counts['job_s']:.0f} s in their"
-        f" workers: 1.15 × {counts['job_s']:.0f} s / {n} workers = {budget:.0f} s, {verdict} it"
-        f" (wall / (sum / workers) = {wall_s / (counts['job_s'] / n):.2f})"
+        f"{wall_s:.0f} s of wall time for {counts['finished']} jobs that took {counts['job_s']:.0f} s in"
+        f" {counts['workers']} workers: 1.15 × {counts['job_s']:.0f} s / {counts['workers']} ="
+        f" {1.15 * ideal:.0f} s, {verdict} it (wall / (sum / workers) = {wall_s / ideal:.2f})"
     )

@@ -36,10 +36,6 @@ PLATE_FIELD = "target.led_positions_m"
 LATENCY_FIELDS = {"vision_ekf": "link.delay_s", "vision": "vision.transport_delay_s"}
 DEFAULT_RATES = "30,60,120,240,350,500,1000"
 DEFAULT_LATENCIES = "0.002,0.01,0.02,0.05,0.1,0.2"
-# The model's margins are read on this many log-spaced frequencies over the margins'
-# range (`hsvs_drake.studies.margins.default_omega` has 2000: the same margins to 1e-6
-# relative on tracking_fast's grid, in a quarter of the time).
-OMEGA_POINTS = 500
 
 
 def latency_field(scenario: Scenario) -> str:
@@ -218,7 +214,9 @@ def cell_scenario(scenario: Scenario, cell: Cell, field: str) -> Scenario:
 def margins_identity(scenario: Scenario, blocks: Mapping | None = None) -> str:
     """What a cell's margins depend on: its scenario without a seed, the blocks and the
     frequencies they are read on (16 hex digits)."""
-    payload = json.dumps([scenario_identity(scenario, None, blocks), OMEGA_POINTS])
+    from hsvs_drake.studies.envelope_margins import METHOD
+
+    payload = json.dumps([scenario_identity(scenario, None, blocks), METHOD])
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -275,18 +273,21 @@ def run_job(scenario: Scenario, keys: dict, seed: int, blocks: Mapping | None = 
 
 
 def margins_job(scenario: Scenario, cell_identity: str, blocks: Mapping | None = None) -> dict:
-    """The model's margins of one cell (`hsvs_drake.studies.margins.margins`, on
-    `OMEGA_POINTS` frequencies) → a margins-table row, kind "model"; never raises."""
-    from hsvs_drake.studies.margins import OMEGA_MIN_RAD_S, margins
+    """The model's margins of one cell (`envelope_margins.cell_margins`) → a margins-table
+    row, kind "model"; never raises. The cell's linear loop is dropped after (a worker
+    would otherwise keep every cell's, `hsvs_drake.studies.margins` caches them)."""
+    from hsvs_drake.studies import margins as loop_margins
+    from hsvs_drake.studies.envelope_margins import cell_margins
 
     start = time.perf_counter()
     row = {"cell_identity": cell_identity, "kind": "model"}
     try:
-        omega = np.logspace(math.log10(OMEGA_MIN_RAD_S), 3, OMEGA_POINTS)
-        for m in margins(scenario, omega=omega, blocks=blocks):
+        for m in cell_margins(scenario, blocks):
             row.update({column(k, AXES.index(m.axis)): float(getattr(m, k)) for k in MARGINS})
     except Exception as e:  # recorded: its bounds are then uncertain
         row["error"] = _failure(e)
+    loop_margins._CACHE.clear()
+    gc.collect()
     row["job_time_s"] = time.perf_counter() - start
     return row
 

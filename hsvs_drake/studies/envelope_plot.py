@@ -69,11 +69,12 @@ def _contours(ax, bounds: list[Bound], grids: list[np.ndarray], rates, lat_ms) -
         colour = CONTOUR_COLOURS[k % len(CONTOUR_COLOURS)]
         finite = z[np.isfinite(z)]
         crossed = finite.size and finite.min() < b.value < finite.max()
-        if z.shape[0] < 2 or z.shape[1] < 2:
-            notes.append(" (not drawn: the grid needs 2 rates and 2 latencies)")
-            continue
         if not crossed:
             notes.append(" (not crossed on this grid)")
+            continue
+        if z.shape[0] < 2 or z.shape[1] < 2:
+            _crossings(ax, b, z, rates, lat_ms, colour)
+            notes.append("")
             continue
         masked = np.ma.masked_invalid(np.clip(z, -1e300, 1e300))
         cs = ax.contour(
@@ -83,6 +84,22 @@ def _contours(ax, bounds: list[Bound], grids: list[np.ndarray], rates, lat_ms) -
         _label(ax, cs, b.text, colour, centres)
         notes.append("")
     return notes
+
+
+def _crossings(ax, b: Bound, z: np.ndarray, rates: np.ndarray, lat_ms: np.ndarray, colour: str) -> None:
+    """On a grid of one latency (or one rate) the bound's contour is where the values
+    cross it between neighbouring cells (interpolated on the log axis): a line across."""
+    along, values = (rates, z[0]) if z.shape[0] == 1 else (lat_ms, z[:, 0])
+    for i in range(len(along) - 1):
+        a, c = values[i] - b.value, values[i + 1] - b.value
+        if not (np.isfinite(a) and np.isfinite(c)) or a * c > 0 or a == c:
+            continue
+        at = 10 ** (np.log10(along[i]) + a / (a - c) * (np.log10(along[i + 1]) - np.log10(along[i])))
+        line = ax.axvline if z.shape[0] == 1 else ax.axhline
+        line(at, color=colour, lw=2.2, ls="--", zorder=5)
+        box = {"facecolor": "white", "alpha": 0.9, "pad": 1.5, "edgecolor": colour}
+        x, y = (at, lat_ms[0] * 1.25) if z.shape[0] == 1 else (rates[0] * 1.1, at)
+        ax.text(x, y, b.text, fontsize=8, ha="center", va="center", bbox=box, zorder=7)
 
 
 def _label(ax, cs, text: str, colour: str, centres: np.ndarray) -> None:
@@ -109,13 +126,17 @@ def _cells(ax, status: np.ndarray, z: np.ndarray, xe, ye, norm: Normalize, cmap)
             x, y = math.sqrt(xe[i] * xe[i + 1]), math.sqrt(ye[j] * ye[j + 1])
             v = z[j, i]
             rgb = cmap(norm(v))[:3] if np.isfinite(v) else (0.8, 0.8, 0.8)
-            ink = "black" if 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] > 0.5 else "white"
+            dark = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] <= 0.5
             text = f"{SYMBOL[status[j, i]]}\n{v:.3g}" if np.isfinite(v) else SYMBOL[status[j, i]]
-            ax.text(x, y, text, ha="center", va="center", fontsize=8, color=ink, zorder=6)
-            if status[j, i] == UNCERTAIN:
+            unsure = status[j, i] == UNCERTAIN
+            box = {"facecolor": "white", "alpha": 0.8, "pad": 1.0, "edgecolor": "none"} if unsure else None
+            ink = "white" if dark and not unsure else "black"
+            ax.text(x, y, text, ha="center", va="center", fontsize=8, color=ink, zorder=6, bbox=box)
+            if unsure:
                 w, h = xe[i + 1] - xe[i], ye[j + 1] - ye[j]
+                hatch = "0.85" if dark else "0.2"
                 ax.add_patch(
-                    Rectangle((xe[i], ye[j]), w, h, fill=False, hatch="///", edgecolor="0.25", lw=0, zorder=4)
+                    Rectangle((xe[i], ye[j]), w, h, fill=False, hatch="///", edgecolor=hatch, lw=0, zorder=4)
                 )
 
 
