@@ -299,6 +299,64 @@ def _filters(r) -> list[str]:
     return L
 
 
+def _envelope(r) -> list[str]:
+    """The design envelope of tracking_fast at the paper's latency (`analysis.envelope_study`)."""
+    from analysis.envelope_study import DURATION_S, EVALUATION_START_S, LATENCY_S, SEEDS
+
+    e = getattr(r, "envelope", None)
+    if e is None:
+        return []
+    a = e.outcome.answers[0]
+    pm, z = a["requirement"]
+    L = ["## Design envelope: the rate the paper needed\n"]
+    L.append(f"![tracking_fast's envelope]({Path(e.figure).relative_to(r.out).as_posix()})\n")
+    L.append(
+        f"| camera rate [Hz] | smallest phase margin [deg] | z error, estimate − setpoint [mm] | `{pm}`, `{z}` |"
+    )
+    L.append("|---|---|---|---|")
+    for c in a["cells"]:
+        v = c["values"]
+        why = f" ({c['why'][0]}{'; …' * (len(c['why']) > 1)})" if c["why"] else ""
+        L.append(f"| {c['rate_hz']:g} | {_fmt(v[pm])} | {_fmt(v[z])} | {c['status']}{why} |")
+    lowest = a["by_latency"][0]["lowest_rate_hz"]
+    answer = (
+        f"the lowest rate at which it and every higher rate meet the paper's own result is {lowest:g} Hz"
+        if lowest is not None
+        else "no rate of the grid meets the paper's own result"
+    )
+    L.append(
+        f"\nThe paper flew at 350 Hz with a {1000 * float(LATENCY_S):g} ms link; at that latency {answer} "
+        f"(its z error in the paper's metric, mean over {SEEDS} seeds with a 95% interval inside "
+        f"{_fmt(float(z.split('<=')[1]))} mm, and the model's phase margin ≥ 45° on every axis; a margin within "
+        "5° of the bound is uncertain, not measured here)."
+        + _what_sets_it(a["cells"], z, pm)
+        + f" ({len(a['cells'])} rates × {SEEDS} seeds of {DURATION_S:g} s runs scored from {EVALUATION_START_S:g} s, "
+        f"feature-level camera; {e.wall_s:.0f} s of wall time. The whole rate × latency grid: `hsvs envelope`.)\n"
+    )
+    return L
+
+
+def _what_sets_it(cells: list[dict], z: str, pm: str) -> str:
+    """Which bound the cells that do not meet the requirement miss, in one sentence."""
+    from hsvs_drake.studies.envelope_require import parse_bound
+
+    names = {"the error": parse_bound(z).columns, "the phase margin": parse_bound(pm).columns}
+    missed = {
+        name
+        for c in cells
+        if c["status"] != "met"
+        for name, columns in names.items()
+        if any(w.split(" ")[0] in columns for w in c["why"])
+    }
+    if missed == {"the phase margin"}:
+        return (
+            " The phase margin, not the error, sets the rate: the error is inside the paper's at every rate."
+        )
+    if missed == {"the error"}:
+        return " The error, not the phase margin, sets the rate."
+    return " Both bounds are missed at the lower rates." if missed else ""
+
+
 def _budget_table(rows: list[dict]) -> list[str]:
     L = [
         "| case | truth x / y / z [mm] | bias x / y / z [mm] | estimate − sp x / y / z [mm] | its std x / y / z [mm] "
@@ -440,6 +498,7 @@ def report_text(r) -> str:
         _model_vs_measured,
         _latency,
         _filters,
+        _envelope,
         _budgets,
         _differences,
     ):

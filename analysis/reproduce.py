@@ -6,8 +6,9 @@ in OUT/report.md. This is what `make reproduce` runs:
 It runs position hold, slow and fast tracking at 350 Hz and fast tracking at 30 Hz on the
 paper's loop (rendered images → detector → PnP → moving average → 120 Hz link → EKF with
 a 250 Hz IMU), the error propagation of eq 16-17, the position-loop margins and their
-cross-check against the nonlinear loop, the rate and latency study and the smoothing
-filter comparison; every number in the report comes from this run.
+cross-check against the nonlinear loop, the rate and latency study, the smoothing
+filter comparison and the design envelope of fast tracking; every number in the report
+comes from this run.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.envelope_study import EnvelopeStudy, tracking_envelope
 from analysis.filter_study import filter_rows
 from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_rows
 from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
@@ -54,6 +56,7 @@ class Reproduction:
     budget_seeds: int = 0
     model_vs_measured: dict[str, dict] = field(default_factory=dict)  # scenario -> model_against_measured
     measured_wall_s: float = 0.0
+    envelope: EnvelopeStudy | None = None  # tracking_fast's design envelope
 
 
 def _run_experiment(args: tuple[str, str, bool]) -> tuple[str, dict]:
@@ -146,6 +149,7 @@ def reproduce(
         budget_seeds=budget_seeds,
     )
     r.model_vs_measured, r.measured_wall_s = model_vs_measured(hold, workers)
+    r.envelope = tracking_envelope(diagrams, out / "envelope", workers)
     r.elapsed_s = time.perf_counter() - start
     (out / "reproduce_metrics.json").write_text(
         json.dumps(

@@ -124,6 +124,11 @@ def test_a_bad_requirement_is_one_line_before_anything_runs(tmp_path, capsys, re
         ("tracking_fast", ["--param", "link.delay_s=0.1"], "the envelope sets it with --latencies"),
         ("tracking_fast", ["--seeds", "1"], "needs at least 2 seeds"),
         ("tracking_fast_truth", [], "feedback: truth has no camera and no link"),
+        (
+            "position_hold_vision",
+            ["--blocks", "no_such_blocks.py"],
+            "--blocks no_such_blocks.py: no such file",
+        ),
     ],
 )
 def test_a_bad_grid_is_one_line_before_anything_runs(tmp_path, capsys, scenario, options, says):
@@ -363,3 +368,36 @@ def test_the_cells_margins_are_those_of_hsvs_margins():
         assert ours.phase_margin_deg == pytest.approx(dense.phase_margin_deg, abs=0.01)
         for k in ("gain_margin_db", "crossover_rad_s", "phase_crossover_rad_s", "delay_margin_s"):
             assert getattr(ours, k) == pytest.approx(getattr(dense, k), rel=1e-3)
+
+
+@pytest.mark.study
+def test_confirm_measures_a_cell_near_a_margin_bound_and_lets_it_decide(tmp_path, capsys):
+    """position_hold_vision's model phase margin at 350 Hz is ~63.6 deg: a bound of 62 is
+    within 5 deg, so the cell is uncertain; --confirm measures it (the whole nonlinear
+    loop) and the measured margin decides, kept in margins.csv and reused by a rerun."""
+    argv = [
+        "envelope",
+        str(DIAGRAMS / "position_hold_vision.yaml"),
+        *("--rates", "350", "--latencies", "0.002", "--seeds", "1", "--require", "phase_margin_deg>=62"),
+        *(
+            "--param",
+            "camera.mode=features",
+            "--param",
+            "simulation.duration_s=1",
+            "--param",
+            "evaluation.start_s=0.5",
+        ),
+        *("--out", str(tmp_path)),
+    ]
+    assert main(argv) == 0
+    (row,) = _table(tmp_path / "envelope.csv")
+    assert row["status"] == UNCERTAIN and "not measured" in row["status_why"]
+    assert main([*argv, "--confirm"]) == 0
+    measured = [r for r in _table(tmp_path / "margins.csv") if r["kind"] == "measured"]
+    assert len(measured) == 1 and not measured[0]["error"]
+    pm = min(float(measured[0][f"phase_margin_{a}_deg"]) for a in "xyz")
+    (row,) = _table(tmp_path / "envelope.csv")
+    assert row["status"] == (MET if pm >= 62 else FAILED) and row["margins_from"] == "model+measured"
+    capsys.readouterr()
+    assert main([*argv, "--confirm"]) == 0
+    assert "measured: 0" in capsys.readouterr().out

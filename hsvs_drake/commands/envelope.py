@@ -125,8 +125,8 @@ def _envelope(args: argparse.Namespace) -> int:
         _split(args.plate_scale),
     )
     _check_seeds(args, bounds, len(grid.cells))
+    blocks = checked_blocks(args, scenario)  # before --out is created
     out = writable_dir(args.out or f"results/envelope/{Path(args.scenario).stem}")
-    blocks = checked_blocks(args, scenario)
     counts: dict = {}
 
     def run() -> int:
