@@ -7,8 +7,6 @@ All quaternions are [w, x, y, z] arrays, Hamilton convention, as in the package.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis, Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -22,10 +20,13 @@ def _unit(q) -> Quaternion:
 def exp(theta) -> np.ndarray:
     """Exp(θ): the unit quaternion of the rotation by |θ| about θ/|θ| (Drake's AngleAxis)."""
     theta = np.asarray(theta, dtype=float)
-    angle = math.hypot(*theta)  # scaled: |θ|² of a 1e-162 angle underflows, hypot does not
-    if angle == 0.0:
+    largest = float(np.max(np.abs(theta)))
+    if largest == 0.0:
         return np.array([1.0, 0.0, 0.0, 0.0])
-    return AngleAxis(angle, theta / angle).quaternion().wxyz()
+    # Scaled first: of a subnormal θ (5e-324) neither |θ|² nor θ/|θ| is exact.
+    u = theta / largest
+    norm = float(np.linalg.norm(u))
+    return AngleAxis(largest * norm, u / norm).quaternion().wxyz()
 
 
 def multiply(a, b) -> np.ndarray:
