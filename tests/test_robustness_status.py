@@ -186,3 +186,24 @@ def test_absurd_setpoints_and_offsets_are_refused_with_the_bound(tmp_path, capsy
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{field}:" in err and "[-100.0, 100.0]" in err
     assert not (tmp_path / "out" / "metrics.json").exists()
+
+
+@pytest.mark.parametrize(
+    "text, field, bound",
+    [
+        ("setpoint: {yaw_deg: 1.0e308}", "setpoint.yaw_deg", "[-360.0, 360.0]"),
+        (
+            "simulation: {initial_yaw_offset_deg: -1.0e308}",
+            "simulation.initial_yaw_offset_deg",
+            "[-180.0, 180.0]",
+        ),
+    ],
+)
+def test_absurd_yaw_setpoints_and_offsets_are_refused_with_the_bound(tmp_path, capsys, text, field, bound):
+    """A 1e308° yaw setpoint ran, reported ok with an 84° yaw error, and the plot raised."""
+    f = tmp_path / "s.yaml"
+    f.write_text(f"feedback: truth\n{text}\n")
+    assert main(["simulate", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{field}:" in err and bound in err

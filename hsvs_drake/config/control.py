@@ -4,7 +4,6 @@ the setpoint it holds relative to the target."""
 import dataclasses as dc
 
 from hsvs_drake.config.rules import (
-    FINITE,
     NONNEGATIVE,
     POSITIVE,
     RATE_HZ,
@@ -77,4 +76,6 @@ class SetpointConfig:
     # m, LED 1 from B, in T; within ±100 m per axis: farther, no camera resolves the plate
     # (0.21 m at 100 m is under 1 px at the paper's optics) and a study means a typo
     p_BT_m: list[float] = checked(lambda: [0.6, 0.1, 0.1], vector(3, between(-100.0, 100.0)))
-    yaw_deg: float = checked(0.0, FINITE)  # deg, relative yaw of B in T
+    # deg, relative yaw of B in T; within ±360° (one turn either way: more is the same
+    # heading, and a study means a typo)
+    yaw_deg: float = checked(0.0, between(-360.0, 360.0))

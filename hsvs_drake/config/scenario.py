@@ -7,7 +7,6 @@ from hsvs_drake.config.control import ControllerConfig, SetpointConfig
 from hsvs_drake.config.estimation import EkfConfig
 from hsvs_drake.config.feedback import LinkConfig, TargetLostConfig
 from hsvs_drake.config.rules import (
-    FINITE,
     NONNEGATIVE,
     POSITIVE,
     RATE_HZ,
@@ -37,7 +36,8 @@ class SimulationConfig:
     # m, initial UAV position in T minus its setpoint position (|.| = 0.3 m); within ±100 m
     # per axis (at the controller's 5 m/s, 20 s to close; beyond, a typo, not a start)
     initial_offset_m: list[float] = checked(lambda: [0.2, -0.2, 0.1], vector(3, between(-100.0, 100.0)))
-    initial_yaw_offset_deg: float = checked(10.0, FINITE)  # deg
+    # deg, within ±180°: a yaw offset is a heading error, beyond half a turn the same one
+    initial_yaw_offset_deg: float = checked(10.0, between(-180.0, 180.0))
     # fixed step between the periodic events
     integration_scheme: str = checked("runge_kutta2", one_of(*INTEGRATION_SCHEMES))
     max_step_s: float = checked(0.001, STEP_S)  # s, at most the fastest controller period
