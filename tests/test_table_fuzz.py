@@ -75,3 +75,22 @@ def test_a_corrupted_table_is_read_without_error_and_only_sound_rows_are_trusted
     # The table was repaired: a second read trusts the same rows and sets nothing aside.
     again = load_table(path, COLUMNS, KEY_COLUMNS, volatile=("wall_time_s",))
     assert again.rows == read.rows and not again.rejected and not again.header_restored
+
+
+def test_a_huge_seed_or_a_non_finite_metric_with_a_valid_checksum_is_set_aside(tmp_path):
+    """Rows whose checksum was recomputed by hand: a 5001-digit seed raised in int(), an
+    inf metric was reused ("inf ± nan mm"). Both are set aside, not trusted."""
+    from hsvs_drake.studies.sweep import load_results
+
+    path = tmp_path / "results.csv"
+    good, huge, inf = _rows(3)
+    huge["seed"] = "9" * 5001
+    inf["pos_error_mean_z_mm"] = "1e5000"
+    for r in (good, huge, inf):
+        r["identity"] = "0123456789abcdef"
+        r["status"] = "ok"
+        append_row(path, r, COLUMNS)
+    notes = []
+    rows = load_results(path, warn=notes.append)
+    assert [r["seed"] for r in rows] == [good["seed"]]
+    assert len(notes) == 1 and "2 rows set aside" in notes[0]

@@ -241,15 +241,17 @@ def budget(
 def _run_problem(row: dict) -> str | None:
     """Why a checksummed budget run row cannot be used (None if it can)."""
     seed = row["seed"]
-    if not (seed.isdigit() and seed.isascii() and int(seed) < 2**32):
+    if not (seed.isdigit() and seed.isascii() and len(seed) <= 10 and int(seed) < 2**32):
         return "with a seed that is not a 32-bit integer"
     if not row["case"] or not row["status"] or len(row["identity"]) != 16:
         return "without a case, status or identity"
     for col in RUN_COLUMNS[4:]:
         try:
-            row[col] and float(row[col])
+            value = float(row[col]) if row[col] else 0.0
         except ValueError:
             return f"with a {col} that is not a number"
+        if not math.isfinite(value):  # a run writes finite numbers or nothing
+            return f"with a {col} that is not finite"
     return None
 
 

@@ -16,6 +16,7 @@ invisible to Python's GC otherwise).
 """
 
 import gc
+import math
 import os
 import sys
 from collections.abc import Callable, Iterable, Mapping
@@ -172,15 +173,18 @@ def requested_rows(rows: list[dict], param: str, wanted: Mapping[tuple[str, int]
 def _row_problem(row: dict) -> str | None:
     """Why a checksummed sweep row cannot be a run (None if it can)."""
     seed = row["seed"]
-    if not (seed.isdigit() and seed.isascii() and int(seed) < 2**32):
+    if not (seed.isdigit() and seed.isascii() and len(seed) <= 10 and int(seed) < 2**32):
         return "with a seed that is not a 32-bit integer"
     if not row["param"] or not row["value"] or not row["status"]:
         return "without a parameter, value or status"
     if len(row["identity"]) != 16 or any(c not in "0123456789abcdef" for c in row["identity"]):
         return "without a run identity"
     for col in METRIC_COLUMNS:
-        if col not in ("status", "diverged") and row[col] and not _is_number(row[col]):
-            return f"with a {col} that is not a number"
+        if col not in ("status", "diverged") and row[col]:
+            if not _is_number(row[col]):
+                return f"with a {col} that is not a number"
+            if not math.isfinite(float(row[col])):  # a run writes finite numbers or nothing
+                return f"with a {col} that is not finite"
     return None
 
 
