@@ -94,3 +94,24 @@ def test_a_huge_seed_or_a_non_finite_metric_with_a_valid_checksum_is_set_aside(t
     rows = load_results(path, warn=notes.append)
     assert [r["seed"] for r in rows] == [good["seed"]]
     assert len(notes) == 1 and "2 rows set aside" in notes[0]
+
+
+def test_a_value_whose_runs_diverged_is_in_the_summary(tmp_path, capsys):
+    """A value whose only run diverged vanished from the printed summary."""
+    from hsvs_drake.commands.studies import _print_sweep
+    from hsvs_drake.studies.sweep import plot_sweep, summarize
+
+    rows = _rows(3)
+    for r, status in zip(rows, ("ok", "diverged", "ok"), strict=True):
+        r["status"] = status
+    rows[2]["value"] = rows[0]["value"]  # two seeds of the first value
+    rows[2]["seed"] = "7"
+    rows.append(dict(rows[0], seed="8", status="failed"))
+    counts = {"ran": 0, "reused": 4, "stale": 0}
+    values = [rows[0]["value"], rows[1]["value"]]
+    _print_sweep(rows, "camera.rate_hz", values, tmp_path, counts, 1.0, plot_sweep, summarize)
+    out = capsys.readouterr().out.splitlines()
+    assert out[-2].startswith(f"  camera.rate_hz={values[0]}: z error ") and out[-2].endswith(
+        "; 1 failed of 3 runs left out"
+    )
+    assert out[-1] == f"  camera.rate_hz={values[1]}: no run ended ok (1 diverged of 1)"

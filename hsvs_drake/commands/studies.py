@@ -126,9 +126,19 @@ def _print_sweep(
             f" ({counts['run_s']:.1f} s simulating): each worker reuses a diagram across seeds"
         )
     stats = summarize(rows, "pos_error_mean_z_mm")
-    for value in (v for v in values if v in stats):
-        mean, std, lo, hi = stats[value]
-        print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f})")
+    for value in values:
+        # Runs that did not end ok are left out of the statistics, never out of sight.
+        bad = [r for r in rows if r["value"] == value and r["status"] != "ok"]
+        status = ", ".join(
+            f"{sum(r['status'] == k for r in bad)} {k}" for k in sorted({r["status"] for r in bad})
+        )
+        seeds = sum(r["value"] == value for r in rows)
+        note = f"; {status} of {seeds} runs left out" if bad else ""
+        if value in stats:
+            mean, std, lo, hi = stats[value]
+            print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f}){note}")
+        elif bad:
+            print(f"  {field}={value}: no run ended ok ({status} of {seeds})")
 
 
 def _budget(args: argparse.Namespace) -> int:
