@@ -166,6 +166,25 @@ RULES: tuple[Rule, ...] = (
         lambda s: any(v != 0 for v in s.wind.turbulence_sigma_mps),
         lambda s: "wind.turbulence_sigma_mps is zero",
     ),
+    *(
+        (f"target.{f}", lambda s: s.target.motion != "static", lambda s: "target.motion is static")
+        for f in ("stroke_m", "v_max_mps", "a_max_mps2", "dwell_s", "start_s")
+    ),
+    (
+        "vision.tracking_window_half_px",
+        lambda s: s.vision.tracking,
+        lambda s: "vision.tracking is false (every frame is searched in full)",
+    ),
+    (
+        "camera.spurious_peak_dn",
+        lambda s: s.camera.spurious_spots_per_frame > 0,
+        lambda s: "camera.spurious_spots_per_frame is 0 (no reflections)",
+    ),
+    (
+        "controller.velocity_derivative_cutoff_hz",
+        lambda s: any(k != 0 for k in s.controller.kd_velocity),
+        lambda s: "controller.kd_velocity is zero (no D term to filter)",
+    ),
     *((f, _vision, lambda s: "feedback: truth has no camera") for f in CAMERA_UNCERTAINTY),
     ("uncertainty.imu_rotation_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
     ("uncertainty.imu_rotation_sigma_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
