@@ -683,3 +683,16 @@ def test_a_name_that_is_not_utf8_is_written_and_printed_as_given(tmp_path):
     assert proc.returncode == 0 and b"Traceback" not in proc.stderr, proc.stderr
     assert (bytes(tmp_path) + b"/o\xff/metrics.json") in proc.stdout
     assert os.path.isfile(os.fsencode(out) + b"/metrics.json")
+
+
+@pytest.mark.parametrize("command", ["sweep", "budget"])
+def test_workers_beyond_the_bound_are_refused_before_anything_runs(tmp_path, capsys, command):
+    """--workers 100000 was accepted: a 1000-seed study would start 1000 processes."""
+    out = tmp_path / "out"
+    argv = [command, str(DIAGRAMS / "position_hold_truth.yaml"), "--workers", "100000", "--out", str(out)]
+    if command == "sweep":
+        argv[2:2] = ["--param", "simulation.duration_s=10"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "[1, 64]" in err
+    assert not out.exists()

@@ -37,6 +37,11 @@ NAME_MAX = 255  # bytes in one file or folder name (ext4, XFS, Btrfs, tmpfs)
 PATH_MAX = 4096  # bytes in a whole path (Linux)
 
 
+# Local worker processes at most: each holds a built diagram (~200 MB measured), so 64
+# is ~13 GB; a larger study belongs on a Dask cluster (--scheduler).
+MAX_WORKERS = 64
+
+
 def check_path_arguments(args: argparse.Namespace) -> None:
     """Refuse, before anything runs, a file or folder argument that is empty or that no
     file system can hold (a name over `NAME_MAX` bytes, a path over `PATH_MAX`).
@@ -221,12 +226,16 @@ def check_run_options(args: argparse.Namespace) -> None:
     Raises
     ------
     ConfigError
-        If --seeds or --workers is not a positive integer, or --scheduler not tcp://HOST:PORT.
+        If --seeds is not a positive integer, --workers not in [1, `MAX_WORKERS`], or
+        --scheduler not tcp://HOST:PORT.
     """
     if args.seeds < 1:
         raise ConfigError(f"--seeds {args.seeds}: must be a positive integer")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers {args.workers}: must be a positive integer")
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise ConfigError(
+            f"--workers {args.workers}: must be an integer in [1, {MAX_WORKERS}] (each local worker holds "
+            "a built diagram, ~200 MB; for more, use --scheduler)"
+        )
     if args.scheduler and not args.scheduler.startswith("tcp://"):
         raise ConfigError(f"--scheduler {args.scheduler}: must look like tcp://HOST:PORT")
 
