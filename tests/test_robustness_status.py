@@ -207,3 +207,14 @@ def test_absurd_yaw_setpoints_and_offsets_are_refused_with_the_bound(tmp_path, c
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{field}:" in err and bound in err
+
+
+def test_an_evaluation_window_past_the_run_is_refused(tmp_path, capsys):
+    """evaluation.end_s 1e308 on a 1 s run was accepted and matplotlib warned twice."""
+    f = tmp_path / "s.yaml"
+    f.write_text(
+        "feedback: truth\nsimulation: {duration_s: 1.0}\nevaluation: {start_s: 0.2, end_s: 1.0e308}\n"
+    )
+    assert main(["simulate", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "evaluation.end_s:" in err and "simulation.duration_s" in err

@@ -114,7 +114,12 @@ class Scenario:
             raise ConfigError(
                 "evaluation.start_s: the window must start before it ends and before simulation.duration_s"
             )
-        end = min(e.end_s or m.duration_s, m.duration_s)
+        if e.end_s > m.duration_s:
+            raise ConfigError(
+                f"evaluation.end_s: {e.end_s!r} is not allowed; must be at most simulation.duration_s "
+                f"({m.duration_s:g} s), or 0 for the end of the simulation"
+            )
+        end = e.end_s or m.duration_s
         if end - e.start_s < 1.0 / m.log_rate_hz:
             raise ConfigError(
                 f"evaluation.start_s: the window [{e.start_s}, {end}] s holds no log sample; it must span at "
