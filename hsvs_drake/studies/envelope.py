@@ -133,6 +133,7 @@ class Plan:
                 self.run_ids[cell, seed] = scenario_identity(s, seed, self.blocks)
 
     def run_args(self, cell: Cell, seed: int) -> tuple:
+        """The arguments of `run_job` for one seed of one cell."""
         keys = {**cell.columns(), "identity": self.run_ids[cell, seed], "cell_identity": self.cell_ids[cell]}
         return self.grid.scenarios[cell], keys, seed, self.blocks
 
@@ -159,7 +160,8 @@ def _run_jobs(pool, bar, jobs: list[tuple[Callable, tuple, Path, tuple]], counts
 
     def write(fut: Future) -> None:
         row = fut.result()
-        append_row(*futures[fut][:1], row, futures[fut][1])
+        table, columns = futures[fut]
+        append_row(table, row, columns)
         written.add(fut)
         counts["finished"] += 1
         counts["job_s"] += float(row.get("job_time_s") or 0.0)
