@@ -175,7 +175,8 @@ def add_envelope_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentPar
         "--latencies",
         default=DEFAULT_LATENCIES,
         help="the loop's latency, s: link.delay_s with feedback: vision_ekf, vision.transport_delay_s with"
-        f" feedback: vision (default {DEFAULT_LATENCIES})",
+        f" feedback: vision (default {DEFAULT_LATENCIES}); from about 0.05 s on a cell's model margins take"
+        " minutes (the linear loop holds the 1 ms delay line)",
     )
     p.add_argument(
         "--smoothing",
