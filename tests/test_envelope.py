@@ -401,3 +401,36 @@ def test_confirm_measures_a_cell_near_a_margin_bound_and_lets_it_decide(tmp_path
     capsys.readouterr()
     assert main([*argv, "--confirm"]) == 0
     assert "measured: 0" in capsys.readouterr().out
+
+
+def test_the_report_section_states_the_rate_the_paper_could_have_used(tmp_path):
+    """analysis.report's envelope section, on made-up verdicts: the lowest rate of the
+    answer, the bound that set it, the cost."""
+    from types import SimpleNamespace
+
+    from analysis.envelope_study import REQUIREMENT, EnvelopeStudy
+    from analysis.report import _envelope
+    from hsvs_drake.studies.envelope import Outcome
+
+    pm, z = REQUIREMENT.split(",")
+    cells = [
+        {
+            "rate_hz": 30.0,
+            "latency_s": 0.004,
+            "status": UNCERTAIN,
+            "why": ["phase_margin_x_deg uncertain: …"],
+        },
+        {"rate_hz": 60.0, "latency_s": 0.004, "status": FAILED, "why": ["phase_margin_y_deg failed: …"]},
+        {"rate_hz": 350.0, "latency_s": 0.004, "status": MET, "why": []},
+    ]
+    for c, (p, e) in zip(cells, ((46.0, 35.0), (44.0, 30.0), (56.0, 26.0))):
+        c["values"] = {pm: p, z: e}
+    grid = {(c["rate_hz"], c["latency_s"]): c["status"] for c in cells}
+    doc = {"requirement": [pm, z], **answer(grid), "cells": cells}
+    study = EnvelopeStudy(Outcome({}, {}, [doc], [], {}), tmp_path / "envelope" / "envelope.png", 61.0)
+    text = "\n".join(_envelope(SimpleNamespace(envelope=study, out=tmp_path)))
+    assert "](envelope/envelope.png)" in text
+    assert "meet the paper's own result is 350 Hz" in text  # not 30: 60 Hz fails between
+    assert "The phase margin, not the error, sets the rate" in text
+    assert "| 60 | 44.0 | 30.0 | failed (phase_margin_y_deg failed: …) |" in text
+    assert "61 s of wall time" in text
