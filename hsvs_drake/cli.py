@@ -44,7 +44,8 @@ SUBCOMMANDS = (
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:
         """A bad argument: one line on stderr (not usage + message) and exit 2."""
-        self.exit(EXIT_BAD_INPUT, f"hsvs: {message} (see 'hsvs --help')\n")
+        _say(f"hsvs: {message} (see 'hsvs --help')")  # a name that is not Unicode, escaped
+        self.exit(EXIT_BAD_INPUT)
 
 
 def make_parser() -> argparse.ArgumentParser:

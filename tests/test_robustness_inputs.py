@@ -665,7 +665,10 @@ def test_fuzz_path_arguments_exit_0_2_or_3_in_one_line(
         path = path.encode("utf-8", "replace").decode("utf-8")  # a folder whose name is printed
     args[option] = path
     argv = ["track", args.pop("FRAMES")] + [a for k, v in args.items() for a in (k, v)]
-    code = main(argv)
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse's own refusal ("-:" reads as an option): exit 2
+        code = e.code
     err = capsys.readouterr().err
     assert code in (0, 2, 3) and "Traceback" not in err, (argv, err)
     if code:
@@ -696,3 +699,13 @@ def test_workers_beyond_the_bound_are_refused_before_anything_runs(tmp_path, cap
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and "[1, 64]" in err
     assert not out.exists()
+
+
+def test_argparse_refusals_are_one_line_and_escape_names_that_are_not_unicode(capsys):
+    """`hsvs track -:` and an unknown argument that is not UTF-8: argparse's own
+    refusal, exit 2 in one line (found by the path fuzz in CI)."""
+    for argv in (["track", "-:"], ["simulate", "diagrams/position_hold.yaml", "\udcf3"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
