@@ -29,11 +29,17 @@ class ControllerConfig:
     position_rate_hz: int = checked(250, RATE_HZ)  # Hz, position and velocity loop
     attitude_rate_hz: int = checked(250, RATE_HZ)  # Hz, attitude loop
     rate_rate_hz: int = checked(1000, RATE_HZ)  # Hz, body-rate loop and mixer
-    # 1/s, MPC_XY_P, MPC_Z_P
+    # A gain k (1/s) of a loop sampled at f Hz that acts on an integrator (each loop
+    # below commands the derivative of what it measures) must keep k < 2 f: the sampled
+    # loop's pole 1 - k/f lies on or outside the unit circle from k = 2 f on, so no hold
+    # exists whatever the rest of the cascade does; an integral gain (1/s²) likewise
+    # keeps ki < 4 f² (Jury's test of the PI loop on an integrator). `check_together`
+    # refuses gains past these (1e308 overflowed to NaN forces and numpy warnings).
+    # 1/s, MPC_XY_P, MPC_Z_P; < 2 position_rate_hz
     kp_position: list[float] = checked(lambda: [2.0, 2.0, 2.0], vector(3, NONNEGATIVE))
-    # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC; < 2 position_rate_hz
     kp_velocity: list[float] = checked(lambda: [5.0, 5.0, 6.0], vector(3, NONNEGATIVE))
-    # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    # 1/s², MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC; < 4 position_rate_hz²
     ki_velocity: list[float] = checked(lambda: [3.0, 3.0, 4.0], vector(3, NONNEGATIVE))
     # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
     kd_velocity: list[float] = checked(lambda: [0.2, 0.2, 0.0], vector(3, NONNEGATIVE))
@@ -45,14 +51,14 @@ class ControllerConfig:
     max_tilt_deg: float = checked(45.0, between(0.0, 90.0, "()"))  # deg, MPC_TILTMAX_AIR
     thrust_min_fraction: float = checked(0.12, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MIN
     thrust_max_fraction: float = checked(0.9, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MAX
-    # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P; < 2 attitude_rate_hz
     kp_attitude: list[float] = checked(lambda: [8.0, 8.0, 4.0], vector(3, NONNEGATIVE))
     yaw_weight: float = checked(0.4, between(0.0, 1.0))  # -, MC_YAW_WEIGHT: yaw error weight against tilt
     # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
     max_rate_deg_s: list[float] = checked(lambda: [220.0, 220.0, 200.0], vector(3, POSITIVE))
-    # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P; < 2 rate_rate_hz
     kp_rate: list[float] = checked(lambda: [25.0, 25.0, 12.0], vector(3, NONNEGATIVE))
-    # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I; < 4 rate_rate_hz²
     ki_rate: list[float] = checked(lambda: [20.0, 20.0, 10.0], vector(3, NONNEGATIVE))
     # -, MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
     kd_rate: list[float] = checked(lambda: [0.15, 0.15, 0.0], vector(3, NONNEGATIVE))
@@ -67,6 +73,28 @@ class ControllerConfig:
             raise ConfigError(
                 f"{where}thrust_min_fraction/thrust_max_fraction: must satisfy 0 <= min < max <= 1"
             )
+        self._check_sampled_gains(where)
+
+    def _check_sampled_gains(self, where: str) -> None:
+        """Refuse a gain past its sampled loop's stability bound (see the fields' comment)."""
+        loops = (
+            ("kp_position", "position_rate_hz", 1),
+            ("kp_velocity", "position_rate_hz", 1),
+            ("ki_velocity", "position_rate_hz", 2),
+            ("kp_attitude", "attitude_rate_hz", 1),
+            ("kp_rate", "rate_rate_hz", 1),
+            ("ki_rate", "rate_rate_hz", 2),
+        )
+        for gain, rate, order in loops:
+            f = getattr(self, rate)
+            bound = 2.0 * f if order == 1 else 4.0 * f * f
+            worst = max(getattr(self, gain))
+            if not worst < bound:
+                law = f"2 x {rate}" if order == 1 else f"4 x {rate}²"
+                raise ConfigError(
+                    f"{where}{gain}: {worst:g} is past the sampled loop's stability bound "
+                    f"{law} = {bound:g} (no hold exists at or beyond it); allowed: below {bound:g}"
+                )
 
 
 @dc.dataclass

@@ -36,6 +36,9 @@ DIVERGED_TILT_DEG = 80.0
 
 # Why the monitor tripped (`MONITOR.cause`).
 CAUSE_NONE, CAUSE_DISTANCE, CAUSE_TILT, CAUSE_NOT_FINITE, CAUSE_STRAY = 0.0, 1.0, 2.0, 3.0, 4.0
+# The rotor command went non-finite (a gain overflowed): Drake stops on the NaN force
+# before the plant's state, which this monitor ticks on, is anything but finite.
+CAUSE_COMMAND_NOT_FINITE = 5.0
 # What the run is doing (`MONITOR.mode`): servoing to the setpoint, braking with the
 # target lost, or escalated (the failsafe holds and descends, latched).
 SERVO, LOST, ESCALATED = 0.0, 1.0, 2.0
@@ -117,6 +120,8 @@ def divergence_reason(memory: np.ndarray) -> str:
     cause = memory[M.cause]
     if cause == CAUSE_NOT_FINITE:
         return "the plant's state is not finite (NaN or infinite position, attitude or velocity)"
+    if cause == CAUSE_COMMAND_NOT_FINITE:
+        return "the controller's rotor command is not finite (NaN or infinite: a gain or state overflowed)"
     if cause == CAUSE_TILT:
         where = "the setpoint" if memory[M.mode] == SERVO else "where it lost the target"
         return f"tilt {tilt:.0f} deg, past {DIVERGED_TILT_DEG:.0f} deg ({d:.2f} m from {where})"
@@ -184,6 +189,16 @@ class DivergenceMonitor(LeafSystem):
             lower = memory[M.lost_at_W][2] if mode == LOST else min(memory[M.lost_at_W][2], self._safe_height)
             distance = world_stray(xs[STATE_P_WB], memory[M.lost_at_W].tolist(), lower)
         divergence_step(memory, context.get_time(), distance, tilt, True)
+
+    def trip_command_not_finite(self, root_context) -> None:
+        """Record, in the root context's monitor state, that the rotor command went
+        non-finite at the context's time (`sim.simulate` calls it when Drake stopped on
+        a NaN force); a verdict already reached stands."""
+        memory = self.GetMyMutableContextFromRoot(root_context).get_mutable_discrete_state(self._memory)
+        m = memory.get_mutable_value()
+        if not m[MONITOR.tripped]:
+            m[MONITOR.tripped], m[MONITOR.time_s] = 1.0, root_context.get_time()
+            m[MONITOR.cause] = CAUSE_COMMAND_NOT_FINITE
 
     def _mode(self, context, memory: np.ndarray, x: list[float]) -> float:
         """This tick's mode from the feedback's target-lost vector; a change of mode

@@ -92,9 +92,29 @@ def simulate(scenario: Scenario, built: BuiltDiagram | None = None, seed: int | 
     seed_all(built.diagram, context, m.seed if seed is None else seed)
     set_initial_conditions(built, scenario, context)
     start = time.perf_counter()
-    simulator.Initialize()
-    failure = _advance(simulator, m.duration_s, scenario.name)
+    # A gain that overflows (a D gain of 1e308, say) makes NaN commands: numpy's overflow
+    # warnings would only repeat, unasked, what the run's status then says in one line.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        simulator.Initialize()
+        failure = _advance(simulator, m.duration_s, scenario.name)
+    if failure is not None:
+        _judge_command(built, simulator)
     return Simulated(built, simulator, time.perf_counter() - start, failure)
+
+
+def _judge_command(built: BuiltDiagram, simulator: Simulator) -> None:
+    """After the simulator stopped early: a rotor command that is not finite is the loop
+    diverging (the monitor then says so), not the simulator failing on its own."""
+    if built.cascade is None or built.monitor is None:
+        return
+    context = simulator.get_mutable_context()
+    port = built.cascade.GetOutputPort("rotor_thrust_cmd")
+    try:
+        cmd = port.Eval(built.cascade.GetMyContextFromRoot(context))
+    except RuntimeError:  # the failed context may not evaluate: leave "failed" as it is
+        return
+    if not np.isfinite(cmd).all():
+        built.monitor.trip_command_not_finite(context)
 
 
 def _advance(simulator: Simulator, duration_s: float, name: str) -> str | None:

@@ -1,0 +1,66 @@
+"""More of issue 19's fresh-clone review: absurd controller gains refused at load or
+reported as a divergence (never numpy warnings and a "failed" run)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from hsvs_drake.cli import main
+from hsvs_drake.config import ConfigError, load_scenario, validate
+from hsvs_drake.sim.simulate import run
+
+from conftest import DIAGRAMS
+
+# gain, the rate field it is sampled at, the bound's order (1: 2 f; 2: 4 f²)
+SAMPLED_GAINS = [
+    ("kp_position", "position_rate_hz", 1),
+    ("kp_velocity", "position_rate_hz", 1),
+    ("ki_velocity", "position_rate_hz", 2),
+    ("kp_attitude", "attitude_rate_hz", 1),
+    ("kp_rate", "rate_rate_hz", 1),
+    ("ki_rate", "rate_rate_hz", 2),
+]
+
+
+@pytest.mark.parametrize("gain, rate, order", SAMPLED_GAINS)
+def test_a_gain_at_its_sampled_loops_bound_is_refused_and_just_below_is_not(gain, rate, order):
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    f = getattr(s.controller, rate)
+    bound = 2.0 * f if order == 1 else 4.0 * f * f
+    # The bound is where a sampled loop on an integrator stops holding: the error's
+    # factor per tick 1 - k/f (order 1) reaches -1.
+    if order == 1:
+        assert abs(1.0 - bound / f) == pytest.approx(1.0)
+    setattr(s.controller, gain, [1.0, bound * (1 - 1e-9), 1.0])
+    validate(s)
+    setattr(s.controller, gain, [1.0, bound, 1.0])
+    with pytest.raises(ConfigError, match=rf"controller\.{gain}: .*{rate}"):
+        validate(s)
+
+
+def test_kp_position_1e308_is_refused_in_one_line(tmp_path, capsys):
+    """1e308 ran with numpy overflow warnings and ended 'failed' on a NaN force."""
+    f = tmp_path / "s.yaml"
+    f.write_text("feedback: truth\ncontroller: {kp_position: [1.0e308, 2.0, 2.0]}\n")
+    assert main(["simulate", str(f), "--out", str(tmp_path / "out"), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "RuntimeWarning" not in err
+    assert "controller.kp_position:" in err and "below 500" in err
+    assert not (tmp_path / "out").exists() or not (tmp_path / "out" / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("gain", ["kd_velocity", "kd_rate"])
+def test_an_overflowing_d_gain_is_a_divergence_without_warnings(gain):
+    """A D gain has no sampled-loop bound of that kind; 1e308 overflows to NaN commands,
+    Drake stops on the NaN force, and the status says the loop diverged."""
+    s = load_scenario(DIAGRAMS / "position_hold_truth.yaml")
+    s.simulation.duration_s, s.evaluation.start_s = 1.0, 0.5
+    setattr(s.controller, gain, [1.0e308] * 3)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = run(s).metrics
+    assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == []
+    assert m["status"] == "diverged", m["status_reason"]
+    assert "rotor command is not finite" in m["status_reason"]
+    assert 0.0 < m["status_time_s"] < 1.0 and np.isfinite(m["status_time_s"])
