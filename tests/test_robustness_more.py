@@ -1,6 +1,9 @@
 """More of issue 19's fresh-clone review: absurd controller gains refused at load or
-reported as a divergence (never numpy warnings and a "failed" run)."""
+reported as a divergence (never numpy warnings and a "failed" run); a run table of
+junk read in bounded memory."""
 
+import random
+import tracemalloc
 import warnings
 
 import numpy as np
@@ -9,6 +12,8 @@ import pytest
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario, validate
 from hsvs_drake.sim.simulate import run
+from hsvs_drake.studies.sweep import COLUMNS, RESULTS_FILE, load_results
+from hsvs_drake.studies.table import LINE_LIMIT, append_row, load_table, rejected_path
 
 from conftest import DIAGRAMS
 
@@ -64,3 +69,51 @@ def test_an_overflowing_d_gain_is_a_divergence_without_warnings(gain):
     assert m["status"] == "diverged", m["status_reason"]
     assert "rotor command is not finite" in m["status_reason"]
     assert 0.0 < m["status_time_s"] < 1.0 and np.isfinite(m["status_time_s"])
+
+
+# --- a huge table of junk is streamed, not held ---------------------------------------------
+
+
+def _sweep_row(i: int, param: str) -> dict:
+    return {
+        c: (str(i) if c == "seed" else "0123456789abcdef" if c == "identity" else f"{i}.5") for c in COLUMNS
+    } | {
+        "param": param,
+        "value": "1.0",
+        "status": "ok",
+        "diverged": "False",
+    }
+
+
+def test_a_table_of_200k_junk_lines_is_read_in_bounded_memory(tmp_path):
+    """Two million junk lines made `hsvs sweep` hold ~850 MB: the whole file, its lines
+    and every rejected line. Read line by line, the peak Python allocation stays far
+    below the file's size (the old loader's peak was several times it)."""
+    path = tmp_path / RESULTS_FILE
+    append_row(path, _sweep_row(1, "vehicle.mass_kg"), COLUMNS)
+    append_row(path, _sweep_row(2, "camera.rate_hz"), COLUMNS)
+    rng = random.Random(5)
+    with path.open("ab") as f:
+        for i in range(200_000):
+            f.write(b"junk,%d,%s\n" % (i, bytes(rng.choice(b'abcdef0123,"') for _ in range(24))))
+        f.write(b"z" * (3 * LINE_LIMIT) + b"\n")  # a line no row is, read in pieces
+    append_row(path, _sweep_row(3, "vehicle.mass_kg"), COLUMNS)
+    size = path.stat().st_size
+    assert size > 6_000_000
+    tracemalloc.start()
+    try:
+        rows = load_results(path, warn=lambda line: None, param="vehicle.mass_kg")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < size / 10, f"peak {peak} B for a {size} B table"
+    assert [r["seed"] for r in rows] == ["1", "3"]  # only the asked parameter's rows
+    # Every junk line set aside byte for byte, the other parameter's row kept on disk.
+    rejected = rejected_path(path).read_bytes().split(b"\n")
+    assert len(rejected) == 200_001 + 1 and rejected[-2] == b"z" * (3 * LINE_LIMIT)
+    kept = load_table(path, COLUMNS).rows
+    assert [(r["param"], r["seed"]) for r in kept] == [
+        ("vehicle.mass_kg", "1"),
+        ("camera.rate_hz", "2"),
+        ("vehicle.mass_kg", "3"),
+    ]

@@ -188,12 +188,17 @@ def _row_problem(row: dict) -> str | None:
     return None
 
 
-def load_results(table: Path, warn: Callable[[str], None] | None = None) -> list[dict]:
+def load_results(
+    table: Path, warn: Callable[[str], None] | None = None, param: str | None = None
+) -> list[dict]:
     """The trusted rows of a sweep's results.csv (`hsvs_drake.studies.table.load_table`):
     rows that do not parse, whose checksum fails, or that duplicate another run are set
     aside to results.rejected.csv and `warn` is given one line saying so (default: it is
-    printed on stderr). A results.csv that is not a regular file: ConfigError."""
-    read = load_table(table, COLUMNS, KEY_COLUMNS, _row_problem, volatile=("wall_time_s",))
+    printed on stderr). A results.csv that is not a regular file: ConfigError. With
+    `param`, only the rows of that parameter are returned (and held: the table is read
+    line by line, the other rows stay on disk)."""
+    keep = None if param is None else (lambda row: row["param"] == param)
+    read = load_table(table, COLUMNS, KEY_COLUMNS, _row_problem, volatile=("wall_time_s",), keep=keep)
     note = read.note(table)
     if note:
         (warn or _print_stderr)(note)
@@ -265,7 +270,7 @@ def sweep(
     out.mkdir(parents=True, exist_ok=True)
     table = out / RESULTS_FILE
     wanted = requested_identities(scenario, param, values, seeds, blocks)
-    rows = load_results(table)
+    rows = load_results(table, param=param)
     done = {(r["value"], int(r["seed"])) for r in requested_rows(rows, param, wanted)}
     stale = sum(  # rows of these runs made by another scenario, value text or version
         wanted.get((r["value"], int(r["seed"]))) not in (None, r["identity"])
@@ -277,7 +282,7 @@ def sweep(
     counts.update(reused=len(done), ran=len(todo), stale=stale, finished=0, built=0, build_s=0.0, run_s=0.0)
     if todo:
         _run(scenario, param, todo, blocks, table, (workers, scheduler, len(done)), counts, on_row)
-    return requested_rows(load_results(table), param, wanted)
+    return requested_rows(load_results(table, param=param), param, wanted)
 
 
 def _run(

@@ -1,7 +1,7 @@
 """A study's run table: a CSV file with one row per finished run, appended to as each run
 finishes (so an interrupted study loses at most the row being written and resumes from
 the rest), each row closed by a checksum of its own cells, and read back through
-`load_table`, which trusts only rows that parse and whose checksum holds.
+`load_table`, which streams it and trusts only rows that parse and whose checksum holds.
 
 A row that does not (a torn last line, bytes that are not UTF-8 or not CSV, a wrong
 number of fields, a cell edited by hand, a duplicate) is set aside: its line is appended,
@@ -18,12 +18,14 @@ import io
 import json
 import os
 import stat
-from collections.abc import Callable, Iterable, Sequence
+import tempfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 from hsvs_drake.config import ConfigError
-from hsvs_drake.io.files import replace_file
+from hsvs_drake.io.files import default_file_mode, replace_file, temporary_prefix
 
 CHECKSUM = "checksum"  # the last column of a checksummed table
 CHECKSUM_DIGITS = 16  # hex digits of the SHA-256 kept
@@ -76,19 +78,57 @@ def require_regular(path: Path) -> bool:
     raise ConfigError(f"{path}: is {kind}, not a regular file; move it away or give another --out")
 
 
-def _read_bytes(path: Path) -> bytes | None:
-    """The bytes of a regular file (None if missing), opened without following a link
-    and without blocking on a FIFO put there since `require_regular` looked."""
+def _open_regular(path: Path) -> BinaryIO | None:
+    """A regular file opened for reading in binary (None if missing), without following a
+    link and without blocking on a FIFO put there since `require_regular` looked."""
     if not require_regular(path):
         return None
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError as e:
         raise ConfigError(f"{path}: cannot be read ({e.strerror}); give another --out") from None
-    with os.fdopen(fd, "rb") as f:
-        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-            raise ConfigError(f"{path}: is not a regular file; move it away or give another --out")
-        return f.read()
+    f = os.fdopen(fd, "rb")
+    if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+        f.close()
+        raise ConfigError(f"{path}: is not a regular file; move it away or give another --out")
+    return f
+
+
+# A row of a run table is a few hundred bytes: a longer line is no row, and is read (and
+# set aside) piece by piece, never held whole.
+LINE_LIMIT = 1 << 16
+TOO_LONG = f"longer than {LINE_LIMIT} bytes"
+
+
+def _pieces(f: BinaryIO) -> Iterator[tuple[int, bytes, str | None]]:
+    """The file's lines as (line number, piece, end), the newline cut off: a line up to
+    LINE_LIMIT bytes is one piece, a longer one several; end is None while the line goes
+    on, "\\n" when its newline follows the piece, "" when the file ends without one."""
+    n, going_on = 0, False
+    while piece := f.readline(LINE_LIMIT + 1):
+        if piece.endswith(b"\n"):
+            yield n, piece[:-1], "\n"
+            n, going_on = n + 1, False
+        else:  # shorter than asked without a newline: the end of the file
+            going_on = len(piece) > LINE_LIMIT
+            yield n, piece, None if going_on else ""
+    if going_on:
+        yield n, b"", ""
+
+
+def _lines(f: BinaryIO) -> Iterator[tuple[int, bytes | None, bool]]:
+    """(line number, the line without its newline or None if longer than LINE_LIMIT,
+    whether a newline ends it); the first line without a UTF-8 byte order mark (no cell)."""
+    line: bytes | None = b""
+    for n, piece, end in _pieces(f):
+        if line is not None:
+            line = line + piece if len(line) + len(piece) <= LINE_LIMIT else None
+        if end is not None:
+            yield n, line.removeprefix(BOM) if n == 0 and line is not None else line, end == "\n"
+            line = b""
+
+
+BOM = b"\xef\xbb\xbf"
 
 
 @dataclass
@@ -145,28 +185,73 @@ def _parse_line(
     return (None, problem) if problem else (row, None)
 
 
-def _without_duplicates(
-    found: list[tuple[bytes, dict]], key: tuple[str, ...], volatile: Iterable[str], rejected: list
-) -> list[tuple[bytes, dict]]:
-    """The lines whose key is unique, and the first of those that agree but for `volatile`
-    columns; the others go to `rejected` as (line, reason)."""
-    if not key:
-        return found
+@dataclass
+class _Scan:
+    """What one pass over a table found, holding no line it did not trust: the trusted
+    lines' numbers, each key's (line, variant) pairs, the rows `keep` wanted, and counts."""
+
+    header: bytes
+    has_header: bool = False
+    trusted: set[int] = field(default_factory=set)
+    groups: dict[tuple, list[tuple[int, str]]] = field(default_factory=dict)
+    kept: list[tuple[int, dict]] = field(default_factory=list)
+    rejected: dict[str, int] = field(default_factory=dict)
+    untidy: bool = False  # blank lines, or a trusted last line without its newline
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+def _scan(f: BinaryIO, columns: tuple[str, ...], key: tuple[str, ...], check, volatile, keep) -> _Scan:
+    """One pass over the table's lines (`load_table`'s rules), line by line."""
+    scan = _Scan(",".join((*columns, CHECKSUM)).encode())
+    headers = (scan.header, scan.header.removesuffix(f",{CHECKSUM}".encode()))
     skip = set(volatile)
-    groups: dict[tuple, list[int]] = {}
-    for i, (_, row) in enumerate(found):
-        groups.setdefault(tuple(row[k] for k in key), []).append(i)
-    drop: dict[int, str] = {}
-    for idx in groups.values():
-        if len(idx) < 2:
+    for n, line, terminated in _lines(f):
+        if n == 0 and line in (scan.header, scan.header + b"\r"):
+            scan.has_header = True
             continue
-        variants = {tuple((k, v) for k, v in found[i][1].items() if k not in skip) for i in idx}
-        if len(variants) > 1:
-            drop.update({i: "conflicting duplicates of one run" for i in idx})
+        if line is None:
+            scan.reject(TOO_LONG)
+            continue
+        if not line.strip():
+            scan.untidy = True
+            continue
+        if terminated and line.rstrip(b"\r") in headers:
+            scan.reject("header lines (repeated, or of a table without checksums)")
+            continue
+        row, reason = _parse_line(line, columns, check)
+        if not terminated and (row is None or line.rstrip(b"\r") == scan.header):
+            # A last line without its newline is whole if its checksum holds (a write
+            # cut short loses the checksum or part of it), else torn.
+            row, reason = None, "torn (the study was stopped while writing it)"
+        if row is None:
+            scan.reject(reason)
+            continue
+        scan.untidy |= not terminated
+        scan.trusted.add(n)
+        if key:
+            variant = row_checksum([f"{k}={v}" for k, v in row.items() if k not in skip])
+            scan.groups.setdefault(tuple(row[k] for k in key), []).append((n, variant))
+        if keep is None or keep(row):
+            scan.kept.append((n, row))
+    return scan
+
+
+def _duplicates(scan: _Scan) -> dict[int, str]:
+    """The trusted lines set aside as duplicates, by line number: of one key, the later
+    lines that agree with the first but for volatile columns, or all if they disagree."""
+    drop: dict[int, str] = {}
+    for lines in scan.groups.values():
+        if len(lines) < 2:
+            continue
+        if len({variant for _, variant in lines}) > 1:
+            drop.update({n: "conflicting duplicates of one run" for n, _ in lines})
         else:
-            drop.update({i: "duplicate" for i in idx[1:]})
-    rejected += [(found[i][0], reason) for i, reason in sorted(drop.items())]
-    return [f for i, f in enumerate(found) if i not in drop]
+            drop.update({n: "duplicate" for n, _ in lines[1:]})
+    for n in sorted(drop):
+        scan.reject(drop[n])
+    return drop
 
 
 def load_table(
@@ -176,6 +261,7 @@ def load_table(
     check: Callable[[dict], str | None] | None = None,
     volatile: Iterable[str] = (),
     repair: bool = True,
+    keep: Callable[[dict], bool] | None = None,
 ) -> TableRead:
     """The trusted rows of a checksummed run table; every other line set aside.
 
@@ -187,6 +273,10 @@ def load_table(
     holds the run's identity, and a run of one identity is deterministic, so one of them
     at least is wrong and nothing tells which; keeping the first or the last would
     choose by position in the file, not by truth.
+
+    The table is read line by line and no line is held that is not returned: memory
+    grows with the rows `keep` wants (and a key and a digest per trusted row), not with
+    the file (two million junk lines held whole cost ~850 MB).
 
     Parameters
     ----------
@@ -204,6 +294,9 @@ def load_table(
         If True (default) and anything was set aside or the header is missing, the
         rejected lines are appended, byte for byte, to `rejected_path(path)` and the
         table is rewritten at once with its header and its trusted lines, byte for byte.
+    keep : callable, optional
+        Given a trusted row, whether to return it (default: all); the others stay in
+        the table, untouched, and are not held.
 
     Returns
     -------
@@ -211,56 +304,62 @@ def load_table(
         The rows, what was set aside by reason; its `note(path)` is one line to print.
     """
     require_regular(rejected_path(path))  # refused before anything is read or run
-    data = _read_bytes(path)
-    if not data:
+    f = _open_regular(path)
+    if f is None:
         return TableRead()
-    lines = data.removeprefix(b"\xef\xbb\xbf").split(b"\n")  # a UTF-8 byte order mark is no cell
-    torn = lines.pop()  # b"" when the file ends with a newline
-    header = ",".join((*columns, CHECKSUM)).encode()
-    has_header = lines[:1] == [header] or lines[:1] == [header + b"\r"]
-    rejected: list[tuple[bytes, str]] = []
-    found: list[tuple[bytes, dict]] = []
-    for raw in lines[1:] if has_header else lines:
-        if not raw.strip():
-            continue
-        if raw.rstrip(b"\r") in (header, header.removesuffix(f",{CHECKSUM}".encode())):
-            rejected.append((raw, "header lines (repeated, or of a table without checksums)"))
-            continue
-        row, reason = _parse_line(raw, columns, check)
-        if row is None:
-            rejected.append((raw, reason))
-        else:
-            found.append((raw, row))
-    if torn:
-        # A last line without its newline: whole if its checksum holds (a write cut
-        # short loses the checksum or part of it), else torn.
-        row, _ = _parse_line(torn, columns, check)
-        if row is not None and torn.rstrip(b"\r") not in (header,):
-            found.append((torn, row))
-        else:
-            rejected.append((torn, "torn (the study was stopped while writing it)"))
-    found = _without_duplicates(found, key, volatile, rejected)
-    read = TableRead([row for _, row in found], {}, header_restored=not has_header and bool(found))
-    for _, reason in rejected:
-        read.rejected[reason] = read.rejected.get(reason, 0) + 1
-    clean = has_header and not rejected and len(found) == len(lines) - 1
+    with f:
+        scan = _scan(f, columns, key, check, volatile, keep)
+    drop = _duplicates(scan)
+    survivors = scan.trusted - drop.keys()
+    rows = [row for n, row in scan.kept if n not in drop]
+    read = TableRead(rows, scan.rejected, header_restored=not scan.has_header and bool(survivors))
+    nothing = not scan.has_header and not scan.trusted and not scan.rejected and not scan.untidy
+    clean = nothing or (scan.has_header and not scan.rejected and not scan.untidy)
     if repair and not clean:
-        _set_aside(path, [raw for raw, _ in rejected])
-        replace_file(path, b"".join(line + b"\n" for line in [header, *(raw for raw, _ in found)]))
+        _rewrite(path, scan, survivors)
     return read
 
 
-def _set_aside(path: Path, lines: list[bytes]) -> None:
-    """Append `lines` to the rejected file of table `path` (created if missing), synced."""
-    if not lines:
-        return
+def _rewrite(path: Path, scan: _Scan, survivors: set[int]) -> None:
+    """Read the table again piece by piece: each line the scan rejected is appended, byte
+    for byte, to the rejected file (synced first), and the header and the `survivors`
+    lines make the new table, renamed over the old at once (a link is replaced)."""
     target = rejected_path(path)
     require_regular(target)
-    fd = os.open(target, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-    with os.fdopen(fd, "ab") as f:
-        f.write(b"".join(line.rstrip(b"\r") + b"\n" for line in lines))
-        f.flush()
-        os.fsync(f.fileno())
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temporary_prefix(path.name), suffix=".tmp")
+    aside = None
+    try:
+        with os.fdopen(fd, "wb") as out, _open_regular(path) or io.BytesIO() as f:
+            out.write(scan.header + b"\n")
+            whole = True  # the piece starts a line
+            for n, piece, end in _pieces(f):
+                piece = piece.removeprefix(BOM) if n == 0 and whole else piece
+                if n in survivors:
+                    out.write(piece + b"\n")
+                elif not (whole and end is not None and _dropped(n, piece, scan)):
+                    if aside is None:
+                        aside = os.fdopen(os.open(target, _APPEND, 0o666), "ab")
+                    aside.write(piece if end is None else piece.rstrip(b"\r") + b"\n")
+                whole = end is not None
+            if aside is not None:
+                aside.flush()
+                os.fsync(aside.fileno())
+        os.chmod(tmp, default_file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        if aside is not None:
+            aside.close()
+
+
+_APPEND = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW
+
+
+def _dropped(n: int, line: bytes, scan: _Scan) -> bool:
+    """Whether a whole line is neither kept nor set aside: the header, or a blank line."""
+    return (n == 0 and scan.has_header and line in (scan.header, scan.header + b"\r")) or not line.strip()
 
 
 def read_table(path: Path, columns: tuple[str, ...] | None = None) -> list[dict]:
@@ -280,31 +379,18 @@ def read_table(path: Path, columns: tuple[str, ...] | None = None) -> list[dict]
     list of dict
         Column name to text, one dict per trusted row (see `load_table`), in file order.
     """
-    data = _read_bytes(Path(path))
-    if not data:
-        return []
     if columns is None:
-        first = next(csv.reader([data.split(b"\n", 1)[0].decode("utf-8", "replace").rstrip("\r")]), [])
-        if not first or first[-1] != CHECKSUM:
-            text = data.decode("utf-8", "replace")
-            return list(csv.DictReader(io.StringIO(text[: text.rfind("\n") + 1])))
+        f = _open_regular(Path(path))
+        if f is None:
+            return []
+        with f:
+            first_line = f.readline(LINE_LIMIT).removeprefix(BOM).rstrip(b"\r\n")
+            first = next(csv.reader([first_line.decode("utf-8", "replace")]), [])
+            if not first or first[-1] != CHECKSUM:  # a summary table, small: read whole
+                text = (first_line + b"\n" + f.read()).decode("utf-8", "replace")
+                return list(csv.DictReader(io.StringIO(text[: text.rfind("\n") + 1])))
         columns = tuple(first[:-1])
     return load_table(Path(path), columns, repair=False).rows
-
-
-def drop_torn_tail(path: Path) -> None:
-    """Cut an unterminated last line (a run interrupted mid-write) off the table, so the
-    next row does not get glued to it. (`load_table` sets such a line aside itself.)
-
-    Parameters
-    ----------
-    path : Path
-        The table (missing: nothing to do).
-    """
-    data = _read_bytes(Path(path))
-    if data and not data.endswith(b"\n"):
-        with Path(path).open("r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
 
 
 def _csv_text(rows: list[dict], columns: tuple[str, ...], header: bool, checksum: bool) -> str:
