@@ -12,6 +12,7 @@ import pytest
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario, validate
 from hsvs_drake.sim.simulate import run
+from hsvs_drake.studies.margins import AxisMargins
 from hsvs_drake.studies.sweep import COLUMNS, RESULTS_FILE, load_results
 from hsvs_drake.studies.table import LINE_LIMIT, append_row, load_table, rejected_path
 
@@ -117,3 +118,38 @@ def test_a_table_of_200k_junk_lines_is_read_in_bounded_memory(tmp_path):
         ("camera.rate_hz", "2"),
         ("vehicle.mass_kg", "3"),
     ]
+
+
+# --- hsvs margins says which value it is computing --------------------------------------------
+
+
+def test_margins_against_delays_says_on_stderr_which_value_it_computes(tmp_path, capsys, monkeypatch):
+    """`--delays 0.1,0.2` was silent for minutes (a long delay line in the model). The
+    model is stubbed: what is tested is the command's output, one stderr line per value
+    before its margins are computed, the results on stdout as before."""
+    import hsvs_drake.studies.margins as study
+
+    computed = []
+
+    def fake_margins(scenario, omega=None, blocks=None):
+        computed.append(scenario.link.delay_s)
+        err_so_far = capsys.readouterr()
+        computed.append(err_so_far.err)
+        capsys_out.append(err_so_far.out)
+        return [AxisMargins(a, 10.0, 50.0, 3.0, 9.0, 0.1) for a in "xyz"]
+
+    capsys_out: list[str] = []
+    monkeypatch.setattr(study, "margins", fake_margins)
+    monkeypatch.setattr(study, "plot_margins", lambda *a, **k: [])
+    argv = ["margins", str(DIAGRAMS / "position_hold.yaml"), "--delays", "0.1,0.2", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    # The base scenario first (no line), then each value after its own line.
+    assert computed[0] == 0.004 and computed[1] == ""
+    assert computed[2] == 0.1 and computed[3].splitlines() == [
+        "hsvs margins: link.delay_s=0.1 (1 of 2): computing its model margins..."
+    ]
+    assert computed[4] == 0.2 and computed[5].splitlines() == [
+        "hsvs margins: link.delay_s=0.2 (2 of 2): computing its model margins..."
+    ]
+    out = "".join(capsys_out) + capsys.readouterr().out
+    assert "link.delay_s=0.1: x PM 50.0 deg" in out and "link.delay_s=0.2: x PM 50.0 deg" in out

@@ -203,10 +203,19 @@ def _margins(args: argparse.Namespace) -> int:
     print(f"{scenario.name}: position loop, {broken}")
     for m in model:
         print(summary_line(m.axis, axis_record({k: getattr(m, k) for k in MARGIN_KEYS})))
-    fields = dict.fromkeys(field for field, _, _ in varied)
+    fields, done = dict.fromkeys(field for field, _, _ in varied), 0
     for field in fields:
         print(f"  against {field}:")
         for value, s in [(v, s) for f, v, s in varied if f == field]:
+            # A long link delay is a long delay line in the model: one value's margins
+            # can cost minutes, so say which one is being computed (stderr: stdout holds
+            # the results).
+            done += 1
+            print(
+                f"hsvs margins: {field}={value} ({done} of {len(varied)}): computing its model margins...",
+                file=sys.stderr,
+                flush=True,
+            )
             cells = ", ".join(
                 f"{m.axis} PM {m.phase_margin_deg:.1f} deg @ {m.crossover_rad_s:.2f} rad/s, DM {1000 * m.delay_margin_s:.0f} ms"
                 for m in margins(s, blocks=blocks)
