@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from hsvs_drake.cli import main
-from hsvs_drake.config import ConfigError, load_scenario, validate
+from hsvs_drake.config import ConfigError, Scenario, load_scenario, validate
+from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.sim.simulate import run
 from hsvs_drake.studies.margins import AxisMargins
 from hsvs_drake.studies.sweep import COLUMNS, RESULTS_FILE, load_results
@@ -153,3 +154,44 @@ def test_margins_against_delays_says_on_stderr_which_value_it_computes(tmp_path,
     ]
     out = "".join(capsys_out) + capsys.readouterr().out
     assert "link.delay_s=0.1: x PM 50.0 deg" in out and "link.delay_s=0.2: x PM 50.0 deg" in out
+
+
+# --- the camera clock offset acts only where a stamp is read against the IMU's clock --------
+
+
+def _short(name: str, **offset) -> Scenario:
+    s = load_scenario(DIAGRAMS / name)
+    s.camera.mode = "features"
+    s.simulation.duration_s, s.evaluation.start_s = 1.0, 0.2
+    for k, v in offset.items():
+        setattr(s.uncertainty, k, v)
+    return s
+
+
+def test_the_camera_clock_offset_moves_a_vision_ekf_run_and_only_rounds_a_vision_one():
+    """The reference for "acts": vision_ekf fuses each frame at its stamp, so a 20 ms
+    clock error moves the flight by millimetres; vision reads only stamp differences,
+    which a constant offset changes by rounding alone (the rule refuses it there)."""
+
+    def moved_mm(name):
+        a = run(_short(name)).log
+        b = run(_short(name, camera_imu_time_offset_ms=20.0)).log
+        return 1000 * max(np.abs(a[f"p_BT_{x}"] - b[f"p_BT_{x}"]).max() for x in "xyz")
+
+    assert moved_mm("position_hold.yaml") > 1.0
+    assert moved_mm("position_hold_vision.yaml") < 1e-6
+
+
+@pytest.mark.parametrize("field", ["camera_imu_time_offset_ms", "camera_imu_time_offset_sigma_ms"])
+def test_the_camera_clock_offset_is_refused_with_feedback_vision_in_one_line(tmp_path, capsys, field):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"feedback: vision\nuncertainty: {{{field}: 5.0}}\n")
+    assert main(["simulate", str(f), "--out", str(tmp_path / "out"), "--no-replay"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"uncertainty.{field} has no effect here:" in err and "vision.transport_delay_s" in err
+    with pytest.raises(ConfigError, match=rf"uncertainty\.{field} has no effect here"):
+        apply_value(load_scenario(DIAGRAMS / "position_hold_vision.yaml"), f"uncertainty.{field}", "5")
+    # with vision_ekf it acts and is taken
+    f.write_text(f"feedback: vision_ekf\nuncertainty: {{{field}: 5.0}}\n")
+    assert getattr(load_scenario(f).uncertainty, field) == 5.0

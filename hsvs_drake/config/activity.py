@@ -55,9 +55,12 @@ CAMERA_UNCERTAINTY = (
     "uncertainty.distortion_k1",
     "uncertainty.distortion_k1_sigma",
     "uncertainty.led_position_sigma_mm",
-    "uncertainty.camera_imu_time_offset_ms",
-    "uncertainty.camera_imu_time_offset_sigma_ms",
 )
+# The camera clock's offset from the IMU's shifts every frame's stamp alike: only the EKF
+# reads a stamp against another clock (it fuses each frame at its capture time on the
+# IMU's); `feedback: vision` reads only the time between captures, which a constant
+# offset leaves as it is (a 50 ms offset moved p_BT by 1e-12 mm: rounding).
+CLOCK_OFFSET = ("uncertainty.camera_imu_time_offset_ms", "uncertainty.camera_imu_time_offset_sigma_ms")
 
 
 def _vision(s) -> bool:
@@ -87,6 +90,15 @@ def _no_escalation(s) -> str:
         f"feedback: {s.feedback} has no IMU and barometer to hold a world position on: it brakes until vision "
         "returns (target_lost.timeout_s); only vision_ekf escalates"
     )
+
+
+def _no_clock(s) -> str:
+    if s.feedback == "vision":
+        return (
+            "feedback: vision reads only the time between frames, which a constant camera clock offset "
+            "leaves as it is (vision_ekf fuses each frame at its stamp); a latency is vision.transport_delay_s"
+        )
+    return "feedback: truth has no camera"
 
 
 def _no_link(s) -> str:
@@ -186,6 +198,7 @@ RULES: tuple[Rule, ...] = (
         lambda s: "controller.kd_velocity is zero (no D term to filter)",
     ),
     *((f, _vision, lambda s: "feedback: truth has no camera") for f in CAMERA_UNCERTAINTY),
+    *((f, _ekf, _no_clock) for f in CLOCK_OFFSET),
     ("uncertainty.imu_rotation_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
     ("uncertainty.imu_rotation_sigma_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
 )
