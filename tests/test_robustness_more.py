@@ -3,6 +3,7 @@ reported as a divergence (never numpy warnings and a "failed" run); a run table 
 junk read in bounded memory."""
 
 import random
+import signal
 import tracemalloc
 import warnings
 
@@ -195,3 +196,31 @@ def test_the_camera_clock_offset_is_refused_with_feedback_vision_in_one_line(tmp
     # with vision_ekf it acts and is taken
     f.write_text(f"feedback: vision_ekf\nuncertainty: {{{field}: 5.0}}\n")
     assert getattr(load_scenario(f).uncertainty, field) == 5.0
+
+
+# --- an interrupted study names no table that does not exist --------------------------------
+
+
+@pytest.mark.parametrize("exists", [False, True])
+def test_the_stop_message_names_the_table_only_if_it_exists(tmp_path, capsys, exists):
+    from hsvs_drake.commands.studies import _interruptible
+
+    table = tmp_path / RESULTS_FILE
+    if exists:
+        append_row(table, _sweep_row(1, "vehicle.mass_kg"), COLUMNS)
+
+    def interrupted() -> int:
+        raise KeyboardInterrupt
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:  # the command ignores a second signal once stopping: not pytest's afterwards
+        assert _interruptible("sweep", lambda: table, {"finished": 0})(interrupted) == 130
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hsvs: sweep stopped by SIGINT: workers stopped, ")
+    if exists:
+        assert f"kept in {table} with the earlier ones" in err
+    else:
+        assert "no run had finished, nothing written" in err and f"kept in {table}" not in err

@@ -37,13 +37,12 @@ def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Calla
             for s in (signal.SIGINT, signal.SIGTERM):  # stopping already: a second signal changes nothing
                 signal.signal(s, signal.SIG_IGN)
             name, code = ("SIGTERM", 143) if isinstance(e, Terminated) else ("SIGINT", 130)
-            n = counts.get("finished")
+            n, path = counts.get("finished"), table()
             now = "every run finished" if n is None else f"{n} run{'s' * (n != 1)} finished now"
-            print(
-                f"hsvs: {study} stopped by {name}: workers stopped, {now} kept in {table()}"
-                " with the earlier ones; run the same command to resume",
-                file=sys.stderr,
-            )
+            kept = f"{now} kept in {path} with the earlier ones; run the same command to resume"
+            if not path.exists():  # stopped before any run finished: name no table that is not there
+                kept = f"no run had finished, nothing written ({path} does not exist); run the same command to start"
+            print(f"hsvs: {study} stopped by {name}: workers stopped, {kept}", file=sys.stderr)
             return code
 
     return wrap
