@@ -3,8 +3,10 @@ Context of its own (`leaf_model`), and the mean of a leaf's models over the tick
 beat between rates as one periodic model (`periodic_model`).
 
 A discrete leaf is taken just before a tick, its inputs fixed to their values there:
-x⁺ = A x + B u from its periodic update, y = C x + D u from its vector outputs; a
-feedthrough leaf gives D alone. The entries a leaf names in
+x⁺ = A x + B u from its periodic update, y = C x⁺ + D u from its vector outputs after
+the update (what it holds until its next tick: a filter whose output takes a new
+sample in when it is newer than its memory gives, before its update, the derivative of
+a different map); a feedthrough leaf gives D alone. The entries a leaf names in
 ``scheduled_discrete_state()`` (a filter's covariance: its gain's schedule, not a
 signal) are held at their operating values; an entry that jumps within the step (a
 time stamp selecting another buffered sample) is no derivative and is left 0
@@ -105,6 +107,8 @@ class LeafProbe:
             and self.base.num_abstract_states() == 0
         )
         self.period = 0.0
+        self.after: Context | None = None  # the context after the tick at the operating point
+        self.after_x0 = self.x0  # its discrete state there
         self.reset()
 
     def reset(self, u: np.ndarray | None = None) -> None:
@@ -122,24 +126,52 @@ class LeafProbe:
             self.context.SetDiscreteState(g, x[k : k + n])
             k += n
 
-    def evaluate(self, x: np.ndarray, u: np.ndarray, update: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(outputs y, state after the tick x⁺) at state `x` and inputs `u`."""
-        self.reset(u)
-        self._set_x(x)
+    def _outputs(self) -> np.ndarray:
         y = [
             np.array(self.system.get_output_port(i).Eval(self.context), dtype=float) for i, _ in self.outputs
         ]
-        y = np.concatenate(y) if y else np.zeros(0)
-        if not update or not self.groups:
-            return y, x
+        return np.concatenate(y) if y else np.zeros(0)
+
+    def _tick(self) -> np.ndarray:
+        """Run the leaf's update on the probe's context; its discrete state after."""
         if self.fast:
             values = self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
-            return y, np.concatenate([values.get_vector(g).value() for g in range(len(self.groups))])
+            x = [values.get_vector(g).value() for g in range(len(self.groups))]
+            self._set_x(np.concatenate(x))
+            return np.concatenate(x)
         t = self.context.get_time()
         self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
         self.simulator.AdvanceTo(t + 0.5 * self.period)
         d = self.context.get_discrete_state()
-        return y, np.concatenate([d.get_vector(g).value() for g in range(len(self.groups))])
+        return np.concatenate([d.get_vector(g).value() for g in range(len(self.groups))])
+
+    def evaluate(self, x: np.ndarray, u: np.ndarray, update: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(outputs y, state after the tick x⁺) at state `x` and inputs `u`; y before the
+        update (`output_after` gives the outputs the leaf holds after it)."""
+        self.reset(u)
+        self._set_x(x)
+        y = self._outputs()
+        if not update or not self.groups:
+            return y, x
+        return y, self._tick()
+
+    def output_after(self, x_after: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The outputs the leaf holds after its tick, its state set to `x_after` there
+        (the rest of its state, abstract included, as the update at the operating point
+        left it) and its inputs at `u`."""
+        if self.after is None:
+            self.reset()
+            self._set_x(self.x0)
+            self._tick()
+            self.after = self.system.CreateDefaultContext()
+            self.after.SetTimeStateAndParametersFrom(self.context)
+        self.context.SetTimeStateAndParametersFrom(self.after)
+        k = 0
+        for i, n in self.inputs:
+            self.system.get_input_port(i).FixValue(self.context, u[k : k + n])
+            k += n
+        self._set_x(x_after)
+        return self._outputs()
 
 
 def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, f0: np.ndarray) -> np.ndarray:
@@ -161,21 +193,36 @@ def _central_difference(probe: LeafProbe, j: int, h: float, update: bool, f0: np
         else:
             u[j - nx] += sign * h
         try:
-            y, xp = probe.evaluate(x, u, update)
+            f.append(_point(probe, x, u, update, j, sign * h))
         except Exception:  # noqa: BLE001 - any refusal means the same: not differentiable
             return np.zeros(len(f0))
-        f.append(np.concatenate([xp, y]))
     forward, backward = (f[0] - f0) / h, (f0 - f[1]) / h
     central = 0.5 * (forward + backward)
     kink = np.abs(forward - backward) > KINK * (np.abs(forward) + np.abs(backward)) + KINK_FLOOR
     return np.where(kink, 0.0, central)
 
 
+def _point(probe: LeafProbe, x: np.ndarray, u: np.ndarray, update: bool, j: int, dv: float) -> np.ndarray:
+    """[x⁺, y] with v_j moved by dv: x⁺ of the tick from (x, u); y the outputs held after
+    the operating point's tick, its state entry j moved by dv there (j < len(x)) or the
+    inputs at u. A leaf with no update, or no vector state, gives y at (x, u)."""
+    y, xp = probe.evaluate(x, u, update)
+    if update and probe.groups:
+        after = probe.after_x0.copy()
+        if j < len(x):
+            after[j] += dv
+        y = probe.output_after(after, u)
+    return np.concatenate([xp, y])
+
+
 def _differences(probe: LeafProbe, update: bool) -> tuple[np.ndarray, ...]:
-    """A, B, C, D of the leaf in `probe` by central differences at its copied state."""
+    """A, B, C, D of the leaf in `probe` by central differences at its copied state:
+    x⁺ = A x + B u at the tick, y = C x⁺ + D u after it."""
     x0, u0 = probe.x0, probe.u0
     nx = len(x0)
-    J0 = np.concatenate(probe.evaluate(x0, u0, update)[::-1])  # [x⁺, y] at the point itself
+    if update and probe.groups:
+        probe.after_x0 = probe.evaluate(x0, u0, True)[1]
+    J0 = _point(probe, x0, u0, update, -1, 0.0)  # [x⁺, y] at the point itself
     columns = []
     for j in range(nx + len(u0)):
         if j < nx and probe.held[j]:

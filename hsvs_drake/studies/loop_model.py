@@ -224,6 +224,22 @@ class LoopModel:
             out[:, :, j] = np.exp(-s[:, None] * age[None, :]) / (T * zoh(s, Ts))[:, None]
         return out
 
+    def read_by(self, port: Port, entry: int, omega: np.ndarray) -> np.ndarray:
+        """(K,) what input entry `entry` of leaf input `port` reads of its signal at its ticks,
+        against the signal's own component at ω: T mean_k U_d,k / U (`_reads`); 1 for a
+        leaf that reads continuously (no ticks).
+
+        A loop broken at a sampled input is the ratio of what that input reads: of a
+        staircase read by a leaf of its own rate a step late, e^{-jωT} / ZOH_T(jω), not 1."""
+        s = 1j * np.asarray(omega, dtype=float)
+        for b in self.blocks:
+            k = 0
+            for p, size in b.model.inputs:
+                if p == port and b.model.kind == "discrete":
+                    return b.model.period * self._reads(b, s)[:, :, k + entry].mean(axis=1)
+                k += size
+        return np.ones(len(s), dtype=complex)
+
     def _transfer(self, b: _Block, rows: np.ndarray, cols: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(K, len(rows), len(cols)) of block `b`'s output entries `rows` per input `cols`."""
         m = b.model
