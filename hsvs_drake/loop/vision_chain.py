@@ -58,7 +58,10 @@ class VisionChain(Diagram):
             np.asarray(world.camera.p_BC_m),
             world.R_BC,
             world.led_positions_O,
-            world.camera_time_offset_s,
+            # Only the EKF reads a frame's stamp against its own clock; the vision-only
+            # path reads stamp differences, which a constant offset leaves as they are
+            # but for rounding (config.activity refuses the field there).
+            world.camera_time_offset_s if scenario.feedback == "vision_ekf" else 0.0,
         )
         w = Wiring()
         stock = Camera(cam_cfg, R_WO, scenario.simulation.seed, true_camera)
