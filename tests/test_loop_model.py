@@ -118,3 +118,50 @@ def test_a_jump_is_no_derivative_and_a_schedule_is_held():
     # ∂x⁺/∂u = P (2), ∂x⁺/∂s is a jump (u P / h one side, 0 the other): 0; P held.
     np.testing.assert_allclose(model.B[:, 0], [2.0, 0.0, 0.0], atol=1e-8)
     np.testing.assert_allclose(model.A, np.diag([0.0, 1.0, 0.0]), atol=1e-8)
+
+
+class FrameSampler(LeafSystem):
+    """A vision estimator's timing without its vision: at 350 Hz, 0.5 ms after each
+    capture (an unrestricted update, as the estimator's), a `SAMPLE` vector whose p_BT x
+    is its input then, with the next sequence number."""
+
+    def __init__(self, period: float = 1 / 350, offset: float = 0.0005):
+        super().__init__()
+        from hsvs_drake.vision.estimator import SAMPLE
+
+        self._layout = SAMPLE
+        self.DeclareVectorInputPort("u", 1)
+        self._x = self.DeclareDiscreteState(2)  # [u at the last frame, seq]
+        self.DeclareVectorOutputPort("sample", SAMPLE.size, self._calc, {self.discrete_state_ticket(self._x)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset, self._update)
+
+    def _update(self, context, state):
+        u = self.get_input_port(0).Eval(context)[0]
+        seq = context.get_discrete_state(self._x).value()[1]
+        state.get_mutable_discrete_state(self._x).SetFromVector([u, seq + 1])
+
+    def _calc(self, context, output):
+        u, seq = context.get_discrete_state(self._x).value()
+        y = np.zeros(self._layout.size)
+        y[self._layout.valid], y[self._layout.seq] = 1.0, seq
+        y[self._layout.p_BT] = [u, 0.0, 0.0]
+        output.SetFromVector(y)
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_filter_that_takes_the_newest_sample_in_matches_its_simulation(order):
+    """The smoothing filter's output takes a new frame in when it is newer than its
+    memory, which takes it in at the same tick: differentiated before its tick its
+    output counted the newest frame twice and dropped the oldest (0.57° early at 1.1 Hz
+    with m = 1); after it, as the filter holds it, the model is exact."""
+    from hsvs_drake.config import VisionConfig
+    from hsvs_drake.vision.smoothing import MEASUREMENT, SmoothingFilter
+
+    vision = VisionConfig(smoothing="moving_average", moving_average_order=order)
+    for hz in (1.1, 7.3):
+        simulated, modelled = _chain_response(
+            [FrameSampler(), SmoothingFilter(vision, 350)], 2 * math.pi * hz, MEASUREMENT.p_BT.start
+        )
+        ratio = modelled / simulated
+        assert abs(20 * math.log10(abs(ratio))) < 0.01, (hz, ratio)
+        assert abs(math.degrees(np.angle(ratio))) < 0.05, (hz, ratio)

@@ -324,10 +324,11 @@ def test_a_table_is_appended_to_and_rewritten_whole(tmp_path):
 # --- the margins derived from the diagram's own blocks (issue 18) ------------------------
 
 
-def _chain_response(blocks, w: float) -> tuple[complex, complex]:
+def _chain_response(blocks, w: float, entry: int = 0) -> tuple[complex, complex]:
     """(simulated, modelled) fundamental response of a chain of holds/delays driven by
-    sin(ωt): the simulation's output Fourier coefficient over whole periods after 0.5 s,
-    and `LoopModel.response` injected at the chain's first input."""
+    sin(ωt): the simulation's output (entry `entry` of the last block's) Fourier
+    coefficient over whole periods after 0.5 s, and `LoopModel.response` injected at the
+    chain's first input."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput, Sine
@@ -347,7 +348,7 @@ def _chain_response(blocks, w: float) -> tuple[complex, complex]:
     sim = Simulator(diagram)
     sim.AdvanceTo(2.0)
     data = log.FindLog(sim.get_context())
-    t, y = data.sample_times(), data.data()[0]
+    t, y = data.sample_times(), data.data()[entry]
     end = 0.5 + math.floor(1.5 * w / (2 * math.pi)) * 2 * math.pi / w
     k = (t >= 0.5) & (t < end)
     simulated = 2 * np.mean(y[k] * np.exp(-1j * w * t[k])) / -1j  # sin(ωt) has amplitude -j
@@ -356,7 +357,7 @@ def _chain_response(blocks, w: float) -> tuple[complex, complex]:
     flat = flatten(diagram)
     model = LoopModel(linearize_loop(OperatingPoint(None, op_sim, flat)), flat.sources)
     first, last = added[0].GetSystemPathname(), added[-1].GetSystemPathname()
-    return simulated, model.response(np.array([w]), [((first, 0), 0)], model.entry((last, 0), 0))[0]
+    return simulated, model.response(np.array([w]), [((first, 0), 0)], model.entry((last, 0), entry))[0]
 
 
 @pytest.mark.parametrize(
