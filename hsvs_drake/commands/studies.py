@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hsvs_drake.commands.common import (
+    EXIT_RUN_FAILED,
     add_blocks_option,
     add_run_options,
     add_scenario_command,
@@ -24,15 +25,24 @@ from hsvs_drake.config import ConfigError, load_scenario
 
 def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Callable:
     """Decorate a study command: inside `stop_on_signals`, SIGINT gives exit 130 and
-    SIGTERM 143, each with one line saying how many runs finished and where they are kept
-    (the executor has killed its workers by then)."""
+    SIGTERM 143, a worker that died abruptly (`WorkerDied`) exit 3, each with one line
+    saying how many runs finished and where they are kept (the executor has killed its
+    workers by then)."""
 
     def wrap(run: Callable[[], int]) -> int:
-        from hsvs_drake.studies.executor import Terminated, stop_on_signals
+        from hsvs_drake.studies.executor import Terminated, WorkerDied, stop_on_signals
 
         try:
             with stop_on_signals():
                 return run()
+        except WorkerDied as e:
+            n, path = counts.get("finished"), table()
+            now = "the runs finished before it" if n is None else f"{n} finished run{'s' * (n != 1)}"
+            kept = f"{now} kept in {path} with the earlier ones"
+            if not path.exists():
+                kept = f"no run had finished, nothing written ({path} does not exist)"
+            print(f"hsvs: {e}; {kept}; rerun the same command to resume", file=sys.stderr)
+            return EXIT_RUN_FAILED
         except (KeyboardInterrupt, Terminated) as e:
             for s in (signal.SIGINT, signal.SIGTERM):  # stopping already: a second signal changes nothing
                 signal.signal(s, signal.SIG_IGN)

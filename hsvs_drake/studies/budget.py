@@ -220,7 +220,10 @@ def budget(
     if todo:
         n = workers or min(len(todo), os.cpu_count() or 1)
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
-            futures = [pool.submit(run_case, c, cases[c], seed, blocks) for c, seed in todo]
+            futures = [
+                pool.submit_as(f"case {c} seed {seed}", run_case, c, cases[c], seed, blocks)
+                for c, seed in todo
+            ]
             written: set = set()
             try:
                 for fut in wait_all(pool, futures, "budget"):

@@ -8,7 +8,9 @@ when the parent leaves `executor` on an exception (KeyboardInterrupt, or the Sys
 `stop_on_signals` turns SIGTERM into) they are killed at once, not waited for. A Dask
 scheduler that does not answer as one within `CONNECT_WAIT_S` is one line; a Dask task
 whose worker dies is rerun elsewhere, and a cluster left with no worker at all for
-`WORKER_WAIT_S` stops the study with one line, its finished rows kept.
+`WORKER_WAIT_S` stops the study with one line, its finished rows kept. A local worker
+that dies mid-run (SIGKILL, OOM) breaks the process pool: `WorkerDied`, naming the run it
+had reported starting, the finished rows kept.
 """
 
 import asyncio
@@ -20,7 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from multiprocessing import get_context
 
@@ -33,6 +35,15 @@ CONNECT_WAIT_S = 10.0  # s, how long a Dask scheduler may take to answer its han
 MAX_SEED = 2**32 - 1  # seeds are 32-bit (`simulation.seed`)
 MAX_RUNS = 100_000  # runs in one study command: past this, enumerating them alone takes minutes
 KILL_WAIT_S = 5.0  # s, how long a killed worker may take to be reaped
+
+
+class WorkerDied(RuntimeError):
+    """A worker process died abruptly (killed, or out of memory) while running `running`
+    (a run's description, or several when it could not be told which): the process pool
+    is broken, the study stopped. The rows finished before are in the study's table."""
+
+    def __init__(self, what: str, running: str) -> None:
+        super().__init__(f"{what}: a worker process died (killed or out of memory) while running {running}")
 
 
 class Terminated(SystemExit):
@@ -113,7 +124,7 @@ def checked_seeds(seeds: Iterable[int], runs_per_seed: int = 1) -> list[int]:
 
 
 class Pool(Executor):
-    """An executor that can say whether it has any worker left.
+    """An executor that says whether it has any worker left, and what a dead one ran.
 
     Parameters
     ----------
@@ -121,15 +132,50 @@ class Pool(Executor):
         The executor that runs the tasks (its owner shuts it down).
     has_workers : callable
         Returns whether the executor has at least one worker now.
+    started : multiprocessing queue, optional
+        Where local workers report (pid, description) of each run they start (None: a
+        Dask pool, whose dead workers' tasks are rerun elsewhere).
     """
 
-    def __init__(self, inner: Executor, has_workers: Callable[[], bool]) -> None:
+    def __init__(self, inner: Executor, has_workers: Callable[[], bool], started=None) -> None:
         self._inner = inner
         self._has_workers = has_workers
+        self._started = started
+        self._labels: dict[Future, str] = {}
+        self._running: dict[int, str] = {}  # worker pid -> the run it started last
 
     def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
-        """Schedule `fn(*args, **kwargs)` on the inner executor."""
-        return self._inner.submit(fn, *args, **kwargs)
+        """Schedule `fn(*args, **kwargs)`, described by `describe_call` (`submit_as`)."""
+        return self.submit_as(describe_call(fn, args), fn, *args, **kwargs)
+
+    def submit_as(self, label: str, fn: Callable, /, *args, **kwargs) -> Future:
+        """Schedule `fn(*args, **kwargs)`, described as `label` (a row's identity, such
+        as "camera.rate_hz=60 seed 3") should its worker die while running it."""
+        if self._started is None:
+            fut = self._inner.submit(fn, *args, **kwargs)
+        else:
+            fut = self._inner.submit(_reported, label, fn, *args, **kwargs)
+        self._labels[fut] = label
+        return fut
+
+    def died_running(self, broken: Iterable[Future]) -> str:
+        """What the dead worker was running: the run a worker that exited abruptly (not
+        by the SIGTERM the broken pool sends the others) reported last, else the broken
+        futures' own descriptions."""
+        if self._started is not None:
+            while not self._started.empty():
+                pid, label = self._started.get()
+                self._running[pid] = label
+        processes = list((getattr(self._inner, "_processes", None) or {}).values())
+        # A dead worker's pipe closes an instant before it can be reaped: wait for exit codes.
+        deadline = time.monotonic() + KILL_WAIT_S
+        for p in processes:
+            p.join(max(deadline - time.monotonic(), 0.0))
+        dead = [p.pid for p in processes if p.exitcode not in (None, 0, -signal.SIGTERM)]
+        named = [self._running[pid] for pid in dead if pid in self._running]
+        if not named:
+            named = sorted({self._labels.get(f, "a run") for f in broken})
+        return named[0] if len(named) == 1 else f"one of {', '.join(named[:4])}{' ...' * (len(named) > 4)}"
 
     def map(self, fn: Callable, *iterables, **kwargs) -> Iterator:
         """The inner executor's `map`: results in the order of the arguments."""
@@ -179,15 +225,18 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
                 raise
         return
     # spawn, not fork: the parent has pydrake (and maybe threads) loaded already. The
-    # workers end with their parent, even one killed with SIGKILL.
+    # workers end with their parent, even one killed with SIGKILL, and report each run
+    # they start (to name the one a worker that dies was running).
+    context = get_context("spawn")
+    started = context.SimpleQueue()
     inner = ProcessPoolExecutor(
         max_workers=workers or os.cpu_count() or 1,
-        mp_context=get_context("spawn"),
+        mp_context=context,
         initializer=_end_with_parent,
-        initargs=(os.getpid(),),
+        initargs=(os.getpid(), started),
     )
     try:
-        yield Pool(inner, lambda: True)
+        yield Pool(inner, lambda: True, started)
     except BaseException:
         kill_workers(inner)
         raise
@@ -288,13 +337,39 @@ def _probe_scheduler(scheduler: str) -> None:
         )
 
 
-def _end_with_parent(parent_pid: int) -> None:
+def describe_call(fn: Callable, args: tuple) -> str:
+    """A run's description from its function and arguments: the function's name and its
+    scalar arguments (those of a dict argument as key=value), at most 160 characters."""
+    parts: list[str] = []
+    for a in args:
+        if isinstance(a, dict):
+            parts += [f"{k}={v}" for k, v in a.items() if isinstance(v, (str, int, float))]
+        elif isinstance(a, (str, int, float)):
+            parts.append(str(a))
+    text = f"{getattr(fn, '__name__', 'a run')}({', '.join(parts)})"
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+_STARTED = None  # in a local worker: the queue it reports each run it starts to
+
+
+def _reported(label: str, fn: Callable, /, *args, **kwargs):
+    """In a local worker: report (pid, `label`) to the parent, then run `fn`."""
+    if _STARTED is not None:
+        _STARTED.put((os.getpid(), label))
+    return fn(*args, **kwargs)
+
+
+def _end_with_parent(parent_pid: int, started=None) -> None:
     """In a worker process: ignore SIGINT (a Ctrl-C goes to the whole process group; the
     parent stops its workers itself) and exit as soon as the parent is gone (a killed
     parent's pool would otherwise leave its workers running, re-parented). A run's tqdm
     bar gets a thread lock, not tqdm's default semaphore shared between processes: a
     worker killed mid-run would leave that semaphore behind, and Python's resource
-    tracker would print a warning about it after the study's last line."""
+    tracker would print a warning about it after the study's last line. `_reported`
+    tells the parent each run's start on the `started` queue."""
+    global _STARTED
+    _STARTED = started
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     tqdm.set_lock(threading.RLock())
 
@@ -308,7 +383,8 @@ def _end_with_parent(parent_pid: int) -> None:
 
 def wait_all(pool: Pool, futures: list[Future], what: str) -> Iterator[Future]:
     """Yield each future as it finishes; ConfigError if the pool has had no worker for
-    `WORKER_WAIT_S` while runs are left (the rows finished so far are kept).
+    `WORKER_WAIT_S` while runs are left, `WorkerDied` once a worker has died abruptly
+    (after the futures that finished well; the rows finished so far are kept).
 
     Parameters
     ----------
@@ -328,7 +404,10 @@ def wait_all(pool: Pool, futures: list[Future], what: str) -> Iterator[Future]:
     idle_since = None
     while pending:
         finished, pending = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
-        yield from finished
+        broken = [f for f in finished if not f.cancelled() and _worker_lost(f.exception())]
+        yield from (f for f in finished if f not in broken)
+        if broken:
+            raise WorkerDied(what, pool.died_running(broken))
         if finished or pool.alive():
             idle_since = None
         elif idle_since is None:
@@ -338,6 +417,12 @@ def wait_all(pool: Pool, futures: list[Future], what: str) -> Iterator[Future]:
                 f"{what}: no worker for {WORKER_WAIT_S:.0f} s, {len(pending)} runs left undone; "
                 "the finished ones are in the table: rerun to resume"
             )
+
+
+def _worker_lost(error: BaseException | None) -> bool:
+    """Whether a run's error says its worker died: a local pool broken by a worker that
+    exited abruptly, or a Dask task whose workers died on every retry (KilledWorker)."""
+    return isinstance(error, BrokenExecutor) or type(error).__name__ == "KilledWorker"
 
 
 def progress_bar(total: int, done: int, what: str = "sweep") -> tqdm:

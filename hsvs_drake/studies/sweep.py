@@ -312,7 +312,9 @@ def _run(
         counts["run_s"] += row.get("wall_time_s") or 0.0
 
     with executor(n, scheduler) as pool, progress_bar(done + len(todo), done) as bar:
-        futures = [pool.submit(run_one, scenario, param, v, s, blocks) for v, s in todo]
+        futures = [
+            pool.submit_as(f"{param}={v} seed {s}", run_one, scenario, param, v, s, blocks) for v, s in todo
+        ]
         try:
             for fut in wait_all(pool, futures, "sweep"):
                 write(fut)
