@@ -224,3 +224,42 @@ def test_the_stop_message_names_the_table_only_if_it_exists(tmp_path, capsys, ex
         assert f"kept in {table} with the earlier ones" in err
     else:
         assert "no run had finished, nothing written" in err and f"kept in {table}" not in err
+
+
+@pytest.fixture(scope="module")
+def truncated_avi(tmp_path_factory):
+    """tests/test_footage.py's footage (350 frames), and a copy cut to half its bytes."""
+    from test_footage import _render
+
+    d = _render(tmp_path_factory.mktemp("footage"), "")
+    (d / "half.avi").write_bytes((d / "camera.avi").read_bytes()[: (d / "camera.avi").stat().st_size // 2])
+    return d
+
+
+def _poses(path) -> list[dict]:
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("times", ["--fps", "--timestamps"])
+def test_a_truncated_avi_is_tracked_as_far_as_it_goes_and_says_it_ended_early(truncated_avi, capsys, times):
+    """Cut to half its bytes, the video holds fewer frames than its header's 350: the
+    frames it holds are tracked as in the whole file, and one line says it ended early
+    (with --fps it said nothing; the timestamps of all 350 frames were refused)."""
+    d = truncated_avi
+    given = ["--fps", "350"] if times == "--fps" else ["--timestamps", str(d / "camera_timestamps.csv")]
+    common = ["--calibration", str(d / "camera_calibration.yaml"), *given]
+    assert main(["track", str(d / "camera.avi"), *common, "--out", str(d / f"whole{times}")]) == 0
+    capsys.readouterr()
+    assert main(["track", str(d / "half.avi"), *common, "--out", str(d / f"half{times}")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    got, whole = _poses(d / f"half{times}" / "poses.csv"), _poses(d / f"whole{times}" / "poses.csv")
+    assert len(whole) == 350 and 0 < len(got) < 350
+    assert err == [
+        f"hsvs track: FRAMES {d / 'half.avi'}: the file ended early after {len(got)} of the 350 frames"
+        f" its header says (truncated?); poses.csv has those {len(got)}"
+    ]
+    assert got == whole[: len(got)]  # the same frames, times and poses

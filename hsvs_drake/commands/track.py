@@ -124,6 +124,12 @@ def _track_footage(args: argparse.Namespace) -> int:
     )
     for p in paths:
         print(f"  wrote {p}")
+    if inputs.claimed is not None:
+        print(
+            f"hsvs track: FRAMES {frames.path}: the file ended early after {frames.count} of the"
+            f" {inputs.claimed} frames its header says (truncated?); poses.csv has those {frames.count}",
+            file=sys.stderr,
+        )
     if s["frames"] and not s["valid"]:
         print(
             f"hsvs track: every frame was rejected ({rejected}); check --calibration and --target",
@@ -144,12 +150,13 @@ class _Inputs(NamedTuple):
     pose: CameraPose
     frames: FrameSource
     times: np.ndarray
+    claimed: int | None  # the frames the video's header says, when it holds fewer
 
 
 def _inputs(args: argparse.Namespace) -> _Inputs:
     """Read and check every input of `hsvs track` (nothing is created yet)."""
-    from hsvs_drake.io.footage import CameraPose, load_target, parse_camera_pose
-    from hsvs_drake.io.frames import check_paced, first_frame_size, frame_times, open_frames
+    from hsvs_drake.io.footage import CameraPose, claimed_frame_count, load_target, parse_camera_pose
+    from hsvs_drake.io.frames import check_paced, first_frame_size, open_frames
     from hsvs_drake.sensors.calibration import load_calibration
 
     if not (args.pixel_sigma > 0 and args.pixel_sigma < 100):
@@ -167,10 +174,30 @@ def _inputs(args: argparse.Namespace) -> _Inputs:
             f"FRAMES {frames.path}: frames are {size[0]}x{size[1]} px, the calibration is for"
             f" {camera.width}x{camera.height}"
         )
-    times = frame_times(frames.count, args.fps, args.timestamps)
+    claimed = claimed_frame_count(frames)
+    claimed = claimed if claimed is not None and claimed > frames.count else None
+    times = _frame_times(frames.count, claimed, args)
     if args.mavlink is not None and not args.no_pace:
         check_paced(times, args.fps, args.timestamps)
-    return _Inputs(camera, target, leds_O, pose, frames, times)
+    return _Inputs(camera, target, leds_O, pose, frames, times, claimed)
+
+
+def _frame_times(count: int, claimed: int | None, args: argparse.Namespace) -> np.ndarray:
+    """The times of the `count` frames the video holds; for a video that ends early
+    (its header says `claimed`) with --timestamps for every frame the header says, the
+    first `count` of those."""
+    from hsvs_drake.io.frames import MAX_FRAMES, FootageError, frame_times
+
+    try:
+        return frame_times(count, args.fps, args.timestamps)
+    except FootageError as e:
+        if claimed is None or args.timestamps is None or claimed > MAX_FRAMES:
+            raise
+        error = e  # the times may be those of every frame the header says
+    try:
+        return frame_times(claimed, None, args.timestamps)[:count]
+    except FootageError:
+        raise error from None
 
 
 def _target_beside(frames: str) -> Path | None:

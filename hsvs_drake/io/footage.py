@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -212,6 +213,27 @@ def position_covariance_T(
     """
     J = position_jacobian(result, camera, pose.p_BC, leds_O, pose.R_BC)
     return sigma_px**2 * (J @ J.T)
+
+
+def claimed_frame_count(frames: FrameSource) -> int | None:
+    """The frame count a video's container header claims: a claim, not a fact
+    (`open_frames` counts the packets themselves; fewer is a file that ends early, a
+    truncated copy, say). None for a folder of frames or a header that gives no count.
+
+    Parameters
+    ----------
+    frames : FrameSource
+        From `open_frames`.
+
+    Returns
+    -------
+    int or None
+        The header's count, frames.
+    """
+    if frames.capture is None:
+        return None
+    claimed = frames.capture.get(cv2.CAP_PROP_FRAME_COUNT)
+    return int(claimed) if math.isfinite(claimed) and claimed >= 1 else None
 
 
 def track(
