@@ -81,7 +81,7 @@ def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np
     n = len(A)
     Y = np.zeros((len(w), n, B.shape[1]), dtype=complex)
     for i in range(n - 1, -1, -1):
-        rest = np.einsum("j,kjm->km", T[i, i + 1 :], Y[:, i + 1 :, :]) if i + 1 < n else 0.0
+        rest = T[i, i + 1 :] @ Y[:, i + 1 :, :] if i + 1 < n else 0.0
         Y[:, i, :] = (R[i] + rest) / (w - T[i, i])[:, None]  # row i of (wI - T) Y = R
     return CZ @ Y
 
@@ -125,15 +125,20 @@ def _periodic_resolvent(
             v = ticks[k][0] @ v
         tail.append(v)
     T, Z = scipy.linalg.schur(Phi[N].astype(complex), output="complex")
+    K, ny, nu = len(z), C.shape[0], read.shape[2]
     zi = z[:, None] ** np.arange(N)[None, :]  # (K, N) z^i
-    r = np.einsum("ki,kim,inm->knm", zi, read, Z.conj().T @ np.array(tail, dtype=complex))
+    # Sums over ticks as matrix products (BLAS), not multi-operand einsum loops.
+    ZT = (Z.conj().T @ np.array(tail, dtype=complex)).transpose(2, 0, 1)  # (nu, N, n)
+    r = np.matmul((zi[:, :, None] * read).transpose(2, 0, 1), ZT).transpose(1, 2, 0)  # Σ_i z^i Zᴴ Φ B_i W_i
     w = z**N
     Y = np.zeros_like(r)  # (w I - T) Y = r by back substitution, all z at once
     for i in range(n - 1, -1, -1):
-        rest = np.einsum("j,kjm->km", T[i, i + 1 :], Y[:, i + 1 :, :]) if i + 1 < n else 0.0
+        rest = T[i, i + 1 :] @ Y[:, i + 1 :, :] if i + 1 < n else 0.0
         Y[:, i, :] = (r[:, i, :] + rest) / (w - T[i, i])[:, None]
-    left = np.einsum("ki,iyn->kyn", 1.0 / zi, np.array([C @ P for P in Phi[:N]]) @ Z)  # Σ z^-k C Φ_k Z
-    direct = np.einsum("kd,kim,idym->kym", 1.0 / zi, read, lag)  # Σ_i Σ_d z^-d C Φ B_i W_i
+    CPZ = np.array([C @ P for P in Phi[:N]]) @ Z  # (N, ny, n) C Φ_k Z
+    left = ((1.0 / zi) @ CPZ.reshape(N, -1)).reshape(K, ny, n)  # Σ_k z^-k C Φ_k Z
+    by_lag = ((1.0 / zi) @ lag.transpose(1, 0, 2, 3).reshape(N, -1)).reshape(K, N, ny, nu)
+    direct = np.einsum("kim,kiym->kym", read, by_lag)  # Σ_i W_i Σ_d z^-d C Φ_{i+d,i+1} B_i
     return (left @ Y + direct) / N
 
 
