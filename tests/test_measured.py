@@ -168,21 +168,21 @@ def test_the_measured_truth_loop_agrees_with_the_model(hold_truth):
         assert g["min_coherence"] > 0.99  # truth feedback: only the excitation drives the loop
 
 
-# Measured 2026-12-17: with the EKF's vision correction in the model (a periodic block),
-# the measured x and y phase falls behind the model's with frequency, 3.2-4.4 deg at
-# 3 w_c (target 3): as if the vision sample reached the EKF ~4 ms later in the loop than
-# in the model. Cause not found; position_hold_vision (no EKF) agrees within 1.1 deg.
-_EKF_LAG = "x/y phase gap 3.2-4.4 deg at 3 w_c where the EKF fuses vision (README table)"
+# Measured 2026-12-17 (session 8): with the outputs differentiated after each tick and L
+# read as the position controller reads it, position_hold and tracking_fast meet every
+# target on every axis (phase within 1.9 deg). The realistic hold's x axis does not:
+# |L| 0.58 dB off (target 0.5) where the vehicle's dispersions act, its phase 3.0 deg.
+_DISPERSED = "position_hold_realistic x: |L| gap 0.58 dB (target 0.5), phase 3.0 deg (README table)"
 
 
 @pytest.mark.study
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param("position_hold", marks=pytest.mark.xfail(strict=True, reason=_EKF_LAG)),
+        "position_hold",
         "position_hold_vision",
-        pytest.param("tracking_fast", marks=pytest.mark.xfail(strict=True, reason=_EKF_LAG)),
-        pytest.param("position_hold_realistic", marks=pytest.mark.xfail(strict=True, reason=_EKF_LAG)),
+        "tracking_fast",
+        pytest.param("position_hold_realistic", marks=pytest.mark.xfail(strict=True, reason=_DISPERSED)),
     ],
 )
 def test_the_measured_loop_agrees_with_the_model(name):
