@@ -413,15 +413,9 @@ def _hand_and_derived(scenario, blocks=None):
                 "5 dB off it (test_measured)",
             ),
         ),
-        pytest.param(
-            "position_hold",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="the derived loop's EKF now fuses vision (a periodic block over its beat): "
-                "its velocity is not the hand model's ideal one (4.7 deg apart at 3 w_c on x); "
-                "the measured loop lies between (3.6 deg from the derived, test_measured)",
-            ),
-        ),
+        # The derived loop's EKF fuses vision, linearized with its converged gain
+        # (linearize.SETTLE_S): as close to the hand model's ideal velocity as the target.
+        "position_hold",
     ],
 )
 def test_the_derived_loop_agrees_with_the_hand_model(name):

@@ -301,8 +301,8 @@ def periodic_model(models: list[LeafModel]) -> LeafModel:
     LeafModel
         The first's ports and timing; ``ticks`` [(A_k, B_k)] when the maps differ.
     """
-    if len(models) == 1:
-        return replace(models[0], beat=1)
+    if all(m is models[0] for m in models):  # one map, kept once (`linearize_loop`)
+        return replace(models[0], beat=len(models))
 
     def mean(attr: str) -> np.ndarray:
         return np.mean([getattr(m, attr) for m in models], axis=0)

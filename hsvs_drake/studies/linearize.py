@@ -2,7 +2,8 @@
 operating point (the frequency response that joins them is `loop_model`).
 
 The operating point is the scenario's own diagram (feature-level camera), started at
-rest at the setpoint and run a short time so every filter and buffer holds real values.
+rest at the setpoint and run until every filter's gain schedule has converged
+(`SETTLE_S`: the EKF's covariance is its gain's), every buffer holding real values.
 The diagram is flattened into leaf systems and the connections between their ports;
 then every leaf yields a linear model from its own code:
 
@@ -37,6 +38,7 @@ from hsvs_drake.config import Scenario
 from hsvs_drake.io.dot import _sinks, _source
 from hsvs_drake.studies.leaf_linear import (
     DISCRETE,
+    SAME_MAP,
     UNRESTRICTED,
     LeafModel,
     LeafProbe,
@@ -45,7 +47,13 @@ from hsvs_drake.studies.leaf_linear import (
     periodic_model,
 )
 
-SETTLE_S = 0.3  # operating point: run this long from rest at the setpoint, s
+# Operating point: run this long from rest at the setpoint, s. Long enough for the gains
+# the filters schedule to converge: the EKF's gyro-bias sigma is 1.8 mrad/s at 0.5 s and
+# 0.23 at 3 s, and its gain is the model's. At 0.3 s the realistic hold's model was
+# 0.58 dB off the measured loop on x at 1 rad/s; at 2 s its y phase 3.3 deg; at 5 s
+# every axis of it within 0.14 dB and 2.3 deg (a run of ~4 s wall in feature mode).
+SETTLE_S = 5.0
+SHORT_SETTLE_S = 0.3  # s, for a loop that does not hold SETTLE_S (its gains unconverged)
 
 
 @dataclass
@@ -132,12 +140,24 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
     s.camera.mode = "features"
     s.simulation.initial_offset_m = [0.0, 0.0, 0.0]
     s.simulation.initial_yaw_offset_deg = 0.0
-    s.simulation.duration_s = settle_s
-    built = build_diagram(s, blocks=blocks)
-    run = simulate(s, built)
-    if run.failure:
-        raise RuntimeError(f"{scenario.name}: the operating point did not settle: {run.failure}")
-    return OperatingPoint(built, run.simulator, flatten(built.diagram))
+    for settle in dict.fromkeys((settle_s, min(settle_s, SHORT_SETTLE_S))):
+        # A loop unstable enough to leave in `settle_s` is linearized near its start.
+        s.simulation.duration_s = settle
+        built = build_diagram(s, blocks=blocks)
+        run = simulate(s, built)
+        if not run.failure and not _diverged(built, run.simulator.get_context()):
+            return OperatingPoint(built, run.simulator, flatten(built.diagram))
+    raise RuntimeError(f"{scenario.name}: the operating point did not settle: {run.failure or 'diverged'}")
+
+
+def _diverged(built, context: Context) -> bool:
+    """Whether the run's divergence monitor (`sim.monitor`) has tripped."""
+    from hsvs_drake.sim.monitor import MONITOR
+
+    if built.monitor is None:
+        return False
+    verdict = built.monitor.GetOutputPort("divergence").Eval(built.monitor.GetMyContextFromRoot(context))
+    return bool(verdict[MONITOR.tripped])
 
 
 # --- which leaf is what -----------------------------------------------------------------
@@ -292,6 +312,20 @@ def beat_ticks(period: float, upstream: set[float]) -> int:
     return max(1, min(MAX_BEAT_TICKS, round(beat / fraction(period))))
 
 
+def _time_invariant(system: System, taken: list[LeafModel]) -> bool:
+    """Whether a leaf's map at its next tick is known to be the one it had: a Drake C++
+    block (a hold, a delay line, a linear system: the same map at every tick) whose
+    first two ticks gave the same map. Python leaves are taken at every tick (an EKF's
+    maps differ only at the ticks it fuses)."""
+    if not type(system).__module__.startswith("pydrake") or len(taken) < 2:
+        return False
+    a, b = taken[0], taken[1]
+    if a is b:
+        return True
+    scale = 1.0 + max(np.abs(getattr(a, k)).max(initial=0.0) for k in "ABCD")
+    return all(np.abs(getattr(a, k) - getattr(b, k)).max(initial=0.0) <= SAME_MAP * scale for k in "ABCD")
+
+
 def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
     """Every leaf's linear model (and the continuous group's), from the operating point.
 
@@ -342,6 +376,9 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
         work = root.Clone()  # this tick's unrestricted updates applied as they are taken
         for _, order, name in sorted(p for p in pending if p[0] == tick):
             system = flat.leaves[name]
+            if _time_invariant(system, taken.get(name, [])):
+                taken[name].append(taken[name][0])  # the same map: kept once (a delay line's is large)
+                continue
             sub = system.GetMyMutableContextFromRoot(work)
             model, probe = leaf_model(name, system, sub, timings[name])
             taken.setdefault(name, []).append(model)

@@ -29,10 +29,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from hsvs_drake.studies.linearize import LeafModel, Port
 
 _CHUNK = 256  # frequencies per batched solve
+_SMALL_STATES = 40  # states up to which back substitution runs over all frequencies at once
 _GRID_TOL = 1e-6  # relative tolerance of "the same period", "a whole multiple"
 
 
@@ -60,17 +62,21 @@ class _Block:
     rows: np.ndarray  # global signal index of each output entry
     cols: np.ndarray  # global signal index feeding each input entry (-1: none)
     depends: np.ndarray  # (ny, nu) bool: output entry depends on input entry
-    reach: np.ndarray  # (nx, nx) bool: state i depends on state j (`_closure` of A)
+    graph: scipy.sparse.csr_matrix  # (nx, nx): A's structure, x_i⁺ reads x_j
 
 
-def _closure(a: np.ndarray) -> np.ndarray:
-    """Boolean reachability I + A + A² + … of a structural matrix."""
-    r = np.eye(len(a), dtype=bool) | a
-    while True:
-        nxt = r | ((r.astype(np.int64) @ r.astype(np.int64)) > 0)
-        if (nxt == r).all():
-            return r
-        r = nxt
+def _reachable(graph: scipy.sparse.csr_matrix, seeds: np.ndarray) -> np.ndarray:
+    """(n, k) bool: the states each seed column reaches along `graph` (itself included).
+
+    Breadth first, one sparse product per step: a delay line of a thousand steps (a
+    0.2 s link at 1 kHz, 14 entries wide) is a thousand cheap steps, where the dense
+    closure I + A + A² + … of its 14000 states would not fit in memory."""
+    seen = seeds.copy()
+    frontier = seeds
+    while frontier.any():
+        frontier = ((graph @ frontier.astype(np.float64)) > 0) & ~seen
+        seen |= frontier
+    return seen
 
 
 def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -78,12 +84,24 @@ def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np
     A = Z T Zᴴ (T upper triangular): (wI - T) Y = Zᴴ B by back substitution, all w at once."""
     T, Z = scipy.linalg.schur(A.astype(complex), output="complex")
     R, CZ = Z.conj().T @ B, C @ Z
-    n = len(A)
-    Y = np.zeros((len(w), n, B.shape[1]), dtype=complex)
+    return CZ @ _shifted_solve(T, w, np.broadcast_to(R, (len(w), *R.shape)))
+
+
+def _shifted_solve(T: np.ndarray, w: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(K, n, m) Y with (w_k I - T) Y_k = R_k, T upper triangular: back substitution,
+    row by row over all w at once for a small T, one LAPACK triangular solve per w for a
+    large one (a delay line's hundreds of states)."""
+    n = len(T)
+    Y = np.zeros(R.shape, dtype=complex)
+    if n > _SMALL_STATES:
+        eye = np.eye(n)
+        for k in range(len(w)):
+            Y[k] = scipy.linalg.solve_triangular(w[k] * eye - T, R[k], check_finite=False)
+        return Y
     for i in range(n - 1, -1, -1):
         rest = T[i, i + 1 :] @ Y[:, i + 1 :, :] if i + 1 < n else 0.0
-        Y[:, i, :] = (R[i] + rest) / (w - T[i, i])[:, None]  # row i of (wI - T) Y = R
-    return CZ @ Y
+        Y[:, i, :] = (R[:, i, :] + rest) / (w - T[i, i])[:, None]  # row i of (wI - T) Y = R
+    return Y
 
 
 def _periodic_resolvent(
@@ -130,11 +148,7 @@ def _periodic_resolvent(
     # Sums over ticks as matrix products (BLAS), not multi-operand einsum loops.
     ZT = (Z.conj().T @ np.array(tail, dtype=complex)).transpose(2, 0, 1)  # (nu, N, n)
     r = np.matmul((zi[:, :, None] * read).transpose(2, 0, 1), ZT).transpose(1, 2, 0)  # Σ_i z^i Zᴴ Φ B_i W_i
-    w = z**N
-    Y = np.zeros_like(r)  # (w I - T) Y = r by back substitution, all z at once
-    for i in range(n - 1, -1, -1):
-        rest = T[i, i + 1 :] @ Y[:, i + 1 :, :] if i + 1 < n else 0.0
-        Y[:, i, :] = (r[:, i, :] + rest) / (w - T[i, i])[:, None]
+    Y = _shifted_solve(T, z**N, r)  # (z^N I - T) Y = r
     CPZ = np.array([C @ P for P in Phi[:N]]) @ Z  # (N, ny, n) C Φ_k Z
     left = ((1.0 / zi) @ CPZ.reshape(N, -1)).reshape(K, ny, n)  # Σ_k z^-k C Φ_k Z
     by_lag = ((1.0 / zi) @ lag.transpose(1, 0, 2, 3).reshape(N, -1)).reshape(K, N, ny, nu)
@@ -142,10 +156,11 @@ def _periodic_resolvent(
     return (left @ Y + direct) / N
 
 
-def _depends(m: LeafModel, reach: np.ndarray) -> np.ndarray:
+def _depends(m: LeafModel, graph: scipy.sparse.csr_matrix) -> np.ndarray:
+    """(ny, nu) bool: which output entries the input entries reach."""
     d = m.D != 0
     if m.A.size:
-        d = d | ((((m.C != 0).astype(np.int64) @ reach.astype(np.int64)) @ (m.B != 0).astype(np.int64)) > 0)
+        d = d | (((m.C != 0).astype(np.float64) @ _reachable(graph, m.B != 0)) > 0)
     return d
 
 
@@ -176,9 +191,9 @@ class LoopModel:
                 src = sources.get(port)
                 start = self.index.get(src, -1) if src is not None else -1
                 cols.extend(range(start, start + size) if start >= 0 else [-1] * size)
-            reach = _closure(m.A != 0)
+            graph = scipy.sparse.csr_matrix(m.A != 0, dtype=np.float64)
             self.blocks.append(
-                _Block(m, rows.astype(int), np.array(cols, dtype=int), _depends(m, reach), reach)
+                _Block(m, rows.astype(int), np.array(cols, dtype=int), _depends(m, graph), graph)
             )
         self.grid = self._grids()
 
@@ -251,9 +266,10 @@ class LoopModel:
         D = m.D[np.ix_(rows, cols)].astype(complex)
         if m.kind == "feedthrough" or not m.A.size:
             return np.broadcast_to(D, (len(s), *D.shape))
-        keep = b.reach
-        states = (keep[:, (m.B[:, cols] != 0).any(axis=1)].any(axis=1)) & (
-            (keep.T[:, (m.C[rows] != 0).any(axis=0)]).any(axis=1)
+        # The states the inputs reach and the outputs read, only.
+        states = (
+            _reachable(b.graph, (m.B[:, cols] != 0).any(axis=1)[:, None])[:, 0]
+            & (_reachable(b.graph.T.tocsr(), (m.C[rows] != 0).any(axis=0)[:, None])[:, 0])
         )
         A, B, C = m.A[np.ix_(states, states)], m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
         if m.kind == "continuous":
