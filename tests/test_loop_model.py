@@ -165,3 +165,21 @@ def test_a_filter_that_takes_the_newest_sample_in_matches_its_simulation(order):
         ratio = modelled / simulated
         assert abs(20 * math.log10(abs(ratio))) < 0.01, (hz, ratio)
         assert abs(math.degrees(np.angle(ratio))) < 0.05, (hz, ratio)
+
+
+@pytest.mark.parametrize("shape", ["upper", "lower", "full"])
+def test_the_resolvent_is_the_direct_solve_for_every_form(shape):
+    """A delay line's shift (triangular, in either order) skips the Schur form; the
+    resolvent is C (wI - A)⁻¹ B by numpy's dense solve either way."""
+    from hsvs_drake.studies.loop_model import triangular_form
+
+    rng = np.random.default_rng(3)
+    n = 60
+    A = 0.3 * rng.standard_normal((n, n))
+    A = {"upper": np.triu(A), "lower": np.tril(A), "full": A}[shape]
+    B, C = rng.standard_normal((n, 2)), rng.standard_normal((3, n))
+    w = np.exp(1j * np.array([0.01, 0.7, 2.0]))
+    expected = np.array([C @ np.linalg.solve(wk * np.eye(n) - A, B) for wk in w])
+    np.testing.assert_allclose(_resolvent(A, B, C, w), expected, rtol=1e-9, atol=1e-12)
+    T, Z = triangular_form(A)
+    assert not np.tril(T, -1).any() or shape == "full"

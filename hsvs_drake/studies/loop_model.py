@@ -79,10 +79,24 @@ def _reachable(graph: scipy.sparse.csr_matrix, seeds: np.ndarray) -> np.ndarray:
     return seen
 
 
-def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(K, ny, nu) C (w_k I - A)⁻¹ B for every w_k, through A's complex Schur form
-    A = Z T Zᴴ (T upper triangular): (wI - T) Y = Zᴴ B by back substitution, all w at once."""
-    T, Z = scipy.linalg.schur(A.astype(complex), output="complex")
+def triangular_form(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, Z), A = Z T Zᴴ with T upper triangular: A itself when it is triangular already
+    (a delay line's shift, in its order or reversed: exact, and no O(n³) Schur of its
+    hundreds of states), else A's complex Schur form."""
+    if not np.tril(A, -1).any():
+        return A.astype(complex), np.eye(len(A))
+    if not np.triu(A, 1).any():
+        Z = np.eye(len(A))[::-1]  # reversed order: lower triangular becomes upper
+        return (Z.T @ A @ Z).astype(complex), Z
+    return scipy.linalg.schur(A.astype(complex), output="complex")
+
+
+def _resolvent(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray, form: tuple | None = None
+) -> np.ndarray:
+    """(K, ny, nu) C (w_k I - A)⁻¹ B for every w_k, through A = Z T Zᴴ (T upper
+    triangular, `triangular_form`, or `form` if given): (wI - T) Y = Zᴴ B."""
+    T, Z = form if form is not None else triangular_form(A)
     R, CZ = Z.conj().T @ B, C @ Z
     return CZ @ _shifted_solve(T, w, np.broadcast_to(R, (len(w), *R.shape)))
 
@@ -196,6 +210,7 @@ class LoopModel:
                 _Block(m, rows.astype(int), np.array(cols, dtype=int), _depends(m, graph), graph)
             )
         self.grid = self._grids()
+        self._forms: dict[tuple, tuple] = {}
 
     def entry(self, port: Port, k: int) -> int:
         """Global signal index of entry `k` of output `port`."""
@@ -260,6 +275,14 @@ class LoopModel:
                 k += size
         return np.ones(len(s), dtype=complex)
 
+    def _form(self, b: _Block, states: np.ndarray, A: np.ndarray) -> tuple:
+        """`triangular_form` of block `b`'s A on `states`, computed once per LoopModel
+        (every chunk of frequencies and every axis asks for the same)."""
+        key = (id(b), states.tobytes())
+        if key not in self._forms:
+            self._forms[key] = triangular_form(A)
+        return self._forms[key]
+
     def _transfer(self, b: _Block, rows: np.ndarray, cols: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(K, len(rows), len(cols)) of block `b`'s output entries `rows` per input `cols`."""
         m = b.model
@@ -273,7 +296,7 @@ class LoopModel:
         )
         A, B, C = m.A[np.ix_(states, states)], m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
         if m.kind == "continuous":
-            return _resolvent(A, B, C, s) + D
+            return _resolvent(A, B, C, s, self._form(b, states, A)) + D
         T = m.period
         w = np.exp(s * T)  # z
         scale = T * zoh(s, T) * w  # T ZOH_T z
@@ -282,7 +305,7 @@ class LoopModel:
             ticks = [(Ak[np.ix_(states, states)], Bk[np.ix_(states, cols)]) for Ak, Bk in m.ticks]
             G = _periodic_resolvent(ticks, C, w, reads)
         else:  # time-invariant: what it reads over the beat, its component at ω
-            G = _resolvent(A, B, C, w) * reads.mean(axis=1)[:, None, :]
+            G = _resolvent(A, B, C, w, self._form(b, states, A)) * reads.mean(axis=1)[:, None, :]
         return scale[:, None, None] * G + D
 
     def response(self, omega: np.ndarray, inject: list[tuple[Port, int]], measure: int) -> np.ndarray:
