@@ -259,22 +259,6 @@ class LoopModel:
             out[:, :, j] = np.exp(-s[:, None] * age[None, :]) / (T * zoh(s, Ts))[:, None]
         return out
 
-    def read_by(self, port: Port, entry: int, omega: np.ndarray) -> np.ndarray:
-        """(K,) what input entry `entry` of leaf input `port` reads of its signal at its ticks,
-        against the signal's own component at ω: T mean_k U_d,k / U (`_reads`); 1 for a
-        leaf that reads continuously (no ticks).
-
-        A loop broken at a sampled input is the ratio of what that input reads: of a
-        staircase read by a leaf of its own rate a step late, e^{-jωT} / ZOH_T(jω), not 1."""
-        s = 1j * np.asarray(omega, dtype=float)
-        for b in self.blocks:
-            k = 0
-            for p, size in b.model.inputs:
-                if p == port and b.model.kind == "discrete":
-                    return b.model.period * self._reads(b, s)[:, :, k + entry].mean(axis=1)
-                k += size
-        return np.ones(len(s), dtype=complex)
-
     def _form(self, b: _Block, states: np.ndarray, A: np.ndarray) -> tuple:
         """`triangular_form` of block `b`'s A on `states`, computed once per LoopModel
         (every chunk of frequencies and every axis asks for the same)."""

@@ -118,12 +118,7 @@ def loop_response(
     loop = derived_loop(scenario, blocks)
     k = REL_P_BT.start + AXES.index(axis)
     inject = [(sink, k) for sink in loop.sinks]
-    omega = np.asarray(omega, float)
-    returned = loop.model.response(omega, inject, loop.model.entry(loop.source, k))
-    # What the position controller reads of it at its ticks (the cascade's sampled input),
-    # as the measured loop logs both sides there.
-    reader = next((p for p in loop.sinks if p[0].endswith("position_controller")), loop.sinks[0])
-    return -returned * loop.model.read_by(reader, k, omega)
+    return -loop.model.response(np.asarray(omega, float), inject, loop.model.entry(loop.source, k))
 
 
 def position_loop(
