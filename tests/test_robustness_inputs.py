@@ -709,3 +709,14 @@ def test_argparse_refusals_are_one_line_and_escape_names_that_are_not_unicode(ca
             main(argv)
         err = capsys.readouterr().err
         assert e.value.code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("option", ["--delays", "--rates"])
+@pytest.mark.parametrize("text", ["", ",", "0.01,,0.02"])
+def test_margins_refuses_an_empty_value_in_one_line(tmp_path, capsys, option, text):
+    """`--delays ""` ran a plain margins run, `0.01,,0.02` dropped the empty item
+    (found by the fresh-clone review of issue 18)."""
+    code = main(["margins", "diagrams/position_hold.yaml", option, text, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "empty value" in err, err
+    assert not (tmp_path / "o").exists()

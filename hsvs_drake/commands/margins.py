@@ -141,7 +141,15 @@ def _varied(scenario: Scenario, args: argparse.Namespace) -> list[tuple[str, str
         ("camera.rate_hz", "--rates", args.rates),
         ("link.delay_s", "--delays", args.delays),
     ):
-        for value in [v.strip() for v in (text or "").split(",") if v.strip()]:
+        if text is None:
+            continue
+        values = [v.strip() for v in text.split(",")]
+        if not all(values):
+            example = "30,120,350" if option == "--rates" else "0.004,0.02"
+            raise ConfigError(
+                f"{option} {text!r}: an empty value; give comma-separated values, e.g. {option} {example}"
+            )
+        for value in values:
             try:
                 out.append((field, value, apply_value(scenario, field, value)))
             except ConfigError as e:
