@@ -28,8 +28,10 @@ lint: $(STAMP)
 # One worker per core (2 in CI); a module's tests stay on one worker, so its
 # module-scoped simulations run once. The browser test runs alone afterwards: headless
 # Chromium stalled (over 3 min) beside a busy worker, and takes 40 s on its own.
+# One BLAS thread per worker: two workers on two cores each spawning BLAS threads of
+# their own oversubscribe the cores (the loop model's matrix products).
 test: lint
-	$(BIN)/python -m pytest -n auto --dist loadscope -m "not browser and not study" --durations=15
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/python -m pytest -n auto --dist loadscope -m "not browser and not study" --durations=15
 	$(BIN)/python -m pytest -m browser
 
 # The studies' own checks: the measured loop response of the whole nonlinear diagram
