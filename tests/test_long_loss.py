@@ -225,16 +225,11 @@ def test_the_escalation_fields_are_refused_where_nothing_escalates(scenario, fie
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the EKF's gyro bias is not learned 1 s into the start transient (roll/pitch 1.24/0.80 "
-    "mrad/s off, its own sigma 0.72; 10 mrad/s off at 0.5 s): dead-reckoned, the attitude drifts, "
-    "the vehicle tilts ~1.5 mrad/s unseen and strays 4.4 m in 12 s. hsvs_drake/estimation's, "
-    "not the failsafe's: the horizontal position of a drag-free airframe is unobservable on IMU and baro",
-)
 def test_a_loss_in_the_start_transient_of_the_position_hold_ends_safely():
     """All LEDs hidden from t = 1 s of position_hold (features), in the transient of its
-    0.3 m, 10 deg start offset: brake, hold, escalate and descend, the world stray under 1 m."""
+    0.3 m, 10 deg start offset: brake, hold, escalate and descend, the world stray under 1 m.
+    It strayed 1.56 m while the EKF took over with a gyro bias of zero, unlearned 1 s in
+    (0.7 mrad/s sigma left): it takes over with the pre-flight calibration's now."""
     s = load_scenario(DIAGRAMS / "position_hold.yaml")
     s.camera.mode, s.simulation.duration_s = "features", 13.0
     s.camera.occlusions = [OcclusionConfig(led=i, start_s=1.0, end_s=13.0) for i in (1, 2, 3, 4)]

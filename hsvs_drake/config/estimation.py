@@ -36,4 +36,11 @@ class EkfConfig:
     initial_velocity_sigma_mps: float = checked(0.1, POSITIVE)  # m/s
     initial_attitude_sigma_rad: float = checked(0.05, POSITIVE)  # rad
     initial_accel_bias_sigma: float = checked(0.1, POSITIVE)  # m/s²
-    initial_gyro_bias_sigma: float = checked(0.005, POSITIVE)  # rad/s
+    # rad/s, error of the gyro bias the EKF takes over with, drawn per seed, and the filter's
+    # initial sigma of it. The flight controller calibrates its gyro at rest before the
+    # flight (PX4's gyro_calibration module, while disarmed and still): gyro noise density
+    # / sqrt(T) with the bias walk over T, 0.11 mrad/s after T = 10 s with the default IMU.
+    # Unlearned, a gyro bias tilts the vehicle unseen once vision is lost (0.7 mrad/s left
+    # 1 s into the flight strays ~2 m in 12 s of dead reckoning); the accelerometer's is
+    # learned in flight, as PX4 does, from zero.
+    initial_gyro_bias_sigma: float = checked(0.00011, POSITIVE)

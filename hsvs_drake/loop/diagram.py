@@ -14,6 +14,7 @@ from pydrake.systems.framework import Context, Diagram, System
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, VectorLogSink, ZeroOrderHold
 
 from hsvs_drake.config import Scenario
+from hsvs_drake.estimation.ekf import BG_ as EKF_BG
 from hsvs_drake.estimation.ekf import NOMINAL_SIZE
 from hsvs_drake.estimation.ekf import P_ as EKF_P_TB
 from hsvs_drake.estimation.ekf import Q_ as EKF_Q_TB
@@ -34,8 +35,9 @@ from hsvs_drake.loop.link import SerialLink
 from hsvs_drake.loop.ports import Wiring
 from hsvs_drake.loop.state_estimator import StateEstimator
 from hsvs_drake.loop.vision_chain import VisionChain
+from hsvs_drake.seeding import stream
 from hsvs_drake.sensors.baro import Barometer
-from hsvs_drake.sensors.imu import ImuSampler, add_imu
+from hsvs_drake.sensors.imu import ImuSampler, add_imu, turn_on_bias
 from hsvs_drake.sensors.truth import TruthFeedback, add_truth_feedback
 from hsvs_drake.sim.monitor import DivergenceMonitor
 from hsvs_drake.world.plant import Quadrotor, add_quadrotor
@@ -323,14 +325,26 @@ def set_initial_conditions(built: BuiltDiagram, scenario: Scenario, context: Con
     built.truth.hold.SetVectorState(hold_context, rel)
     if built.ekf is not None:
         # The EKF takes over at the hand-over state (the paper switches to position hold
-        # once the target is in view); its biases start at zero.
+        # once the target is in view), with the gyro bias of the pre-flight calibration
+        # (`EkfConfig.initial_gyro_bias_sigma`); its accelerometer bias starts at zero.
         x0 = np.zeros(NOMINAL_SIZE)
         x0[EKF_P_TB], x0[EKF_V_TB], x0[EKF_Q_TB] = -rel[REL_P_BT], rel[REL_V_TB], rel[REL_Q_TB]
+        x0[EKF_BG] = _calibrated_gyro_bias(built, scenario, context)
         built.ekf.set_initial_state(context, x0)
     lag_context = quad.motor_lag.GetMyMutableContextFromRoot(context)
     quad.motor_lag.set_initial_output_value(
         lag_context, np.full(4, scenario.vehicle.hover_thrust_per_rotor_n())
     )
+
+
+def _calibrated_gyro_bias(built: BuiltDiagram, scenario: Scenario, context: Context) -> np.ndarray:
+    """The IMU's gyro bias at t = 0 as a calibration at rest measured it: its true turn-on
+    bias (the IMU's seed in `context`) plus the calibration's error, σ =
+    `initial_gyro_bias_sigma` per axis, drawn from the EKF's own stream (rad/s, (3,))."""
+    seed = built.imu.get_seed(built.imu.GetMyContextFromRoot(context))
+    true_bias = turn_on_bias(scenario.imu, seed, built.imu.get_name())[3:]
+    error = stream(seed, f"{built.ekf.get_name()}/gyro_calibration").standard_normal(3)
+    return true_bias + scenario.ekf.initial_gyro_bias_sigma * error
 
 
 def systems_by_name(diagram: Diagram) -> dict[str, System]:

@@ -49,9 +49,7 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int, label: str
     n = int(math.ceil(duration_s * imu.rate_hz)) + 2
     # One stream per kind of error, each filled sample by sample: a longer run draws the
     # same errors for the samples a shorter one has (its first seconds are the same run).
-    white_rng, walk_rng, turn_on_rng = (
-        stream(seed, f"{label}/{use}") for use in ("white", "walk", "turn_on")
-    )
+    white_rng, walk_rng = (stream(seed, f"{label}/{use}") for use in ("white", "walk"))
     dt = 1.0 / imu.rate_hz
     white = (
         white_rng.standard_normal((n, 6))
@@ -63,9 +61,16 @@ def imu_noise_sequences(imu: ImuConfig, duration_s: float, seed: int, label: str
         * np.repeat([imu.accel_bias_random_walk, imu.gyro_bias_random_walk], 3)
         * math.sqrt(dt)
     )
-    turn_on = turn_on_rng.standard_normal(6) * np.repeat([imu.accel_turn_on_bias, imu.gyro_turn_on_bias], 3)
-    bias = turn_on + np.cumsum(walk, axis=0) - walk[0]
+    bias = turn_on_bias(imu, seed, label) + np.cumsum(walk, axis=0) - walk[0]
     return bias + white
+
+
+def turn_on_bias(imu: ImuConfig, seed: int, label: str = "imu") -> np.ndarray:
+    """The bias of the first sample: [accelerometer (m/s²), gyro (rad/s)], in B, (6,), as
+    `imu_noise_sequences` draws it for `seed` and `label` (what a calibration at rest
+    before the run would measure, less its own error)."""
+    turn_on_rng = stream(seed, f"{label}/turn_on")
+    return turn_on_rng.standard_normal(6) * np.repeat([imu.accel_turn_on_bias, imu.gyro_turn_on_bias], 3)
 
 
 class ImuSampler(SeededSystem):
