@@ -481,6 +481,13 @@ def _differences(r) -> list[str]:
     ]
 
 
+def _parts(r) -> list[str]:
+    if not r.parts_s:
+        return []
+    rows = [f"| {name} | {sec:.0f} |" for name, sec in r.parts_s.items()]
+    return ["\n## Where the run's time went\n", "| part | wall s |", "|---|---|", *rows, ""]
+
+
 def report_text(r) -> str:
     """The whole report.md for a `Reproduction`."""
     L = ["# hsvs-drake: reproduction of Applied Sciences 2019, 9, 4552\n"]
@@ -501,6 +508,7 @@ def report_text(r) -> str:
         _envelope,
         _budgets,
         _differences,
+        _parts,
     ):
         L.extend(section(r))
     return "\n".join(L) + "\n"

@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +58,7 @@ class Reproduction:
     model_vs_measured: dict[str, dict] = field(default_factory=dict)  # scenario -> model_against_measured
     measured_wall_s: float = 0.0
     envelope: EnvelopeStudy | None = None  # tracking_fast's design envelope
+    parts_s: dict[str, float] = field(default_factory=dict)  # wall time per part of the run, s
 
 
 def _run_experiment(args: tuple[str, str, bool]) -> tuple[str, dict]:
@@ -113,6 +115,20 @@ def model_vs_measured(hold: Scenario, workers: int) -> tuple[dict[str, dict], fl
     return {hold.name: model_against_measured(hold, measured)}, wall
 
 
+class _Parts:
+    """Wall time per part of the run, printed as each ends (the report lists them)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def part(self, name: str):
+        started = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - started
+        print(f"  {name}: {self.seconds[name]:.0f} s", flush=True)
+
+
 def reproduce(
     out_dir: str | Path, diagrams: str | Path = DIAGRAMS, workers: int = 2, budget_seeds: int = 3
 ) -> Path:
@@ -121,35 +137,46 @@ def reproduce(
     out, diagrams = Path(out_dir), Path(diagrams)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    tau = predicted_critical_link_delay(_small_offset_hold(diagrams))
+    t = _Parts()
     fast = diagrams / "tracking_fast.yaml"
-    with executor(workers) as pool:
-        growth = pool.map(_growth_at, [(str(diagrams), 0.75 * tau), (str(diagrams), 1.25 * tau)])
-        files = [str(diagrams / f"{n}.yaml") for n, _ in EXPERIMENTS]
-        metrics = dict(pool.map(_run_experiment, [(f, str(out), False) for f in files]))
-        realistic = dict(pool.map(_run_experiment, [(f, str(out), True) for f in files]))
-        rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
-        filters = filter_rows(fast, pool)
-        crosscheck = (tau, *growth)
     hold = load_scenario(diagrams / "position_hold.yaml")
+    with executor(workers) as pool:
+        with t.part("critical link delay (model) and its nonlinear check"):
+            tau = predicted_critical_link_delay(_small_offset_hold(diagrams))
+            growth = pool.map(_growth_at, [(str(diagrams), 0.75 * tau), (str(diagrams), 1.25 * tau)])
+        files = [str(diagrams / f"{n}.yaml") for n, _ in EXPERIMENTS]
+        with t.part("paper experiments, rendered images (nominal and realistic)"):
+            metrics = dict(pool.map(_run_experiment, [(f, str(out), False) for f in files]))
+            realistic = dict(pool.map(_run_experiment, [(f, str(out), True) for f in files]))
+        with t.part("rate and latency study"):
+            rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
+        with t.part("smoothing filters"):
+            filters = filter_rows(fast, pool)
+    with t.part("position-loop margins and Bode plots (model)"):
+        margin_rows, margin_plots = margins(hold), plot_margins(hold, out / "margins")
+    with t.part("error budgets"):
+        budgets = run_budgets(diagrams, out, budget_seeds, workers)
     r = Reproduction(
         metrics=metrics,
         propagation=error_propagation(hold),
-        margin_rows=margins(hold),
-        margin_plots=plot_margins(hold, out / "margins"),
+        margin_rows=margin_rows,
+        margin_plots=margin_plots,
         latency_png=latency_figure(fast, rate_rows, delay_rows, out / "latency.png"),
         rate_rows=rate_rows,
         delay_rows=delay_rows,
         filter_rows=filters,
-        crosscheck=crosscheck,
+        crosscheck=(tau, *growth),
         elapsed_s=0.0,
         out=out,
         realistic=realistic,
-        budgets=run_budgets(diagrams, out, budget_seeds, workers),
+        budgets=budgets,
         budget_seeds=budget_seeds,
     )
-    r.model_vs_measured, r.measured_wall_s = model_vs_measured(hold, workers)
-    r.envelope = tracking_envelope(diagrams, out / "envelope", workers)
+    with t.part("model against the measured loop"):
+        r.model_vs_measured, r.measured_wall_s = model_vs_measured(hold, workers)
+    with t.part("design envelope of fast tracking"):
+        r.envelope = tracking_envelope(diagrams, out / "envelope", workers)
+    r.parts_s = t.seconds
     r.elapsed_s = time.perf_counter() - start
     (out / "reproduce_metrics.json").write_text(
         json.dumps(

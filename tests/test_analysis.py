@@ -106,6 +106,15 @@ def test_report_text_has_every_section(tmp_path):
     assert "](margins/bode.png)" in text and "](latency.png)" in text
 
 
+def test_report_lists_the_time_of_each_part(tmp_path):
+    r = _reproduction(tmp_path)
+    assert "Where the run's time went" not in report_text(r)  # nothing timed, nothing said
+    r.parts_s = {"error budgets": 61.4, "paper experiments": 125.0}
+    text = report_text(r)
+    assert "## Where the run's time went" in text
+    assert "| error budgets | 61 |" in text and "| paper experiments | 125 |" in text
+
+
 def test_report_filter_table_has_error_and_margin_per_filter(tmp_path):
     text = report_text(_reproduction(tmp_path))
     assert "| none | 1.0 | 2.0 | 21.5 | 61.2 |" in text
