@@ -17,7 +17,12 @@ import argparse
 import os
 import sys
 
-from hsvs_drake.commands.common import EXIT_BAD_INPUT, EXIT_RUN_FAILED, check_path_arguments
+from hsvs_drake.commands.common import (
+    EXIT_BAD_INPUT,
+    EXIT_RUN_FAILED,
+    check_path_arguments,
+    check_text_arguments,
+)
 from hsvs_drake.commands.envelope import add_envelope_parser
 from hsvs_drake.commands.margins import add_margins_parser
 from hsvs_drake.commands.simulate import add_diagram_parser, add_metrics_parser, add_simulate_parser
@@ -99,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     try:
         check_path_arguments(args)
+        check_text_arguments(args)
         return args.func(args)
     except ConfigError as e:
         _say(f"hsvs: {e}")

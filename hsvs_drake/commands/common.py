@@ -78,6 +78,45 @@ def check_path_arguments(args: argparse.Namespace) -> None:
         raise ConfigError(f"{option} {short(value, 80)}: {problem}")
 
 
+def check_text_arguments(args: argparse.Namespace) -> None:
+    """Refuse, before anything runs, an argument that is not a path (a --param, a
+    --require) and is not UTF-8 text: a shell's $'\\xff' reaches Python as a lone
+    surrogate, which no table, scenario name or message could hold.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        A subcommand's parsed arguments; those not named in `PATH_ARGUMENTS` are checked
+        (a text, or each text of a list).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the argument, its bytes escaped (\\xff), and what is allowed.
+    """
+    for dest, value in vars(args).items():
+        texts = value if isinstance(value, list) else [value]
+        for text in texts:
+            if dest in PATH_ARGUMENTS or not isinstance(text, str):
+                continue
+            try:
+                text.encode("utf-8")
+            except UnicodeEncodeError:
+                option = f"--{dest.replace('_', '-')}"
+                raise ConfigError(
+                    f"{option} {_escaped(text)[:80]}: not UTF-8 text; give UTF-8 text"
+                ) from None
+
+
+def _escaped(text: str) -> str:
+    """`text` with the bytes a command line gave that are not UTF-8 shown as \\xff (any
+    other lone surrogate as \\udXXX)."""
+    try:
+        return os.fsencode(text).decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:  # a surrogate no command line gives (from Python, say)
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def writable_dir(path: str | Path, option: str = "--out") -> Path:
     """Create `path` as an output directory and prove it writable, before anything runs
     (so no result is computed only to be lost).

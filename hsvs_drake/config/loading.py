@@ -67,10 +67,20 @@ def load_scenario(filename: str | Path) -> Scenario:
         # An empty file (or only comments) is the default scenario.
         scenario = _build(raw, Scenario, "", Scenario())
         if not scenario.name:
-            scenario.name = path.stem
+            scenario.name = _stem_text(path)
         validate(scenario)
         check_active(scenario, set_paths(raw))
     return scenario
+
+
+def _stem_text(path: Path) -> str:
+    """The file's stem as a scenario name: bytes of the name that are not UTF-8 (Python
+    holds them as lone surrogates) shown as \\xfe, so that the name can be printed, built
+    into a diagram and written to a table like any other."""
+    try:
+        return path.stem.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:  # a surrogate no file system gives (from Python, say)
+        return path.stem.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 @contextmanager

@@ -172,7 +172,8 @@ def build_diagram(
     built.loggers = _add_loggers(w, scenario, built, feedback, target_lost)
     built.monitor = _add_monitor(w, scenario, built, target_lost)
     built.diagram = w.builder.Build()
-    built.diagram.set_name(scenario.name or "hsvs")
+    # A name that is not Unicode (from the Python API; files refuse it) escaped, as Drake takes only text.
+    built.diagram.set_name((scenario.name or "hsvs").encode("utf-8", "backslashreplace").decode())
     return built
 
 

@@ -1,0 +1,56 @@
+"""The command line and the process around it under hostile use (the fresh-clone review of
+issue 19): arguments that are not UTF-8, a second `--param` to a sweep, SIGHUP to a
+study's parent, an output folder replaced mid-sweep, a sweep whose every run fails,
+scenario paths that are not regular files, a scheduler address that answers garbage and
+scenario values of the wrong type. Each: a result, or one line and exit 2 (bad input,
+before anything runs) or 3 (a run or its outputs failed, what was computed kept)."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+from hsvs_drake.cli import main
+from hsvs_drake.config import load_scenario
+
+SHORT = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
+
+
+def one_line(argv: list, capsys, code: int = 2) -> str:
+    """Run the CLI; assert its exit code and a single stderr line without a traceback."""
+    assert main([str(a) for a in argv]) == code
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+# --- text that is not UTF-8 ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["sweep", "envelope"])
+def test_a_param_value_that_is_not_utf8_is_refused_before_anything_runs(tmp_path, capsys, command):
+    """`--param name=$'\\xff\\xfe'` ran the sweep, then UnicodeEncodeError writing its row."""
+    f = tmp_path / "s.yaml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    name = os.fsdecode(b"name=\xff\xfe")  # as Python holds a shell's bytes
+    argv = [command, f, "--param", name, "--seeds", "1", "--out", out]
+    if command == "envelope":
+        argv += ["--require", "pos_error_mean_mm[2]<=30"]
+    err = one_line(argv, capsys)
+    assert err == "hsvs: --param name=\\xff\\xfe: not UTF-8 text; give UTF-8 text\n"
+    assert not out.exists()
+
+
+def test_a_scenario_file_whose_name_is_not_utf8_is_named_with_the_bytes_escaped(tmp_path, capsys):
+    """`hsvs simulate s/$'\\xfe'.yaml`: TypeError in Diagram.set_name (the stem as a lone
+    surrogate); the name is now the stem with the byte escaped, the run as any other."""
+    from hsvs_drake.loop.diagram import build_diagram
+
+    f = Path(os.fsdecode(bytes(tmp_path) + b"/\xfe.yaml"))
+    f.write_text(SHORT)
+    scenario = load_scenario(f)
+    assert scenario.name == "\\xfe"
+    assert build_diagram(scenario).diagram.get_name() == "\\xfe"
+    assert main(["metrics", str(f)]) == 0
+    assert '"status": "ok"' in capsys.readouterr().out
