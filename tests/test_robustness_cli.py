@@ -54,3 +54,18 @@ def test_a_scenario_file_whose_name_is_not_utf8_is_named_with_the_bytes_escaped(
     assert build_diagram(scenario).diagram.get_name() == "\\xfe"
     assert main(["metrics", str(f)]) == 0
     assert '"status": "ok"' in capsys.readouterr().out
+
+
+# --- one --param per sweep -------------------------------------------------------------
+
+
+def test_a_second_param_to_a_sweep_is_refused_naming_the_rule(tmp_path, capsys):
+    """`--param setpoint.yaw_deg=5 --param controller.kp_position[0]=2` ran the second
+    alone (argparse keeps the last), exit 0."""
+    f = tmp_path / "s.yaml"
+    f.write_text(SHORT)
+    out = tmp_path / "out"
+    argv = ["sweep", f, "--param", "setpoint.yaw_deg=5", "--param", "controller.kp_position[0]=2"]
+    err = one_line([*argv, "--seeds", "1", "--out", out], capsys)
+    assert "--param given 2 times" in err and "a sweep varies one field" in err
+    assert "'setpoint.yaw_deg=5'" in err and not out.exists()

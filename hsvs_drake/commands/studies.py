@@ -21,6 +21,7 @@ from hsvs_drake.commands.common import (
     writable_dir,
 )
 from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.config.rules import short
 
 
 def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Callable:
@@ -79,7 +80,12 @@ def _sweep(args: argparse.Namespace) -> int:
     from hsvs_drake.studies.sweep import RESULTS_FILE, plot_sweep, summarize, sweep
 
     check_run_options(args)
-    field, values = parse_param(args.param)
+    if len(args.param) > 1:  # argparse would keep the last one silently
+        raise ConfigError(
+            f"--param given {len(args.param)} times ({', '.join(short(p, 40) for p in args.param)}): a sweep"
+            " varies one field; set any other in the scenario file"
+        )
+    field, values = parse_param(args.param[0])
     out = Path(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
     scenario = load_scenario(args.scenario)
     values = normalized_values(scenario, field, values)  # every value checked before the blocks are built
@@ -192,7 +198,11 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     """Register `hsvs sweep` in the subcommands `sub`; returns its parser."""
     p = add_scenario_command(sub, "sweep", "sweep one scalar scenario field over values and seeds", _sweep)
     p.add_argument(
-        "--param", required=True, help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000"
+        "--param",
+        required=True,
+        action="append",
+        help="FIELD=V1,V2,... e.g. camera.rate_hz=30,60,120,240,350,500,1000; once: a sweep varies"
+        " one field (set any other in the scenario file)",
     )
     add_run_options(p, seeds=10, out_help="results directory (default results/sweeps/<scenario>_<field>)")
     add_blocks_option(p)
