@@ -6,6 +6,8 @@ scenario values of the wrong type. Each: a result, or one line and exit 2 (bad i
 before anything runs) or 3 (a run or its outputs failed, what was computed kept)."""
 
 import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -69,3 +71,28 @@ def test_a_second_param_to_a_sweep_is_refused_naming_the_rule(tmp_path, capsys):
     err = one_line([*argv, "--seeds", "1", "--out", out], capsys)
     assert "--param given 2 times" in err and "a sweep varies one field" in err
     assert "'setpoint.yaw_deg=5'" in err and not out.exists()
+
+
+# --- SIGHUP (the subprocess test is tests/test_robustness_tables.py's signal test) -------
+
+
+def test_sighup_inside_a_study_raises_terminated_with_code_129_and_nohup_is_kept():
+    """SIGHUP to a sweep's parent ended it at once with exit 129 and nothing said, its
+    worker running on and the finished run lost; now it stops as SIGTERM does. Under
+    `nohup` (SIGHUP ignored on entry) it stays ignored."""
+    from hsvs_drake.commands.studies import Terminated, stop_on_signals
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        with pytest.raises(Terminated) as e, stop_on_signals():
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(5)  # the handler raises at once; a sleep past it would mean it did not
+        assert e.value.code == 129 and e.value.signum == signal.SIGHUP
+        assert signal.getsignal(signal.SIGHUP) == saved[signal.SIGHUP]  # restored
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+        with stop_on_signals():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) not in (saved[signal.SIGTERM], signal.SIG_IGN)
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)

@@ -212,7 +212,7 @@ def test_the_stop_message_names_the_table_only_if_it_exists(tmp_path, capsys, ex
     def interrupted() -> int:
         raise KeyboardInterrupt
 
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:  # the command ignores a second signal once stopping: not pytest's afterwards
         assert _interruptible("sweep", lambda: table, {"finished": 0})(interrupted) == 130
     finally:

@@ -2,7 +2,7 @@
 sweep.png and returned rows are exactly the requested value × seed grid of the current
 scenario; a row that does not parse or whose checksum fails is set aside to
 results.rejected.csv (one line on stderr) and its run redone; a table that is not a
-regular file is refused in one line; SIGINT/SIGTERM stop the workers at once and keep
+regular file is refused in one line; SIGINT/SIGTERM/SIGHUP stop the workers at once and keep
 every finished row. The same for the budget's budget_runs.csv."""
 
 import os
@@ -370,7 +370,7 @@ def test_a_symlinked_budget_runs_csv_is_refused(budget_made, tmp_path, capsys):
     assert "budget_runs.csv: is a symbolic link" in err
 
 
-# --- SIGINT / SIGTERM to the parent --------------------------------------------------------
+# --- SIGINT / SIGTERM / SIGHUP to the parent --------------------------------------------------------
 
 
 def _children(pid: int) -> list[int]:
@@ -384,7 +384,9 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(
+    ("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)]
+)
 def test_a_signal_to_the_parent_stops_the_workers_and_keeps_the_finished_rows(tmp_path, signum, code):
     """A 1 s run, then a 200 s one (about a minute of wall time) on one worker: once the
     first row is written, the signal goes to the parent alone. The sweep ends long before

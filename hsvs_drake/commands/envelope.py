@@ -105,8 +105,8 @@ def _print_answers(outcome, grid, counts: dict, out: Path) -> None:
 
 
 def _envelope(args: argparse.Namespace) -> int:
-    """`hsvs envelope SCENARIO --require ...`: 0 (130 on SIGINT, 143 on SIGTERM, the
-    finished runs kept)."""
+    """`hsvs envelope SCENARIO --require ...`: 0 (130 on SIGINT, 143 on SIGTERM, 129 on
+    SIGHUP, the finished runs kept)."""
     from hsvs_drake.commands.studies import _interruptible
     from hsvs_drake.studies.envelope import TABLE_FILE, cost_line, envelope
     from hsvs_drake.studies.envelope_grid import latency_field, make_grid

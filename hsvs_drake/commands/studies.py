@@ -1,14 +1,19 @@
 """`hsvs sweep` and `hsvs budget`: the studies of a scenario that run it many times (a
 field over values and seeds, the error budget of its noise sources), with the user's
-own blocks if --blocks names a file. (`hsvs margins` is in `hsvs_drake.commands.margins`.)"""
+own blocks if --blocks names a file. (`hsvs margins` is in `hsvs_drake.commands.margins`.)
+
+A study stopped by SIGINT, SIGTERM or SIGHUP (`stop_on_signals`, `_interruptible`, which
+`hsvs envelope` uses too) kills its workers at once and keeps every finished row."""
 
 from __future__ import annotations
 
 import argparse
 import signal
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from hsvs_drake.commands.common import (
@@ -24,14 +29,54 @@ from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.config.rules import short
 
 
+class Terminated(SystemExit):
+    """SIGTERM or SIGHUP received (`stop_on_signals`; `signum` says which): a SystemExit
+    with code 128 + signum (143, 129), so a caller that does not catch it exits with that
+    code and no traceback."""
+
+    def __init__(self, signum: int = signal.SIGTERM) -> None:
+        super().__init__(128 + signum)
+        self.signum = signal.Signals(signum)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While inside: SIGTERM and SIGHUP (a closed terminal) raise `Terminated` in the main
+    thread (as SIGINT raises KeyboardInterrupt), so a study unwinds, its executor kills
+    its workers and the rows finished so far are kept. A signal ignored on entry (`nohup`
+    ignores SIGHUP) stays ignored. The previous handlers are restored on exit; off the
+    main thread (where Python cannot set handlers) nothing changes.
+
+    Yields
+    ------
+    None
+        Use as ``with stop_on_signals(): ...``; catch KeyboardInterrupt (exit 130) and
+        `Terminated` (exit 128 + its signum) around it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminated(signum: int, frame: object) -> None:
+        raise Terminated(signum)
+
+    stops = [s for s in (signal.SIGTERM, signal.SIGHUP) if signal.getsignal(s) is not signal.SIG_IGN]
+    previous = {s: signal.signal(s, terminated) for s in stops}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Callable:
-    """Decorate a study command: inside `stop_on_signals`, SIGINT gives exit 130 and
-    SIGTERM 143, a worker that died abruptly (`WorkerDied`) exit 3, each with one line
-    saying how many runs finished and where they are kept (the executor has killed its
-    workers by then)."""
+    """Decorate a study command: inside `stop_on_signals`, SIGINT gives exit 130, SIGTERM
+    143 and SIGHUP 129, a worker that died abruptly (`WorkerDied`) exit 3, each with one
+    line saying how many runs finished and where they are kept (the executor has killed
+    its workers by then)."""
 
     def wrap(run: Callable[[], int]) -> int:
-        from hsvs_drake.studies.executor import Terminated, WorkerDied, stop_on_signals
+        from hsvs_drake.studies.executor import STOP_SIGNALS, WorkerDied
 
         try:
             with stop_on_signals():
@@ -45,16 +90,16 @@ def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Calla
             print(f"hsvs: {e}; {kept}; rerun the same command to resume", file=sys.stderr)
             return EXIT_RUN_FAILED
         except (KeyboardInterrupt, Terminated) as e:
-            for s in (signal.SIGINT, signal.SIGTERM):  # stopping already: a second signal changes nothing
+            for s in STOP_SIGNALS:  # stopping already: a second signal changes nothing
                 signal.signal(s, signal.SIG_IGN)
-            name, code = ("SIGTERM", 143) if isinstance(e, Terminated) else ("SIGINT", 130)
+            stopped = e.signum if isinstance(e, Terminated) else signal.SIGINT
             n, path = counts.get("finished"), table()
             now = "every run finished" if n is None else f"{n} run{'s' * (n != 1)} finished now"
             kept = f"{now} kept in {path} with the earlier ones; run the same command to resume"
             if not path.exists():  # stopped before any run finished: name no table that is not there
                 kept = f"no run had finished, nothing written ({path} does not exist); run the same command to start"
-            print(f"hsvs: {study} stopped by {name}: workers stopped, {kept}", file=sys.stderr)
-            return code
+            print(f"hsvs: {study} stopped by {stopped.name}: workers stopped, {kept}", file=sys.stderr)
+            return 128 + stopped
 
     return wrap
 
@@ -75,7 +120,7 @@ def _check_seed_count(seeds: int, runs_per_seed: int) -> None:
 
 def _sweep(args: argparse.Namespace) -> int:
     """`hsvs sweep SCENARIO --param FIELD=V1,V2,...`, every value over every seed: 0
-    (130 on SIGINT, 143 on SIGTERM, the finished runs kept)."""
+    (130 on SIGINT, 143 on SIGTERM, 129 on SIGHUP, the finished runs kept)."""
     from hsvs_drake.config.overrides import normalized_values, parse_param
     from hsvs_drake.studies.sweep import RESULTS_FILE, plot_sweep, summarize, sweep
 
@@ -158,7 +203,7 @@ def _print_sweep(
 
 def _budget(args: argparse.Namespace) -> int:
     """`hsvs budget SCENARIO`: ideal, each wind/uncertainty source alone, all: 0 (130 on
-    SIGINT, 143 on SIGTERM, the finished runs kept)."""
+    SIGINT, 143 on SIGTERM, 129 on SIGHUP, the finished runs kept)."""
     from hsvs_drake.studies.budget import RUNS_FILE, budget, budget_cases
 
     check_run_options(args)

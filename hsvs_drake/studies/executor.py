@@ -3,9 +3,10 @@
 worker (`wait_all`) and a progress bar.
 
 Local workers end with their parent, even a parent killed with SIGKILL (a watchdog thread
-in each worker); they ignore SIGINT (a Ctrl-C reaches the parent, which stops them), and
-when the parent leaves `executor` on an exception (KeyboardInterrupt, or the SystemExit
-`stop_on_signals` turns SIGTERM into) they are killed at once, not waited for. A Dask
+in each worker); they ignore SIGINT and SIGHUP (a Ctrl-C or a closed terminal reaches the
+parent, which stops them), and when the parent leaves `executor` on an exception
+(KeyboardInterrupt, or the SystemExit the `hsvs` commands turn SIGTERM and SIGHUP into,
+`hsvs_drake.commands.studies.stop_on_signals`) they are killed at once, not waited for. A Dask
 scheduler that does not answer as one within `CONNECT_WAIT_S` is one line; a Dask task
 whose worker dies is rerun elsewhere, and a cluster left with no worker at all for
 `WORKER_WAIT_S` stops the study with one line, its finished rows kept. A local worker
@@ -35,6 +36,7 @@ CONNECT_WAIT_S = 10.0  # s, how long a Dask scheduler may take to answer its han
 MAX_SEED = 2**32 - 1  # seeds are 32-bit (`simulation.seed`)
 MAX_RUNS = 100_000  # runs in one study command: past this, enumerating them alone takes minutes
 KILL_WAIT_S = 5.0  # s, how long a killed worker may take to be reaped
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # each stops a study, its rows kept
 
 
 class WorkerDied(RuntimeError):
@@ -44,41 +46,6 @@ class WorkerDied(RuntimeError):
 
     def __init__(self, what: str, running: str) -> None:
         super().__init__(f"{what}: a worker process died (killed or out of memory) while running {running}")
-
-
-class Terminated(SystemExit):
-    """SIGTERM received (`stop_on_signals`): a SystemExit with code 143 (128 + SIGTERM),
-    so a caller that does not catch it exits with that code and no traceback."""
-
-    def __init__(self) -> None:
-        super().__init__(128 + signal.SIGTERM)
-
-
-@contextmanager
-def stop_on_signals() -> Iterator[None]:
-    """While inside: SIGTERM raises `Terminated` in the main thread (as SIGINT raises
-    KeyboardInterrupt), so a study unwinds, its executor kills its workers and the rows
-    finished so far are kept. The previous handler is restored on exit; off the main
-    thread (where Python cannot set handlers) nothing changes.
-
-    Yields
-    ------
-    None
-        Use as ``with stop_on_signals(): ...``; catch KeyboardInterrupt (exit 130) and
-        `Terminated` (exit 143) around it.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def terminated(signum: int, frame: object) -> None:
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, terminated)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def checked_seeds(seeds: Iterable[int], runs_per_seed: int = 1) -> list[int]:
@@ -207,7 +174,7 @@ def executor(workers: int | None = None, scheduler: str | None = None) -> Iterat
     context manager of Pool
         Use as ``with executor(...) as pool``; the pool (or the Dask client) is shut
         down on exit, after its runs. Left on an exception (KeyboardInterrupt, the
-        `Terminated` of `stop_on_signals`, any error), local workers are killed at once
+        SystemExit of a SIGTERM or SIGHUP, any error), local workers are killed at once
         and the futures not finished are cancelled (a Dask client cancels its pending
         tasks; a task already running on a Dask worker cannot be stopped from here).
         ConfigError if the scheduler cannot be reached or does not answer as a Dask
@@ -266,12 +233,12 @@ def kill_workers(pool: ProcessPoolExecutor) -> None:
 
 @contextmanager
 def _signals_held() -> Iterator[None]:
-    """While inside: SIGINT and SIGTERM are ignored (in the main thread; elsewhere
+    """While inside: SIGINT, SIGTERM and SIGHUP are ignored (in the main thread; elsewhere
     nothing changes), their handlers restored after."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in STOP_SIGNALS}
     try:
         yield
     finally:
@@ -361,8 +328,8 @@ def _reported(label: str, fn: Callable, /, *args, **kwargs):
 
 
 def _end_with_parent(parent_pid: int, started=None) -> None:
-    """In a worker process: ignore SIGINT (a Ctrl-C goes to the whole process group; the
-    parent stops its workers itself) and exit as soon as the parent is gone (a killed
+    """In a worker process: ignore SIGINT and SIGHUP (a Ctrl-C or a closed terminal reaches
+    the whole process group; the parent stops its workers itself) and exit as soon as the parent is gone (a killed
     parent's pool would otherwise leave its workers running, re-parented). A run's tqdm
     bar gets a thread lock, not tqdm's default semaphore shared between processes: a
     worker killed mid-run would leave that semaphore behind, and Python's resource
@@ -370,7 +337,8 @@ def _end_with_parent(parent_pid: int, started=None) -> None:
     tells the parent each run's start on the `started` queue."""
     global _STARTED
     _STARTED = started
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for s in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(s, signal.SIG_IGN)
     tqdm.set_lock(threading.RLock())
 
     def watch() -> None:
