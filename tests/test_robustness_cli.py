@@ -14,6 +14,7 @@ import pytest
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import load_scenario
+from hsvs_drake.studies.sweep import COLUMNS
 
 SHORT = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
 
@@ -96,3 +97,112 @@ def test_sighup_inside_a_study_raises_terminated_with_code_129_and_nohup_is_kept
     finally:
         for s, handler in saved.items():
             signal.signal(s, handler)
+
+
+# --- the output folder replaced mid-sweep; every run failing -----------------------------
+
+
+def _hsvs_lines(err: str) -> list[str]:
+    """stderr's own lines (the progress bar's redraws left out)."""
+    return [line for line in err.replace("\r", "\n").splitlines() if line.startswith("hsvs:")]
+
+
+def test_an_output_folder_replaced_by_a_file_mid_sweep_is_exit_3_with_the_rows_kept(
+    tmp_path, capsys, monkeypatch
+):
+    """The folder replaced by a file once the first row is written: the sweep ended
+    "cannot be read (Not a directory)", exit 2 (bad input), the second run lost. Now the
+    rows after go to a fresh table, one line says where, exit 3, and a rerun there resumes."""
+    import hsvs_drake.studies.table as table
+
+    f, out = tmp_path / "s.yaml", tmp_path / "out"
+    f.write_text(SHORT)
+    append_row = table.append_row
+
+    def then_replace(path, row, columns):
+        append_row(path, row, columns)
+        if Path(path).parent == out:  # the user's `rm -r out; touch out`, after the first row
+            (out / "results.csv").unlink()
+            out.rmdir()
+            out.write_text("not a folder")
+
+    monkeypatch.setattr(table, "append_row", then_replace)
+    argv = ["sweep", f, "--param", "vehicle.mass_kg=0.9,1.0", "--seeds", "1", "--workers", "1"]
+    assert main([str(a) for a in [*argv, "--out", out]]) == 3
+    err = capsys.readouterr().err
+    (line,) = _hsvs_lines(err)
+    assert "Traceback" not in err
+    assert line.startswith(f"hsvs: sweep: {out}/results.csv: cannot be read (Not a directory) after 1 row")
+    rescue = Path(line.split("rerun with --out ")[1].removesuffix(" to resume"))
+    assert "1 later row (that table is gone)" in line and rescue.name.startswith("hsvs-sweep-")
+    rows = table.load_table(rescue / "results.csv", COLUMNS, repair=False).rows
+    assert [(r["value"], r["status"]) for r in rows] == [("1.0", "ok")]
+    monkeypatch.setattr(table, "append_row", append_row)
+    assert main([str(a) for a in [*argv, "--out", rescue]]) == 0  # resumes there: 1 reused, 1 run
+    assert "1 run now, 1 reused" in capsys.readouterr().out
+
+
+def test_a_file_failing_once_runs_have_finished_is_exit_3_not_2(tmp_path, capsys):
+    """exit 2 is bad input found before anything runs; the same error after runs finished
+    (the table gone before it is read back, a cluster left without workers) is exit 3."""
+    from hsvs_drake.commands.studies import _interruptible
+    from hsvs_drake.config import ConfigError
+
+    def fails() -> int:
+        raise ConfigError(f"{tmp_path}/results.csv: cannot be read (Not a directory); give another --out")
+
+    assert _interruptible("sweep", lambda: tmp_path / "results.csv", {"finished": 2})(fails) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.endswith("(after 2 runs of this sweep had finished)\n")
+    with pytest.raises(ConfigError):  # before any run finished: the caller's exit 2
+        _interruptible("sweep", lambda: tmp_path / "results.csv", {"finished": 0})(fails)
+
+
+FAILING_BLOCK = """
+import multiprocessing
+
+def rate_controller(scenario, stock):
+    if multiprocessing.current_process().name != "MainProcess":  # in a worker: every run fails
+        raise RuntimeError("this block fails in every run")
+    return stock
+
+BLOCKS = {"rate_controller": rate_controller}
+"""
+
+
+def test_a_sweep_whose_every_run_fails_exits_3_in_one_line(tmp_path, capsys):
+    """Every run failed, the summary said "no run ended ok", exit 0."""
+    f, blocks = tmp_path / "s.yaml", tmp_path / "failing.py"
+    f.write_text(SHORT)
+    blocks.write_text(FAILING_BLOCK)
+    argv = ["sweep", f, "--param", "vehicle.mass_kg=0.9,1.0", "--seeds", "1", "--workers", "1"]
+    assert main([str(a) for a in [*argv, "--blocks", blocks, "--out", tmp_path / "out"]]) == 3
+    got = capsys.readouterr()
+    assert _hsvs_lines(got.err) == ["hsvs: sweep: no run ended ok (2 of 2 failed or diverged, above)"]
+    assert "Warning" not in got.err and "vehicle.mass_kg=0.9: no run ended ok (1 failed: " in got.out
+
+
+def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_path, capsys):
+    """The folder made read-only once the rows are in: sweep.png raised PermissionError
+    through `main`'s OSError handler, exit 2; now it is drawn elsewhere, the summary
+    printed, and one line says where (exit 3, as `hsvs simulate` does)."""
+    import errno
+
+    from hsvs_drake.commands.studies import _print_sweep
+    from hsvs_drake.studies.sweep import plot_sweep, summarize
+
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def plot(rows, field, path):
+        if path.parent == out:
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return plot_sweep(rows, field, path)
+
+    row = {"value": "0.9", "seed": "0", "status": "ok", **{f"pos_error_mean_{a}_mm": 1.0 for a in "xyz"}}
+    counts = {"ran": 0, "reused": 1, "stale": 0}
+    (problem,) = _print_sweep([row], "vehicle.mass_kg", ["0.9"], out, counts, 1.0, plot, summarize)
+    assert problem.startswith(f"--out {out}: sweep.png could not be written there (Permission denied);")
+    rescue = Path(problem.split("every output is in ")[1].removesuffix(" instead"))
+    assert (rescue / "sweep.png").is_file()
+    assert f"plot {rescue / 'sweep.png'}" in capsys.readouterr().out

@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,6 +25,7 @@ from hsvs_drake.commands.common import (
     check_run_options,
     checked_blocks,
     writable_dir,
+    write_or_rescue,
 )
 from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.config.rules import short
@@ -73,14 +75,29 @@ def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Calla
     """Decorate a study command: inside `stop_on_signals`, SIGINT gives exit 130, SIGTERM
     143 and SIGHUP 129, a worker that died abruptly (`WorkerDied`) exit 3, each with one
     line saying how many runs finished and where they are kept (the executor has killed
-    its workers by then)."""
+    its workers by then). A table that could not take the rows (`TableRescued`: they are
+    elsewhere), or a file or cluster that failed once runs had finished, is exit 3 too:
+    exit 2 is bad input, found before anything runs."""
 
     def wrap(run: Callable[[], int]) -> int:
         from hsvs_drake.studies.executor import STOP_SIGNALS, WorkerDied
+        from hsvs_drake.studies.table import TableRescued
 
         try:
             with stop_on_signals():
                 return run()
+        except TableRescued as e:  # the output folder could not take the rows: kept elsewhere
+            print(f"hsvs: {e}", file=sys.stderr)
+            return EXIT_RUN_FAILED
+        except (ConfigError, OSError) as e:
+            n = counts.get("finished")
+            if not n or isinstance(e, BrokenPipeError):  # before any run: bad input, exit 2 (main's)
+                raise
+            why = str(e) if isinstance(e, ConfigError) else f"{e.filename}: {e.strerror or type(e).__name__}"
+            print(
+                f"hsvs: {why} (after {n} run{'s' * (n != 1)} of this {study} had finished)", file=sys.stderr
+            )
+            return EXIT_RUN_FAILED
         except WorkerDied as e:
             n, path = counts.get("finished"), table()
             now = "the runs finished before it" if n is None else f"{n} finished run{'s' * (n != 1)}"
@@ -152,8 +169,11 @@ def _sweep(args: argparse.Namespace) -> int:
             counts=counts,
             blocks=blocks,
         )
-        _print_sweep(rows, field, values, out, counts, time.perf_counter() - start, plot_sweep, summarize)
-        return 0
+        elapsed = time.perf_counter() - start
+        problems = _print_sweep(rows, field, values, out, counts, elapsed, plot_sweep, summarize)
+        if problems:  # the plot could not be written where asked, or no run ended ok
+            print(f"hsvs: sweep: {'; '.join(problems)}", file=sys.stderr)
+        return EXIT_RUN_FAILED if problems else 0
 
     return _interruptible("sweep", lambda: out / RESULTS_FILE, counts)(run)
 
@@ -167,10 +187,16 @@ def _print_sweep(
     elapsed: float,
     plot_sweep: Callable,
     summarize: Callable,
-) -> None:
+) -> list[str]:
     """Draw sweep.png and print the summary, both of exactly `rows` (the runs asked for):
-    one line per value, in the order asked."""
-    plot = plot_sweep(rows, field, out / "sweep.png")
+    one line per value, in the order asked. Returns what makes the sweep exit 3: sweep.png
+    not written in `out` (`write_or_rescue`: where it is), no run ended ok."""
+    with warnings.catch_warnings():  # no run ended ok: nothing to label; the summary says so
+        warnings.filterwarnings("ignore", "No artists with labels found", UserWarning)
+        drawn, unwritten = write_or_rescue(
+            lambda at: [plot_sweep(rows, field, at / "sweep.png")], out, "sweep"
+        )
+    plot = drawn[0] if drawn else "not written"
     print(
         f"{len(rows)} runs of {field} in {out / 'results.csv'}: {counts['ran']} run now, {counts['reused']} reused"
         + (
@@ -199,6 +225,11 @@ def _print_sweep(
             print(f"  {field}={value}: z error {mean:.2f} ± {std:.2f} mm (seeds {lo:.2f}..{hi:.2f}){note}")
         elif bad:
             print(f"  {field}={value}: no run ended ok ({status} of {seeds})")
+    problems = [unwritten] if unwritten else []
+    failed = [r for r in rows if r["status"] == "diverged" or r["status"].startswith("failed")]
+    if rows and len(failed) == len(rows):  # as `hsvs simulate` of a run that fails: exit 3
+        problems.append(f"no run ended ok ({len(rows)} of {len(rows)} failed or diverged, above)")
+    return problems
 
 
 def _budget(args: argparse.Namespace) -> int:

@@ -30,7 +30,7 @@ from hsvs_drake.config.overrides import apply_value, normalized_values
 from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.executor import checked_seeds, executor, progress_bar, wait_all
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.table import append_row, load_table
+from hsvs_drake.studies.table import RowWriter, load_table
 
 RESULTS_FILE = "results.csv"
 KEY_COLUMNS = ("param", "value", "seed", "identity")
@@ -261,7 +261,9 @@ def sweep(
         this scenario, nothing else of results.csv), in the table's order, values as
         text. Rows set aside as untrustworthy (`load_results`) are redone, never used.
         On KeyboardInterrupt or SystemExit the workers are stopped at once and every run
-        finished until then is in the table (see `hsvs_drake.studies.executor`).
+        finished until then is in the table (see `hsvs_drake.studies.executor`). A table
+        that cannot take the rows mid-sweep: `TableRescued` once the runs are done, every
+        row kept in a table elsewhere (`hsvs_drake.studies.table.RowWriter`).
     """
     scenario = load_scenario(scenario_file)
     values = normalized_values(scenario, param, values)  # every value checked before anything runs
@@ -301,10 +303,11 @@ def _run(
     workers, scheduler, done = where
     n = workers or min(len(todo), os.cpu_count() or 1)
     written: set[Future] = set()
+    rows = RowWriter(table, COLUMNS, "sweep")  # the folder gone mid-sweep: the rows kept elsewhere
 
     def write(fut: Future) -> None:
         row = fut.result()
-        append_row(table, row, COLUMNS)
+        rows.append(row)
         written.add(fut)
         counts["finished"] += 1
         counts["built"] += row.get("build_time_s", 0.0) > 0
@@ -325,6 +328,7 @@ def _run(
             for fut in futures:
                 if fut not in written and fut.done() and not fut.cancelled() and fut.exception() is None:
                     write(fut)
+    rows.check()  # TableRescued: where the rows went if the table could not take them
 
 
 def summarize(rows: list[dict], metric: str) -> dict[str, tuple[float, float, float, float]]:

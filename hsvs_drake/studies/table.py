@@ -9,7 +9,8 @@ byte for byte, to ``<table>.rejected.csv`` beside the table and the table is rew
 whole without it (the other lines byte for byte, the header restored if it was lost), so
 the run is redone once and the table is clean again for every later study. A table path
 that is not a regular file (a folder, a symbolic link, a FIFO) is refused with one line
-(`ConfigError`), never followed or read.
+(`ConfigError`), never followed or read. A study's rows that its table cannot take
+mid-study (its folder gone, say) go to a fresh table instead (`RowWriter`).
 """
 
 import csv
@@ -17,6 +18,7 @@ import hashlib
 import io
 import json
 import os
+import shutil
 import stat
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -33,9 +35,7 @@ CHECKSUM_DIGITS = 16  # hex digits of the SHA-256 kept
 
 def cell_text(value: object) -> str:
     """A value as its table cell holds it: "" for None, else its text on one line."""
-    if value is None:
-        return ""
-    return str(value).replace("\r", " ").replace("\n", " ")
+    return "" if value is None else str(value).replace("\r", " ").replace("\n", " ")
 
 
 def row_checksum(cells: Sequence[str]) -> str:
@@ -52,19 +52,9 @@ def rejected_path(path: Path) -> Path:
 
 
 def require_regular(path: Path) -> bool:
-    """Whether `path` exists as a regular file; ConfigError (one line) if it exists as
-    anything else (a folder, a symbolic link, even to a regular file, a FIFO, a device).
-
-    Parameters
-    ----------
-    path : Path
-        A table, or its rejected file.
-
-    Returns
-    -------
-    bool
-        True for a regular file, False if nothing is there.
-    """
+    """Whether `path` (a table, or its rejected file) exists as a regular file (False if
+    nothing is there); ConfigError (one line) if it exists as anything else (a folder, a
+    symbolic link, even to a regular file, a FIFO, a device)."""
     try:
         mode = os.lstat(path).st_mode
     except FileNotFoundError:
@@ -133,17 +123,10 @@ BOM = b"\xef\xbb\xbf"
 
 @dataclass
 class TableRead:
-    """What `load_table` found: the rows it trusts and what it set aside, by reason.
-
-    Attributes
-    ----------
-    rows : list of dict
-        The trusted rows in file order, column name to text (the checksum left out).
-    rejected : dict of str to int
-        Lines set aside to the rejected file, counted by reason.
-    header_restored : bool
-        Whether the header line was missing (or another) and was written back.
-    """
+    """What `load_table` found: `rows`, the trusted rows in file order (column name to
+    text, the checksum left out); `rejected`, the lines set aside to the rejected file,
+    counted by reason; `header_restored`, whether the header line was missing (or
+    another) and was written back."""
 
     rows: list[dict] = field(default_factory=list)
     rejected: dict[str, int] = field(default_factory=dict)
@@ -291,9 +274,9 @@ def load_table(
     volatile : iterable of str, optional
         Columns two writes of one run may disagree on (e.g. "wall_time_s").
     repair : bool, optional
-        If True (default) and anything was set aside or the header is missing, the
-        rejected lines are appended, byte for byte, to `rejected_path(path)` and the
-        table is rewritten at once with its header and its trusted lines, byte for byte.
+        If True (default) and anything was set aside or the header is missing, the rejected
+        lines are appended to `rejected_path(path)` and the table rewritten at once with
+        its header and its trusted lines (each byte for byte).
     keep : callable, optional
         Given a trusted row, whether to return it (default: all); the others stay in
         the table, untouched, and are not held.
@@ -363,22 +346,10 @@ def _dropped(n: int, line: bytes, scan: _Scan) -> bool:
 
 
 def read_table(path: Path, columns: tuple[str, ...] | None = None) -> list[dict]:
-    """The trusted rows of a table, read without changing anything on disk.
-
-    Parameters
-    ----------
-    path : Path
-        The table (missing: no rows).
-    columns : tuple of str, optional
-        Its columns without the checksum (default: its header's, the checksum left out).
-        A table whose header has no checksum column (a summary such as budget.csv) is
-        read as plain CSV.
-
-    Returns
-    -------
-    list of dict
-        Column name to text, one dict per trusted row (see `load_table`), in file order.
-    """
+    """The trusted rows of table `path` (`load_table`'s, none if it is missing; in its
+    `columns` without the checksum, default its header's), read without changing anything
+    on disk; a table whose header has no checksum column (a summary such as budget.csv)
+    is read as plain CSV."""
     if columns is None:
         f = _open_regular(Path(path))
         if f is None:
@@ -407,38 +378,19 @@ def _csv_text(rows: list[dict], columns: tuple[str, ...], header: bool, checksum
 
 
 def rewrite_table(path: Path, rows: list[dict], columns: tuple[str, ...], checksum: bool = True) -> None:
-    """Replace a table by these rows at once (`hsvs_drake.io.files.replace_file`: a link
-    at `path` is replaced, not followed).
-
-    Parameters
-    ----------
-    path : Path
-        The table.
-    rows : list of dict
-        Its new rows, column name to value; keys outside `columns` are left out.
-    columns : tuple of str
-        The table's columns, in order (without the checksum).
-    checksum : bool, optional
-        Close each row with its checksum, a last column (default; a run table must, for
-        `load_table` to trust it). False for a summary table no study reads back.
-    """
+    """Replace table `path` by `rows` (column name to value; keys outside `columns`, in
+    order without the checksum, left out) at once (`replace_file`: a link is replaced,
+    not followed), each row ending with its checksum if `checksum` (default; a run table
+    must, for `load_table` to trust it; False for a summary no study reads back)."""
     replace_file(path, _csv_text(rows, columns, header=True, checksum=checksum))
 
 
 def append_row(path: Path, row: dict, columns: tuple[str, ...]) -> None:
-    """Append one row and its checksum to a table at once (a header first if it is new),
-    flushed and synced, so an interrupted run loses at most the row being written.
-
-    Parameters
-    ----------
-    path : Path
-        The table (created if missing). A link or anything but a regular file there:
-        ConfigError (it is never followed).
-    row : dict
-        Column name to value; keys outside `columns` are left out.
-    columns : tuple of str
-        The table's columns, in order (without the checksum).
-    """
+    """Append `row` (column name to value; keys outside `columns`, the table's columns in
+    order without the checksum, left out) and its checksum to table `path` at once (a
+    header first if it is new), flushed and synced, so an interrupted run loses at most
+    the row being written. A link or anything but a regular file at `path`: ConfigError
+    (it is never followed)."""
     new = not require_regular(path) or os.lstat(path).st_size == 0
     try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
@@ -448,3 +400,50 @@ def append_row(path: Path, row: dict, columns: tuple[str, ...]) -> None:
         f.write(_csv_text([row], columns, header=new, checksum=True))
         f.flush()
         os.fsync(f.fileno())
+
+
+class TableRescued(RuntimeError):
+    """The rows a study's table could not take mid-study went to another (`RowWriter`)."""
+
+
+class RowWriter:
+    """A study's rows appended to its table `path` (`append_row`, in `columns`); from the
+    first the table cannot take mid-study (its folder removed, replaced by a file or made
+    read-only, the disk full) on, to a table of that name in a fresh folder (hsvs-`study`-)
+    beside the system's temporary files, which starts as a copy of the table if it can
+    still be read: no finished run is lost, and `check` raises `TableRescued` saying where."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...], study: str) -> None:
+        self.path, self.columns, self.study = Path(path), columns, study
+        self.rescue: Path | None = None
+        self.written, self.rescued, self.copied, self.reason = 0, 0, False, ""
+
+    def append(self, row: dict) -> None:
+        """Append `row` to the table, or to the rescue table; OSError if neither takes it."""
+        if self.rescue is None:
+            try:
+                append_row(self.path, row, self.columns)
+                self.written += 1
+                return
+            except (OSError, ConfigError) as e:  # ConfigError: "<path>: <reason>; give another --out"
+                plain = isinstance(e, ConfigError) or not e.strerror
+                self.reason = str(e).removeprefix(f"{self.path}: ").split("; ")[0] if plain else e.strerror
+            self.rescue = Path(tempfile.mkdtemp(prefix=f"hsvs-{self.study}-")) / self.path.name
+            try:  # the table as it was, if it can still be read
+                with _open_regular(self.path) or io.BytesIO() as f, open(self.rescue, "xb") as out:
+                    shutil.copyfileobj(f, out)
+                    self.copied = out.tell() > 0
+            except ConfigError:
+                pass
+        append_row(self.rescue, row, self.columns)
+        self.rescued += 1
+
+    def check(self) -> None:
+        """`TableRescued` (one line: what went wrong, where the rows are) if any went elsewhere."""
+        if self.rescue is not None:
+            n, later = self.written, f"{self.rescued} later row{'s' * (self.rescued != 1)}"
+            kept = f"that table as it was and {later}" if self.copied else f"{later} (that table is gone)"
+            raise TableRescued(
+                f"{self.study}: {self.path}: {self.reason} after {n} row{'s' * (n != 1)} of this {self.study};"
+                f" kept instead in {self.rescue}: {kept}; rerun with --out {self.rescue.parent} to resume"
+            )
