@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from hsvs_drake.cli import main
-from hsvs_drake.config import load_scenario
+from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.studies.sweep import COLUMNS
 
 SHORT = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
@@ -146,7 +146,6 @@ def test_a_file_failing_once_runs_have_finished_is_exit_3_not_2(tmp_path, capsys
     """exit 2 is bad input found before anything runs; the same error after runs finished
     (the table gone before it is read back, a cluster left without workers) is exit 3."""
     from hsvs_drake.commands.studies import _interruptible
-    from hsvs_drake.config import ConfigError
 
     def fails() -> int:
         raise ConfigError(f"{tmp_path}/results.csv: cannot be read (Not a directory); give another --out")
@@ -206,3 +205,40 @@ def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_p
     rescue = Path(problem.split("every output is in ")[1].removesuffix(" instead"))
     assert (rescue / "sweep.png").is_file()
     assert f"plot {rescue / 'sweep.png'}" in capsys.readouterr().out
+
+
+# --- scenario paths that exist but are no file; the YAML 1.1 base-60 trap ---------------
+
+
+def test_a_scenario_path_that_is_no_regular_file_says_what_it_is(tmp_path, capsys):
+    """A folder, a FIFO, /dev/zero were each "no such scenario file"."""
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)
+    cases = {
+        tmp_path: "is a folder, not a scenario file",
+        fifo: "is a FIFO, not a regular file",
+        Path("/dev/zero"): "is a device, not a regular file",
+        tmp_path / "missing.yaml": "no such scenario file",
+        tmp_path / "missing.yaml" / "x.yaml": "no such scenario file",
+    }
+    (tmp_path / "a_file").write_text("x")
+    cases[tmp_path / "a_file" / "x.yaml"] = "cannot be read (Not a directory)"
+    for path, says in cases.items():
+        err = one_line(["metrics", path], capsys)
+        assert err.startswith(f"hsvs: {path}: {says}"), (path, err)
+    with pytest.raises(ConfigError, match="not a name a file system can hold"):
+        load_scenario("a\0b.yaml")
+
+
+@pytest.mark.parametrize("text", ["1:30", "1:30:00", "-1:30", "1:30.5"])
+def test_a_yaml_11_base_60_number_is_text_and_refused_where_a_number_is_expected(tmp_path, text):
+    """`seed: 1:30` was 90 (YAML 1.1 base 60); YAML 1.2 reads text."""
+    f = tmp_path / "s.yaml"
+    for field in ("seed", "duration_s"):
+        f.write_text(f"feedback: truth\nsimulation: {{{field}: {text}}}\n")
+        with pytest.raises(
+            ConfigError, match=rf"simulation\.{field}: got '{text}', expected an? (integer|number)$"
+        ):
+            load_scenario(f)
+    f.write_text(f"name: {text}\nsimulation: {{seed: 130}}\n")  # text where text is asked
+    assert load_scenario(f).name == text and load_scenario(f).simulation.seed == 130

@@ -70,7 +70,8 @@ BAD_SCENARIOS = {
         "simulation: {seed: 0x" + "f" * 5000 + "}\n",
         "seed: a number of more than 4300",
     ),
-    "base_60_integer": ("simulation: {seed: " + "1:" * 3000 + "1}\n", "seed: a number of more than 4300"),
+    # YAML 1.1's base 60 is text (YAML 1.2, Drake): a 3001-digit one too, refused as text.
+    "base_60_integer": ("simulation: {seed: " + "1:" * 3000 + "1}\n", "simulation.seed: got '1:1:1:"),
     "5001_digit_float": ("simulation: {duration_s: " + "9" * 5001 + ".0}\n", "duration_s: inf"),
     "impossible_date": ("name: 2001-02-30\n", "day is out of range"),
     "inertia_far_off": (

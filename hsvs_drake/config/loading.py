@@ -15,6 +15,7 @@ refusing e.g. 2.0 for an integer field), so the walk now builds the scenario its
 
 import dataclasses as dc
 import re
+import stat
 import sys
 import typing
 from collections.abc import Hashable, Iterator
@@ -35,7 +36,7 @@ MAX_YAML_NODES = 20_000  # mappings, lists and scalars, counting each alias use
 MAX_YAML_DEPTH = 16
 MAX_FLOW_DEPTH = 64  # [ ] { } counted in the text before parsing, a looser first look
 # Python turns integers of at most sys.get_int_max_str_digits() (4300) decimal digits into
-# text; PyYAML reads longer ones in hexadecimal or base 60 all the same.
+# text; PyYAML reads longer ones in hexadecimal all the same.
 _MAX_INT_BITS = int(sys.get_int_max_str_digits() * 3.32)
 
 # YAML 1.2 numbers that PyYAML (YAML 1.1) reads as strings, e.g. 5e-4 (no dot); Drake's
@@ -43,6 +44,7 @@ _MAX_INT_BITS = int(sys.get_int_max_str_digits() * 3.32)
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 _QUOTED_OR_COMMENT = re.compile(r'"(?:[^"\\]|\\.)*"|\'(?:[^\']|\'\')*\'|(?:^|(?<=\s))#[^\n]*', re.M)
 _BRACKET = re.compile(r"[\[\]{}]")
+_BASE_60 = re.compile(r"[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?")  # YAML 1.1's 1:30, 1:30.5
 
 
 def load_scenario(filename: str | Path) -> Scenario:
@@ -60,8 +62,7 @@ def load_scenario(filename: str | Path) -> Scenario:
         unless the file sets one.
     """
     path = Path(filename)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such scenario file")
+    _check_regular(path)
     raw = read_yaml(path)
     with _in_file(path):
         # An empty file (or only comments) is the default scenario.
@@ -71,6 +72,25 @@ def load_scenario(filename: str | Path) -> Scenario:
         validate(scenario)
         check_active(scenario, set_paths(raw))
     return scenario
+
+
+def _check_regular(path: Path) -> None:
+    """ConfigError naming what `path` is unless it is a regular file (a link to one is):
+    missing, a folder, or a FIFO, device or socket (/dev/stdin, /dev/zero), which a
+    scenario cannot be read from."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except OSError as e:  # a file on the way (Not a directory), a link loop, no permission
+        raise ConfigError(f"{path}: cannot be read ({e.strerror or type(e).__name__})") from None
+    except ValueError:  # a NUL byte, a lone surrogate no file system holds (from Python)
+        raise ConfigError(f"{ascii(str(path))[:80]}: not a name a file system can hold") from None
+    if stat.S_ISDIR(mode):
+        raise ConfigError(f"{path}: is a folder, not a scenario file; give a YAML file in it")
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise ConfigError(f"{path}: is {kind}, not a regular file; a scenario is a YAML file")
 
 
 def _stem_text(path: Path) -> str:
@@ -163,7 +183,14 @@ def _type_name(tp: object) -> str:
 class _UniqueKeyLoader(yaml.SafeLoader):
     """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML would
     keep the last silently; a key merged in by `<<:` may be given again) and a key that
-    is not a single value (a list, a mapping)."""
+    is not a single value (a list, a mapping), and reading YAML 1.1's base-60 numbers
+    as text, as YAML 1.2 does (`seed: 1:30` was 90; pydrake's yaml_load_typed, on
+    PyYAML too, still reads 90)."""
+
+    def resolve(self, kind, value, implicit):
+        if kind is yaml.ScalarNode and implicit[0] and _BASE_60.fullmatch(value):
+            return "tag:yaml.org,2002:str"  # text: a number field refuses it in one line
+        return super().resolve(kind, value, implicit)
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -215,7 +242,7 @@ def _check_tree(root: object) -> None:
             )
         if isinstance(node, str):
             _check_text(node, where, is_key)
-        if isinstance(node, int) and node.bit_length() > _MAX_INT_BITS:  # 0x..., 1:2:3 (base 60)
+        if isinstance(node, int) and node.bit_length() > _MAX_INT_BITS:  # 0x... (base 60 is text)
             raise ConfigError(
                 f"{short(where, 80)}: a number of more than {sys.get_int_max_str_digits()} digits"
             )
