@@ -242,3 +242,36 @@ def test_a_yaml_11_base_60_number_is_text_and_refused_where_a_number_is_expected
             load_scenario(f)
     f.write_text(f"name: {text}\nsimulation: {{seed: 130}}\n")  # text where text is asked
     assert load_scenario(f).name == text and load_scenario(f).simulation.seed == 130
+
+
+# --- a scheduler address where something else answers ----------------------------------
+
+
+def test_a_scheduler_address_that_answers_garbage_is_said_not_to_be_a_dask_scheduler(tmp_path, capsys):
+    """An HTTP reply read as a Dask frame: "cannot connect (MemoryError: Unable to
+    allocate 3.07 EiB ...)"; a port out of range reached the connection."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+
+    def answer() -> None:
+        while True:
+            conn, _ = server.accept()
+            conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
+            conn.close()
+
+    threading.Thread(target=answer, daemon=True).start()
+    f = tmp_path / "s.yaml"
+    f.write_text(SHORT)
+    argv = ["sweep", f, "--param", "vehicle.mass_kg=0.9", "--seeds", "1", "--out", tmp_path / "out"]
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    try:
+        err = one_line([*argv, "--scheduler", address], capsys)
+    finally:
+        server.close()
+    assert err == f"hsvs: --scheduler {address}: something answered, but not as a Dask scheduler does" + (
+        " (is it a Dask scheduler's address?)\n"
+    )
+    err = one_line([*argv, "--scheduler", "tcp://127.0.0.1:99999"], capsys)
+    assert "port 99999 is not in 1..65535" in err

@@ -275,6 +275,8 @@ def _probe_scheduler(scheduler: str) -> None:
     hold it for ever. The handshake is done here first, under a deadline."""
     from distributed.comm import connect
 
+    _check_address(scheduler)
+
     async def handshake() -> None:
         # connect() retries a refused connection for CONNECT_WAIT_S; the deadline after it
         # is for the handshake of a server that accepted.
@@ -297,11 +299,31 @@ def _probe_scheduler(scheduler: str) -> None:
             f"--scheduler {scheduler}: connected, but no Dask scheduler answered within "
             f"{1.5 * CONNECT_WAIT_S:.0f} s (is it a Dask scheduler's address?)"
         )
-    if failed:  # refused, closed, a reply that is not Dask's, a bad address
+    if failed and not isinstance(failed[0], OSError):
+        # It answered, in another protocol: an HTTP server's reply read as a Dask frame gave
+        # "MemoryError: Unable to allocate 3.07 EiB"; others ValueError, struct.error.
+        raise ConfigError(
+            f"--scheduler {scheduler}: something answered, but not as a Dask scheduler does"
+            " (is it a Dask scheduler's address?)"
+        )
+    if failed:  # refused, closed, no such host
         why = str(failed[0]).splitlines()[0][:120] if str(failed[0]) else ""
         raise ConfigError(
             f"--scheduler {scheduler}: cannot connect ({type(failed[0]).__name__}{': ' * bool(why)}{why})"
         )
+
+
+def _check_address(scheduler: str) -> None:
+    """ConfigError unless `scheduler` is tcp://HOST:PORT with a port in 1..65535 (a bad
+    address found here is not mistaken for a server's reply that is not Dask's)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        port = parse_host_port(parse_address(scheduler)[1])[1]
+    except ValueError as e:
+        raise ConfigError(f"--scheduler {scheduler}: not an address ({str(e)[:120]})") from None
+    if not 0 < port < 65536:
+        raise ConfigError(f"--scheduler {scheduler}: port {port} is not in 1..65535")
 
 
 def describe_call(fn: Callable, args: tuple) -> str:
