@@ -7,6 +7,7 @@ before anything runs) or 3 (a run or its outputs failed, what was computed kept)
 
 import os
 import signal
+import tempfile
 import time
 from pathlib import Path
 
@@ -127,6 +128,7 @@ def test_an_output_folder_replaced_by_a_file_mid_sweep_is_exit_3_with_the_rows_k
             out.write_text("not a folder")
 
     monkeypatch.setattr(table, "append_row", then_replace)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the fresh folder goes here
     argv = ["sweep", f, "--param", "vehicle.mass_kg=0.9,1.0", "--seeds", "1", "--workers", "1"]
     assert main([str(a) for a in [*argv, "--out", out]]) == 3
     err = capsys.readouterr().err
@@ -134,7 +136,8 @@ def test_an_output_folder_replaced_by_a_file_mid_sweep_is_exit_3_with_the_rows_k
     assert "Traceback" not in err
     assert line.startswith(f"hsvs: sweep: {out}/results.csv: cannot be read (Not a directory) after 1 row")
     rescue = Path(line.split("rerun with --out ")[1].removesuffix(" to resume"))
-    assert "1 later row (that table is gone)" in line and rescue.name.startswith("hsvs-sweep-")
+    assert "1 later row (that table is gone)" in line and rescue.parent == tmp_path
+    assert rescue.name.startswith("hsvs-sweep-")
     rows = table.load_table(rescue / "results.csv", COLUMNS, repair=False).rows
     assert [(r["value"], r["status"]) for r in rows] == [("1.0", "ok")]
     monkeypatch.setattr(table, "append_row", append_row)
@@ -181,7 +184,7 @@ def test_a_sweep_whose_every_run_fails_exits_3_in_one_line(tmp_path, capsys):
     assert "Warning" not in got.err and "vehicle.mass_kg=0.9: no run ended ok (1 failed: " in got.out
 
 
-def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_path, capsys):
+def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_path, capsys, monkeypatch):
     """The folder made read-only once the rows are in: sweep.png raised PermissionError
     through `main`'s OSError handler, exit 2; now it is drawn elsewhere, the summary
     printed, and one line says where (exit 3, as `hsvs simulate` does)."""
@@ -192,6 +195,7 @@ def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_p
 
     out = tmp_path / "out"
     out.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the fresh folder goes here
 
     def plot(rows, field, path):
         if path.parent == out:
@@ -203,7 +207,7 @@ def test_a_sweep_plot_its_folder_cannot_take_is_written_elsewhere_and_said(tmp_p
     (problem,) = _print_sweep([row], "vehicle.mass_kg", ["0.9"], out, counts, 1.0, plot, summarize)
     assert problem.startswith(f"--out {out}: sweep.png could not be written there (Permission denied);")
     rescue = Path(problem.split("every output is in ")[1].removesuffix(" instead"))
-    assert (rescue / "sweep.png").is_file()
+    assert rescue.parent == tmp_path and (rescue / "sweep.png").is_file()
     assert f"plot {rescue / 'sweep.png'}" in capsys.readouterr().out
 
 
