@@ -12,7 +12,11 @@ from pydrake.systems.primitives import ZeroOrderHold
 from test_studies import _chain_response
 
 from hsvs_drake.studies.leaf_linear import leaf_model
-from hsvs_drake.studies.loop_model import _periodic_resolvent, _resolvent
+from hsvs_drake.studies.loop_model import _periodic_at, _periodic_parts, _resolvent
+
+
+def _periodic_resolvent(ticks, C, z, read):
+    return _periodic_at(_periodic_parts(ticks, C), z, read)
 
 
 def _steady_state(ticks, C, z, read, periods=1000):
@@ -167,19 +171,30 @@ def test_a_filter_that_takes_the_newest_sample_in_matches_its_simulation(order):
         assert abs(math.degrees(np.angle(ratio))) < 0.05, (hz, ratio)
 
 
-@pytest.mark.parametrize("shape", ["upper", "lower", "full"])
+@pytest.mark.parametrize("shape", ["upper", "lower", "full", "components"])
 def test_the_resolvent_is_the_direct_solve_for_every_form(shape):
-    """A delay line's shift (triangular, in either order) skips the Schur form; the
-    resolvent is C (wI - A)⁻¹ B by numpy's dense solve either way."""
-    from hsvs_drake.studies.loop_model import triangular_form
+    """A triangular A (a delay line's shift, in either order), a full one, and one whose
+    strong components (one-state, with and without a self-loop, and larger) are shuffled
+    (an EKF's hyperperiod map): C (wI - A)⁻¹ B as numpy's dense solve."""
+    from hsvs_drake.studies.loop_model import ShiftedSolver
 
     rng = np.random.default_rng(3)
     n = 60
     A = 0.3 * rng.standard_normal((n, n))
-    A = {"upper": np.triu(A), "lower": np.tril(A), "full": A}[shape]
+    if shape == "components":
+        A = np.triu(A, 1)
+        A[10:26, 10:26] = 0.2 * rng.standard_normal((16, 16))  # a 16-state component
+        A[30:35, 30:35] = 0.2 * rng.standard_normal((5, 5))
+        A[np.arange(40, 50), np.arange(40, 50)] = 0.5  # one-state components with a self-loop
+        order = rng.permutation(n)
+        A = A[np.ix_(order, order)]
+    else:
+        A = {"upper": np.triu(A), "lower": np.tril(A), "full": A}[shape]
     B, C = rng.standard_normal((n, 2)), rng.standard_normal((3, n))
     w = np.exp(1j * np.array([0.01, 0.7, 2.0]))
     expected = np.array([C @ np.linalg.solve(wk * np.eye(n) - A, B) for wk in w])
     np.testing.assert_allclose(_resolvent(A, B, C, w), expected, rtol=1e-9, atol=1e-12)
-    T, Z = triangular_form(A)
-    assert not np.tril(T, -1).any() or shape == "full"
+    levels = len(ShiftedSolver(A).steps)
+    assert levels == {"upper": n, "lower": n, "full": 1}.get(shape, levels)  # solved by components
+    if shape == "components":
+        assert 1 < levels < n

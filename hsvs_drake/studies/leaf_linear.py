@@ -1,6 +1,7 @@
 """The linear model of one leaf system from its own code: central differences through a
-Context of its own (`leaf_model`), and the mean of a leaf's models over the ticks of a
-beat between rates as one periodic model (`periodic_model`).
+Context of its own (`leaf_model`; `leaf_models` at the ticks of a beat, only the columns
+of the inputs and of the states they reach), and the mean of a leaf's models over the
+ticks of a beat between rates as one periodic model (`periodic_model`).
 
 A discrete leaf is taken just before a tick, its inputs fixed to their values there:
 x⁺ = A x + B u from its periodic update, y = C x⁺ + D u from its vector outputs after
@@ -215,30 +216,89 @@ def _point(probe: LeafProbe, x: np.ndarray, u: np.ndarray, update: bool, j: int,
     return np.concatenate([xp, y])
 
 
-def _differences(probe: LeafProbe, update: bool) -> tuple[np.ndarray, ...]:
-    """A, B, C, D of the leaf in `probe` by central differences at its copied state:
-    x⁺ = A x + B u at the tick, y = C x⁺ + D u after it."""
-    x0, u0 = probe.x0, probe.u0
-    nx = len(x0)
-    if update and probe.groups:
-        probe.after_x0 = probe.evaluate(x0, u0, True)[1]
-    J0 = _point(probe, x0, u0, update, -1, 0.0)  # [x⁺, y] at the point itself
-    columns = []
-    for j in range(nx + len(u0)):
-        if j < nx and probe.held[j]:
-            columns.append(np.zeros(len(J0)))
-            continue
-        v = x0[j] if j < nx else u0[j - nx]
-        h = STEP * max(1.0, abs(v))
-        columns.append(_central_difference(probe, j, h, update, J0))
-    J = np.column_stack(columns) if columns else np.zeros((len(J0), 0))
-    J[~np.isfinite(J)] = 0.0
-    J[:nx][probe.held] = 0.0  # held: x⁺ = x at the operating value, no deviation
-    return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
+class Jacobian:
+    """∂[x⁺, y]/∂[x, u] of the leaf in `probe` at its copied state by central differences
+    (`_central_difference`), column by column as they are asked for (`take`; a column
+    not taken is 0): x⁺ = A x + B u at the tick, y = C x⁺ + D u after it."""
+
+    def __init__(self, probe: LeafProbe, update: bool):
+        self.probe, self.update = probe, update
+        self.nx = len(probe.x0)
+        if update and probe.groups:
+            probe.after_x0 = probe.evaluate(probe.x0, probe.u0, True)[1]
+        self.f0 = _point(probe, probe.x0, probe.u0, update, -1, 0.0)  # [x⁺, y] at the point itself
+        self.J = np.zeros((len(self.f0), self.nx + len(probe.u0)))
+        self.taken = np.zeros(self.J.shape[1], dtype=bool)
+
+    def take(self, columns: np.ndarray) -> None:
+        """Differentiate along the entries `columns` of [x, u] not taken yet."""
+        probe, nx = self.probe, self.nx
+        for j in columns:
+            if self.taken[j]:
+                continue
+            self.taken[j] = True
+            if j < nx and probe.held[j]:
+                continue  # held: no deviation
+            v = probe.x0[j] if j < nx else probe.u0[j - nx]
+            column = _central_difference(probe, j, STEP * max(1.0, abs(v)), self.update, self.f0)
+            column[~np.isfinite(column)] = 0.0
+            column[:nx][probe.held] = 0.0  # held: x⁺ = x at the operating value, no deviation
+            self.J[:, j] = column
+
+    def matrices(self) -> tuple[np.ndarray, ...]:
+        """A, B, C, D (views of the columns taken)."""
+        J, nx = self.J, self.nx
+        return J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
+
+
+def take_reached(jacobians: list[Jacobian]) -> np.ndarray:
+    """Take, in every one of a leaf's tick Jacobians, the columns of its inputs and of every
+    state they reach at some tick (breadth first over the union of the ticks' maps); the
+    columns of the other states stay 0.
+
+    No excitation of the loop moves a state that no input of its leaf reaches at any
+    tick, so its column never enters the loop's response (`loop_model` keeps only the
+    states the inputs reach): an EKF's unused queue rows, time stamps and counters, half
+    its state or more, are not differentiated.
+
+    Parameters
+    ----------
+    jacobians : list of Jacobian
+        One leaf's, one per tick (the same ports and sizes).
+
+    Returns
+    -------
+    (nx,) ndarray of bool
+        The states reached.
+    """
+    nx, width = jacobians[0].nx, jacobians[0].J.shape[1]
+    reached = np.zeros(nx, dtype=bool)
+    new = np.arange(nx, width)  # the inputs first
+    while len(new):
+        hit = np.zeros(nx, dtype=bool)
+        for jac in jacobians:
+            jac.take(new)
+            hit |= (jac.J[:nx, new] != 0).any(axis=1)
+        new = np.flatnonzero(hit & ~reached)
+        reached |= hit
+    return reached
+
+
+def _model(name: str, jac: Jacobian, timing: tuple | None) -> LeafModel:
+    probe = jac.probe
+    return LeafModel(
+        name,
+        "discrete" if timing is not None else "feedthrough",
+        [((name, i), n) for i, n in probe.inputs],
+        [((name, i), n) for i, n in probe.outputs],
+        *jac.matrices(),
+        *(timing or (0.0, 0.0, DISCRETE)),
+    )
 
 
 def leaf_model(name: str, system: System, sub: Context, timing: tuple | None) -> tuple[LeafModel, LeafProbe]:
-    """The leaf's linear model from its own code, its state taken from `sub`.
+    """The leaf's linear model from its own code, its state taken from `sub`: every
+    column (`leaf_models` takes only those the loop can use).
 
     Parameters
     ----------
@@ -261,19 +321,31 @@ def leaf_model(name: str, system: System, sub: Context, timing: tuple | None) ->
     probe = LeafProbe(system, sub)
     if timing is not None:
         probe.period = timing[0]
-    A, B, C, D = _differences(probe, timing is not None)
-    model = LeafModel(
-        name,
-        "discrete" if timing is not None else "feedthrough",
-        [((name, i), n) for i, n in probe.inputs],
-        [((name, i), n) for i, n in probe.outputs],
-        A,
-        B,
-        C,
-        D,
-        *(timing or (0.0, 0.0, DISCRETE)),
-    )
-    return model, probe
+    jac = Jacobian(probe, timing is not None)
+    jac.take(np.arange(jac.J.shape[1]))
+    return _model(name, jac, timing), probe
+
+
+def leaf_models(name: str, jacobians: list[Jacobian], timing: tuple | None) -> list[LeafModel]:
+    """One leaf's models at the ticks of its Jacobians, each with the columns of its inputs
+    and of the states they reach at some tick (`take_reached`; the others 0).
+
+    Parameters
+    ----------
+    name : str
+        The leaf's path name.
+    jacobians : list of Jacobian
+        Its Jacobians at its ticks, in order (their probes from `LeafProbe`).
+    timing : (float, float, int) or None
+        As for `leaf_model`.
+
+    Returns
+    -------
+    list of LeafModel
+        One per tick, in order.
+    """
+    take_reached(jacobians)
+    return [_model(name, jac, timing) for jac in jacobians]
 
 
 # Two ticks' maps are the same map when they differ by less than this (relative).
@@ -305,7 +377,10 @@ def periodic_model(models: list[LeafModel]) -> LeafModel:
         return replace(models[0], beat=len(models))
 
     def mean(attr: str) -> np.ndarray:
-        return np.mean([getattr(m, attr) for m in models], axis=0)
+        total = np.zeros_like(getattr(models[0], attr))  # a running sum: no stack of N copies
+        for m in models:
+            total += getattr(m, attr)
+        return total / len(models)
 
     out = replace(models[0], A=mean("A"), B=mean("B"), C=mean("C"), D=mean("D"), beat=len(models))
     scale = 1.0 + max(np.abs(m.A).max(initial=0.0) + np.abs(m.B).max(initial=0.0) for m in models)

@@ -40,10 +40,12 @@ from hsvs_drake.studies.leaf_linear import (
     DISCRETE,
     SAME_MAP,
     UNRESTRICTED,
+    Jacobian,
     LeafModel,
     LeafProbe,
     Port,
     leaf_model,
+    leaf_models,
     periodic_model,
 )
 
@@ -312,16 +314,8 @@ def beat_ticks(period: float, upstream: set[float]) -> int:
     return max(1, min(MAX_BEAT_TICKS, round(beat / fraction(period))))
 
 
-def _time_invariant(system: System, taken: list[LeafModel]) -> bool:
-    """Whether a leaf's map at its next tick is known to be the one it had: a Drake C++
-    block (a hold, a delay line, a linear system: the same map at every tick) whose
-    first two ticks gave the same map. Python leaves are taken at every tick (an EKF's
-    maps differ only at the ticks it fuses)."""
-    if not type(system).__module__.startswith("pydrake") or len(taken) < 2:
-        return False
-    a, b = taken[0], taken[1]
-    if a is b:
-        return True
+def _same_map(a: LeafModel, b: LeafModel) -> bool:
+    """Whether two ticks' models are one map (to `SAME_MAP`, relative)."""
     scale = 1.0 + max(np.abs(getattr(a, k)).max(initial=0.0) for k in "ABCD")
     return all(np.abs(getattr(a, k) - getattr(b, k)).max(initial=0.0) <= SAME_MAP * scale for k in "ABCD")
 
@@ -334,8 +328,12 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
     its models kept as one periodic model (`periodic_model`): a leaf that reads slower or
     unrelated rates (an alpha-beta filter updated when a camera frame is new, an EKF that
     queues a vision sample when it arrives and fuses it ticks later) acts differently from
-    tick to tick, and `loop_model` takes its response over the whole beat. The root simulator is
-    advanced over the beats: `op` is used up.
+    tick to tick, and `loop_model` takes its response over the whole beat. Of each leaf
+    only the columns of its inputs and of the states they reach at some tick are taken
+    (`leaf_linear.take_reached`). A Drake C++ block (a hold, a delay line, a linear
+    system: the same map at every tick) whose first two ticks give one map is kept
+    once; Python leaves are taken at every tick (an EKF's maps differ only at the ticks
+    it fuses). The root simulator is advanced over the beats: `op` is used up.
 
     Parameters
     ----------
@@ -370,24 +368,35 @@ def linearize_loop(op: OperatingPoint) -> list[LeafModel]:
         for k in range(beat_ticks(period, upstream[name])):
             # Ticks of different leaves at one instant must compare equal: to 1 ns.
             pending.append((round(offset + (n + k) * period, 9), order, name))
-    taken: dict[str, list[LeafModel]] = {}
+    jacobians: dict[str, list[Jacobian]] = {}
+    ticks: dict[str, int] = {}
+    once: dict[str, LeafModel] = {}  # C++ blocks whose first two ticks gave one map
     for tick in sorted({p[0] for p in pending}):
         sim.AdvanceTo(max(root.get_time(), tick - BEFORE_TICK_S))
         work = root.Clone()  # this tick's unrestricted updates applied as they are taken
         for _, order, name in sorted(p for p in pending if p[0] == tick):
-            system = flat.leaves[name]
-            if _time_invariant(system, taken.get(name, [])):
-                taken[name].append(taken[name][0])  # the same map: kept once (a delay line's is large)
+            ticks[name] = ticks.get(name, 0) + 1
+            if name in once:
                 continue
+            system = flat.leaves[name]
             sub = system.GetMyMutableContextFromRoot(work)
-            model, probe = leaf_model(name, system, sub, timings[name])
-            taken.setdefault(name, []).append(model)
+            probe = LeafProbe(system, sub)
+            probe.period = timings[name][0]
+            jacobians.setdefault(name, []).append(Jacobian(probe, True))
             if order == UNRESTRICTED:
                 # Drake handles a tick's unrestricted updates before its discrete ones:
                 # the discrete updates of the same tick read what this one wrote.
                 probe.evaluate(probe.x0, probe.u0, True)
                 sub.SetStateAndParametersFrom(probe.context)
-    first = {name: min(p[0] for p in pending if p[2] == name) for name in taken}
-    return models + [
-        replace(periodic_model(taken[name]), start=first[name]) for name in names if name in taken
-    ]
+            if len(jacobians[name]) == 2 and type(system).__module__.startswith("pydrake"):
+                first_two = leaf_models(name, jacobians[name], timings[name])
+                if _same_map(*first_two):
+                    once[name] = first_two[0]  # kept once: a delay line's map is large
+                    del jacobians[name]
+    first = {name: min(p[0] for p in pending if p[2] == name) for name in ticks}
+    for name in names:
+        if name in ticks:
+            taken = [once[name]] * ticks[name] if name in once else None
+            taken = taken or leaf_models(name, jacobians.pop(name), timings[name])
+            models.append(replace(periodic_model(taken), start=first[name]))
+    return models

@@ -16,11 +16,12 @@ block's output a staircase), and only its component at ω is kept (no aliases):
 - a discrete block whose maps differ from tick to tick over its beat (a filter that
   acts only at the ticks with a new sample) is periodic: its state's component at ω is
   the mean over the beat of its periodic steady state, each tick's map with each tick's
-  read (`_periodic_resolvent`);
+  read (`_periodic_parts`);
 - a feedthrough block: Y = D U.
 
 The interconnection is solved as one complex linear system per ω, the chosen input
-entries (the break) driven by the excitation instead of their source.
+entries (the break) driven by the excitation instead of their source; a block's A by its
+Markov parameters if nilpotent (a delay line: exact), else by its strong components.
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.sparse
+from scipy.sparse.csgraph import connected_components
 
 from hsvs_drake.studies.linearize import LeafModel, Port
 
 _CHUNK = 256  # frequencies per batched solve
-_SMALL_STATES = 40  # states up to which back substitution runs over all frequencies at once
 _GRID_TOL = 1e-6  # relative tolerance of "the same period", "a whole multiple"
 
 
@@ -67,10 +68,8 @@ class _Block:
 
 def _reachable(graph: scipy.sparse.csr_matrix, seeds: np.ndarray) -> np.ndarray:
     """(n, k) bool: the states each seed column reaches along `graph` (itself included).
-
-    Breadth first, one sparse product per step: a delay line of a thousand steps (a
-    0.2 s link at 1 kHz, 14 entries wide) is a thousand cheap steps, where the dense
-    closure I + A + A² + … of its 14000 states would not fit in memory."""
+    Breadth first, one sparse product per step: the dense closure I + A + A² + … of a
+    long delay line's thousands of states would not fit in memory."""
     seen = seeds.copy()
     frontier = seeds
     while frontier.any():
@@ -79,49 +78,80 @@ def _reachable(graph: scipy.sparse.csr_matrix, seeds: np.ndarray) -> np.ndarray:
     return seen
 
 
-def triangular_form(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T, Z), A = Z T Zᴴ with T upper triangular: A itself when it is triangular already
-    (a delay line's shift, in its order or reversed: exact, and no O(n³) Schur of its
-    hundreds of states), else A's complex Schur form."""
-    if not np.tril(A, -1).any():
-        return A.astype(complex), np.eye(len(A))
-    if not np.triu(A, 1).any():
-        Z = np.eye(len(A))[::-1]  # reversed order: lower triangular becomes upper
-        return (Z.T @ A @ Z).astype(complex), Z
-    return scipy.linalg.schur(A.astype(complex), output="complex")
+class ShiftedSolver:
+    """Y with (w_k I - M) Y_k = R_k for many w_k, M taken by its strong components:
+    block triangular in their order, solved level by level (a level reads only lower
+    ones: one sparse product), a one-state component by a division, a larger one by its
+    own Schur form. An EKF's hyperperiod map (367 states: one 16-state component and its
+    IMU buffer's shift register, 6000 nonzeros) is a few sparse products per frequency,
+    where the Schur form of the whole was a dense 367² triangular solve per frequency."""
+
+    def __init__(self, M: np.ndarray):
+        self.n = n = len(M)
+        self.steps = []  # per level: (states, their reads of lower levels, one-state, larger)
+        if not n:
+            return
+        count, label = connected_components(scipy.sparse.csr_matrix(M != 0), connection="strong")
+        i, j = np.nonzero(M)
+        out = label[i] != label[j]  # entries between components
+        reads = scipy.sparse.csr_matrix((np.ones(out.sum()), (label[i[out]], label[j[out]])), (count, count))
+        reads.data[:] = 1.0  # repeated entries were summed
+        level = np.zeros(count)
+        for _ in range(count):  # one level above the highest it reads (the components: a DAG)
+            higher = reads.multiply(level[None, :] + 1.0).max(axis=1).toarray().ravel()
+            if np.array_equal(higher, level):
+                break
+            level = higher
+        between = scipy.sparse.csr_matrix((M[i[out], j[out]].astype(complex), (i[out], j[out])), (n, n))
+        sizes = np.bincount(label, minlength=count)
+        for lv in np.unique(level):
+            comps = np.flatnonzero(level == lv)
+            states = np.flatnonzero(np.isin(label, comps))
+            one = np.flatnonzero(sizes[label[states]] == 1)
+            blocks = []
+            for c in comps[sizes[comps] > 1]:
+                pos = np.flatnonzero(label[states] == c)
+                T, Z = scipy.linalg.schur(
+                    M[np.ix_(states[pos], states[pos])].astype(complex), output="complex"
+                )
+                blocks.append((pos, T, Z))
+            lower = between[states]
+            if lower.nnz > 0.1 * len(states) * n:  # dense rows: BLAS, not CSR
+                lower = lower.toarray()
+            self.steps.append((states, lower, one, M[states[one], states[one]], blocks))
+
+    def solve(self, w: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """(K, n, m) Y for (K,) w and (K, n, m) R."""
+        K, m = len(w), R.shape[2]
+        Y = np.zeros((self.n, K * m), dtype=complex)  # state-major: sparse products on the left
+        for states, lower, one, d, blocks in self.steps:
+            rhs = R[:, states, :].transpose(1, 0, 2).reshape(len(states), -1) + lower @ Y
+            Y[states[one]] = rhs[one] / np.repeat(w[None, :] - d[:, None], m, axis=1)
+            for pos, T, Z in blocks:  # (wI - Z T Zᴴ) y = b: (wI - T) Zᴴ y = Zᴴ b
+                zb = (Z.conj().T @ rhs[pos]).reshape(-1, K, m).transpose(1, 0, 2)
+                Y[states[pos]] = Z @ _shifted_solve(T, w, zb).transpose(1, 0, 2).reshape(len(pos), K * m)
+        return Y.reshape(self.n, K, m).transpose(1, 0, 2)
 
 
-def _resolvent(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray, form: tuple | None = None
-) -> np.ndarray:
-    """(K, ny, nu) C (w_k I - A)⁻¹ B for every w_k, through A = Z T Zᴴ (T upper
-    triangular, `triangular_form`, or `form` if given): (wI - T) Y = Zᴴ B."""
-    T, Z = form if form is not None else triangular_form(A)
-    R, CZ = Z.conj().T @ B, C @ Z
-    return CZ @ _shifted_solve(T, w, np.broadcast_to(R, (len(w), *R.shape)))
+def _resolvent(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(K, ny, nu) C (w_k I - A)⁻¹ B for every w_k (`ShiftedSolver`)."""
+    return C @ ShiftedSolver(A).solve(w, np.broadcast_to(B, (len(w), *B.shape)))
 
 
 def _shifted_solve(T: np.ndarray, w: np.ndarray, R: np.ndarray) -> np.ndarray:
     """(K, n, m) Y with (w_k I - T) Y_k = R_k, T upper triangular: back substitution,
-    row by row over all w at once for a small T, one LAPACK triangular solve per w for a
-    large one (a delay line's hundreds of states)."""
+    row by row over all w at once (T is one strong component of a `ShiftedSolver`)."""
     n = len(T)
     Y = np.zeros(R.shape, dtype=complex)
-    if n > _SMALL_STATES:
-        eye = np.eye(n)
-        for k in range(len(w)):
-            Y[k] = scipy.linalg.solve_triangular(w[k] * eye - T, R[k], check_finite=False)
-        return Y
     for i in range(n - 1, -1, -1):
         rest = T[i, i + 1 :] @ Y[:, i + 1 :, :] if i + 1 < n else 0.0
         Y[:, i, :] = (R[:, i, :] + rest) / (w - T[i, i])[:, None]  # row i of (wI - T) Y = R
     return Y
 
 
-def _periodic_resolvent(
-    ticks: list[tuple[np.ndarray, np.ndarray]], C: np.ndarray, z: np.ndarray, read: np.ndarray
-) -> np.ndarray:
-    """(K, ny, nu) C mean_k ξ_k(z): the component at z of a periodic block's states.
+def _periodic_parts(ticks: list[tuple[np.ndarray, np.ndarray]], C: np.ndarray) -> tuple:
+    """What no frequency changes of C mean_k ξ_k(z), the component at z of a periodic
+    block's states (`_periodic_at`; once per model, not per chunk and axis).
 
     x_{k+1} = A_k x_k + B_k u_k over the N ticks of a period, the input entry m read at
     tick k as u_k = z^k read[k, m] u (its value's age at that tick, `LoopModel._reads`),
@@ -131,21 +161,13 @@ def _periodic_resolvent(
     Φ_k = A_{k-1}⋯A_0 and Φ_{k,i} = A_{k-1}⋯A_i:
         ξ_0 = (z^N I - Φ_N)⁻¹ Σ_i z^i Φ_{N,i+1} B_i W_i      (periodicity ξ_N = ξ_0)
         ξ_k = z^{-k} Φ_k ξ_0 + Σ_{i<k} z^{-(k-i)} Φ_{k,i+1} B_i W_i
-    For N = 1 and read = 1 it is C (zI - A)⁻¹ B (`_resolvent`).
-
-    Parameters
-    ----------
-    ticks : list of (A_k, B_k)
-        The maps at the N ticks, in order.
-    C : (ny, n) ndarray
-    z : (K,) ndarray of complex
-        e^{jωT}.
-    read : (K, N, nu) ndarray of complex
-        Each input entry's read at each tick, relative to z^k u.
-    """
+    For N = 1 and read = 1 it is C (zI - A)⁻¹ B (`_resolvent`). `ticks`: the N ticks'
+    (A_k, B_k) in order; C (ny, n). Returns a `ShiftedSolver` of Φ_N, Φ_{N,i+1} B_i,
+    C Φ_k and the lags C Φ_{i+d,i+1} B_i."""
     N, n = len(ticks), len(ticks[0][0])
-    Phi = [np.eye(n)]  # Φ_k
-    for A, _ in ticks:
+    maps = [scipy.sparse.csr_matrix(A) for A, _ in ticks]  # an EKF's: mostly its buffer's shift
+    Phi = [scipy.sparse.identity(n, format="csr")]  # Φ_k
+    for A in maps:
         Phi.append(A @ Phi[-1])
     # Φ_{N,i+1} B_i, and C Φ_{i+d,i+1} B_i for each i and lag d >= 1.
     tail = []
@@ -154,20 +176,60 @@ def _periodic_resolvent(
         v = ticks[i][1]
         for k in range(i + 1, N):
             lag[i, k - i] = C @ v
-            v = ticks[k][0] @ v
+            v = maps[k] @ v
         tail.append(v)
-    T, Z = scipy.linalg.schur(Phi[N].astype(complex), output="complex")
-    K, ny, nu = len(z), C.shape[0], read.shape[2]
+    tails = np.array(tail, dtype=complex).transpose(2, 0, 1)  # (nu, N, n)
+    CP = np.array([(P.T @ C.T).T for P in Phi[:N]]).reshape(N, -1)  # (N, ny n) C Φ_k
+    return ShiftedSolver(Phi[N].toarray()), tails, CP, lag.transpose(1, 0, 2, 3).reshape(N, -1), C.shape[0]
+
+
+def _periodic_at(parts: tuple, z: np.ndarray, read: np.ndarray) -> np.ndarray:
+    """(K, ny, nu) C mean_k ξ_k(z) at z (K,) = e^{jωT} from `_periodic_parts`, read (K, N, nu)
+    each input entry's read at each tick relative to z^k u."""
+    solver, tails, CP, lags, ny = parts
+    K, N, nu = read.shape
+    n = solver.n
     zi = z[:, None] ** np.arange(N)[None, :]  # (K, N) z^i
     # Sums over ticks as matrix products (BLAS), not multi-operand einsum loops.
-    ZT = (Z.conj().T @ np.array(tail, dtype=complex)).transpose(2, 0, 1)  # (nu, N, n)
-    r = np.matmul((zi[:, :, None] * read).transpose(2, 0, 1), ZT).transpose(1, 2, 0)  # Σ_i z^i Zᴴ Φ B_i W_i
-    Y = _shifted_solve(T, z**N, r)  # (z^N I - T) Y = r
-    CPZ = np.array([C @ P for P in Phi[:N]]) @ Z  # (N, ny, n) C Φ_k Z
-    left = ((1.0 / zi) @ CPZ.reshape(N, -1)).reshape(K, ny, n)  # Σ_k z^-k C Φ_k Z
-    by_lag = ((1.0 / zi) @ lag.transpose(1, 0, 2, 3).reshape(N, -1)).reshape(K, N, ny, nu)
+    r = np.matmul((zi[:, :, None] * read).transpose(2, 0, 1), tails).transpose(1, 2, 0)  # Σ_i z^i Φ B_i W_i
+    Y = solver.solve(z**N, r)  # (z^N I - Φ_N) Y = r
+    left = ((1.0 / zi) @ CP).reshape(K, ny, n)  # Σ_k z^-k C Φ_k
+    by_lag = ((1.0 / zi) @ lags).reshape(K, N, ny, nu)
     direct = np.einsum("kim,kiym->kym", read, by_lag)  # Σ_i W_i Σ_d z^-d C Φ_{i+d,i+1} B_i
     return (left @ Y + direct) / N
+
+
+def _markov(A: scipy.sparse.csr_matrix, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lags (L,), H (L, ny, nu)): the nonzero Markov parameters H_i = C A^{lags_i} B of a
+    nilpotent A (an acyclic graph, `_acyclic`: a delay line's shift register, any FIR),
+    C (wI - A)⁻¹ B = Σ_k C A^k B w^{-(k+1)} exactly, the sum ending where A^k B is 0 (at
+    the longest path). One sparse product per step: a 0.2 s delay line's 2800 states are
+    200 steps of 14 columns, where its dense solve was 2800² per frequency."""
+    lags, H, v = [], [], np.asarray(B, dtype=float)
+    for k in range(len(B) + 1):
+        if not v.any():  # past the longest path
+            break
+        if (h := C @ v).any():
+            lags.append(k)
+            H.append(h)
+        v = A @ v
+    return np.array(lags, dtype=int), np.array(H).reshape(len(H), C.shape[0], B.shape[1])
+
+
+def _acyclic(graph: scipy.sparse.csr_matrix) -> bool:
+    """Whether a state graph has no cycle (no self-loop, each strong component one
+    state): its A is nilpotent, whatever its values."""
+    strong = connected_components(graph, connection="strong")[0]
+    return strong == graph.shape[0] and not graph.diagonal().any()
+
+
+def _time_invariant(part: tuple, w: np.ndarray) -> np.ndarray:
+    """(K, ny, nu) C (w_k I - A)⁻¹ B from `LoopModel._prepared`'s "fir" or "solve" part."""
+    if part[0] == "fir":  # Σ_i H_i w^{-(lags_i + 1)}
+        _, lags, H = part
+        return (w[:, None] ** -(lags[None, :] + 1.0) @ H.reshape(len(H), -1)).reshape(len(w), *H.shape[1:])
+    _, solver, B, C = part
+    return C @ solver.solve(w, np.broadcast_to(B, (len(w), *B.shape)))
 
 
 def _depends(m: LeafModel, graph: scipy.sparse.csr_matrix) -> np.ndarray:
@@ -210,7 +272,7 @@ class LoopModel:
                 _Block(m, rows.astype(int), np.array(cols, dtype=int), _depends(m, graph), graph)
             )
         self.grid = self._grids()
-        self._forms: dict[tuple, tuple] = {}
+        self._parts: dict[tuple, tuple] = {}  # `_prepared`, per block, rows and columns
 
     def entry(self, port: Port, k: int) -> int:
         """Global signal index of entry `k` of output `port`."""
@@ -259,37 +321,47 @@ class LoopModel:
             out[:, :, j] = np.exp(-s[:, None] * age[None, :]) / (T * zoh(s, Ts))[:, None]
         return out
 
-    def _form(self, b: _Block, states: np.ndarray, A: np.ndarray) -> tuple:
-        """`triangular_form` of block `b`'s A on `states`, computed once per LoopModel
-        (every chunk of frequencies and every axis asks for the same)."""
-        key = (id(b), states.tobytes())
-        if key not in self._forms:
-            self._forms[key] = triangular_form(A)
-        return self._forms[key]
+    def _prepared(self, b: _Block, rows: np.ndarray, cols: np.ndarray) -> tuple:
+        """(D, part): what block `b`'s transfer from inputs `cols` to outputs `rows` needs
+        that no frequency changes, once per LoopModel (every chunk and axis asks for it).
+        On the states the inputs reach and the outputs read: ("periodic", `_periodic_parts`),
+        ("fir", `_markov`) for a nilpotent A (a delay line), else ("solve", `ShiftedSolver`, B, C)."""
+        key = (id(b), rows.tobytes(), cols.tobytes())
+        if key in self._parts:
+            return self._parts[key]
+        m = b.model
+        states = np.flatnonzero(
+            _reachable(b.graph, (m.B[:, cols] != 0).any(axis=1)[:, None])[:, 0]
+            & (_reachable(b.graph.T.tocsr(), (m.C[rows] != 0).any(axis=0)[:, None])[:, 0])
+        )
+        B, C = m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
+        if m.kind == "discrete" and m.ticks:
+            ticks = [(Ak[np.ix_(states, states)], Bk[np.ix_(states, cols)]) for Ak, Bk in m.ticks]
+            part = ("periodic", _periodic_parts(ticks, C))
+        elif _acyclic(b.graph[states][:, states]):
+            part = ("fir", *_markov(scipy.sparse.csr_matrix(m.A)[states][:, states], B, C))
+        else:
+            part = ("solve", ShiftedSolver(m.A[np.ix_(states, states)]), B, C)
+        self._parts[key] = (m.D[np.ix_(rows, cols)].astype(complex), part)
+        return self._parts[key]
 
     def _transfer(self, b: _Block, rows: np.ndarray, cols: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(K, len(rows), len(cols)) of block `b`'s output entries `rows` per input `cols`."""
         m = b.model
-        D = m.D[np.ix_(rows, cols)].astype(complex)
         if m.kind == "feedthrough" or not m.A.size:
+            D = m.D[np.ix_(rows, cols)].astype(complex)
             return np.broadcast_to(D, (len(s), *D.shape))
-        # The states the inputs reach and the outputs read, only.
-        states = (
-            _reachable(b.graph, (m.B[:, cols] != 0).any(axis=1)[:, None])[:, 0]
-            & (_reachable(b.graph.T.tocsr(), (m.C[rows] != 0).any(axis=0)[:, None])[:, 0])
-        )
-        A, B, C = m.A[np.ix_(states, states)], m.B[np.ix_(states, cols)], m.C[np.ix_(rows, states)]
+        D, part = self._prepared(b, rows, cols)
         if m.kind == "continuous":
-            return _resolvent(A, B, C, s, self._form(b, states, A)) + D
+            return _time_invariant(part, s) + D
         T = m.period
         w = np.exp(s * T)  # z
         scale = T * zoh(s, T) * w  # T ZOH_T z
         reads = self._reads(b, s)[:, :, cols]
-        if m.ticks:  # periodic: each tick's map with each tick's reads
-            ticks = [(Ak[np.ix_(states, states)], Bk[np.ix_(states, cols)]) for Ak, Bk in m.ticks]
-            G = _periodic_resolvent(ticks, C, w, reads)
+        if part[0] == "periodic":  # each tick's map with each tick's reads
+            G = _periodic_at(part[1], w, reads)
         else:  # time-invariant: what it reads over the beat, its component at ω
-            G = _resolvent(A, B, C, w, self._form(b, states, A)) * reads.mean(axis=1)[:, None, :]
+            G = _time_invariant(part, w) * reads.mean(axis=1)[:, None, :]
         return scale[:, None, None] * G + D
 
     def response(self, omega: np.ndarray, inject: list[tuple[Port, int]], measure: int) -> np.ndarray:

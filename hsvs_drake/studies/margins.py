@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import control
@@ -41,6 +41,8 @@ class DerivedLoop:
     model: LoopModel
     sinks: list[tuple[str, int]]  # leaf input ports the cascade's relative_state feeds
     source: tuple[str, int]  # the leaf output port that feeds them
+    # L(jω) by (axis, ω): `hsvs margins` reads the margins and draws the plots on one grid.
+    responses: dict[tuple[str, bytes], np.ndarray] = field(default_factory=dict)
 
 
 _CACHE: dict[tuple, DerivedLoop] = {}
@@ -116,9 +118,13 @@ def loop_response(
         L(jω), dimensionless (m per m).
     """
     loop = derived_loop(scenario, blocks)
-    k = REL_P_BT.start + AXES.index(axis)
-    inject = [(sink, k) for sink in loop.sinks]
-    return -loop.model.response(np.asarray(omega, float), inject, loop.model.entry(loop.source, k))
+    omega = np.asarray(omega, float)
+    key = (axis, omega.tobytes())
+    if key not in loop.responses:
+        k = REL_P_BT.start + AXES.index(axis)
+        inject = [(sink, k) for sink in loop.sinks]
+        loop.responses[key] = -loop.model.response(omega, inject, loop.model.entry(loop.source, k))
+    return loop.responses[key].copy()
 
 
 def position_loop(
