@@ -124,6 +124,13 @@ def test_a_field_the_rules_call_inactive_leaves_the_run_as_it_is(mode):
         ("vision_ekf", "camera: {mode: features, read_noise_dn: 3.0}", "camera.read_noise_dn"),
         ("vision_ekf", "vision: {smoothing: none, moving_average_order: 3}", "vision.moving_average_order"),
         ("vision", "position_source: ekf", "position_source"),
+        (
+            "vision",
+            "controller: {rate_gyro: imu}\nimu: {accel_noise_density: 0.5}",
+            "imu.accel_noise_density",
+        ),
+        ("vision", "controller: {rate_gyro: imu}\nimu: {accel_saturation: 50.0}", "imu.accel_saturation"),
+        ("vision", "imu: {gyro_noise_density: 0.001}", "imu.gyro_noise_density"),
     ],
 )
 def test_a_file_that_sets_an_inactive_field_is_one_line_naming_it(tmp_path, mode, text, field):

@@ -61,6 +61,15 @@ CAMERA_UNCERTAINTY = (
 # IMU's); `feedback: vision` reads only the time between captures, which a constant
 # offset leaves as it is (a 50 ms offset moved p_BT by 1e-12 mm: rounding).
 CLOCK_OFFSET = ("uncertainty.camera_imu_time_offset_ms", "uncertainty.camera_imu_time_offset_sigma_ms")
+# The accelerometer's errors and range: with `feedback: vision` the IMU gives the rate loop
+# its gyro alone (controller.rate_gyro: imu; `loop/diagram.py` wires no accelerometer), so
+# only vision_ekf's EKF reads the accelerometer (a log byte-identical with 0.5 m/s²/√Hz).
+ACCELEROMETER = (
+    "imu.accel_noise_density",
+    "imu.accel_bias_random_walk",
+    "imu.accel_turn_on_bias",
+    "imu.accel_saturation",
+)
 
 
 def _vision(s) -> bool:
@@ -199,6 +208,17 @@ RULES: tuple[Rule, ...] = (
     ),
     *((f, _vision, lambda s: "feedback: truth has no camera") for f in CAMERA_UNCERTAINTY),
     *((f, _ekf, _no_clock) for f in CLOCK_OFFSET),
+    *(
+        (
+            f,
+            _ekf,
+            lambda s: (
+                "with feedback: vision the rate loop reads the IMU's gyro alone (imu.gyro_*); "
+                "only vision_ekf's EKF reads the accelerometer"
+            ),
+        )
+        for f in ACCELEROMETER
+    ),
     ("uncertainty.imu_rotation_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
     ("uncertainty.imu_rotation_sigma_deg", _imu, lambda s: f"feedback: {s.feedback} has no IMU"),
 )
