@@ -131,6 +131,11 @@ def test_a_field_the_rules_call_inactive_leaves_the_run_as_it_is(mode):
         ),
         ("vision", "controller: {rate_gyro: imu}\nimu: {accel_saturation: 50.0}", "imu.accel_saturation"),
         ("vision", "imu: {gyro_noise_density: 0.001}", "imu.gyro_noise_density"),
+        (
+            "truth",
+            "controller: {ki_rate: [0, 0, 0], rate_integrator_limit: [1.0, 1.0, 1.0]}",
+            "controller.rate_integrator_limit",
+        ),
     ],
 )
 def test_a_file_that_sets_an_inactive_field_is_one_line_naming_it(tmp_path, mode, text, field):

@@ -206,6 +206,11 @@ RULES: tuple[Rule, ...] = (
         lambda s: any(k != 0 for k in s.controller.kd_velocity),
         lambda s: "controller.kd_velocity is zero (no D term to filter)",
     ),
+    (
+        "controller.rate_integrator_limit",
+        lambda s: any(k != 0 for k in s.controller.ki_rate),
+        lambda s: "controller.ki_rate is zero (no I term to limit)",
+    ),
     *((f, _vision, lambda s: "feedback: truth has no camera") for f in CAMERA_UNCERTAINTY),
     *((f, _ekf, _no_clock) for f in CLOCK_OFFSET),
     *(
