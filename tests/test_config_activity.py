@@ -150,3 +150,16 @@ def test_param_names_the_field_that_acts_instead():
     with pytest.raises(ConfigError, match=r"link\.delay_s has no effect here: .*vision\.transport_delay_s"):
         apply_value(s, "link.delay_s", "0.2")
     assert apply_value(s, "vision.transport_delay_s", "0.2").vision.transport_delay_s == 0.2
+
+
+def test_the_features_camera_runs_at_2_khz_and_still_refuses_an_exposure(tmp_path):
+    path = tmp_path / "s.yaml"
+    fast = "feedback: vision\ncamera: {rate_hz: 2500, mode: features}\nvision: {processing_delay_s: 0.0003}\n"
+    path.write_text(fast)
+    assert load_scenario(path).camera.rate_hz == 2500
+    path.write_text(fast.replace("mode: features", "mode: features, exposure_s: 0.0001"))
+    with pytest.raises(ConfigError, match="camera.exposure_s has no effect here: with camera.mode: features"):
+        load_scenario(path)
+    path.write_text(fast.replace("mode: features", "mode: image"))  # an image is exposed: 0.5 ms > 0.4 ms
+    with pytest.raises(ConfigError, match=r"camera\.exposure_s: 0\.0005 is not allowed; must be shorter"):
+        load_scenario(path)

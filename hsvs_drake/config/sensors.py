@@ -74,7 +74,9 @@ class CameraConfig:
                 f"{where}spurious_spots_per_frame: reflections are rendered light; they have no effect with "
                 f"{where}mode: features (use mode: image)"
             )
-        if self.exposure_s >= 1.0 / self.rate_hz:
+        # Only a rendered frame is exposed: a feature-level camera has no exposure to fit
+        # in the frame period (and at 2 kHz and above the default 0.5 ms would not).
+        if self.mode == "image" and self.exposure_s >= 1.0 / self.rate_hz:
             raise ConfigError(
                 f"{where}exposure_s: {self.exposure_s!r} is not allowed; must be shorter than 1/rate_hz"
             )
