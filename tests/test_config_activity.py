@@ -4,6 +4,8 @@ to another allowed value leaves a short run's log exactly as it was."""
 
 import copy
 import dataclasses as dc
+import pickle
+import re
 import textwrap
 
 import numpy as np
@@ -14,6 +16,7 @@ from hsvs_drake.config.activity import RULES, inactive_reason
 from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.config.validation import validate
 from hsvs_drake.sim.simulate import run
+from hsvs_drake.studies.identity import scenario_identity
 
 from conftest import DIAGRAMS
 
@@ -163,3 +166,64 @@ def test_the_features_camera_runs_at_2_khz_and_still_refuses_an_exposure(tmp_pat
     path.write_text(fast.replace("mode: features", "mode: image"))  # an image is exposed: 0.5 ms > 0.4 ms
     with pytest.raises(ConfigError, match=r"camera\.exposure_s: 0\.0005 is not allowed; must be shorter"):
         load_scenario(path)
+
+
+# --- a file's field that a --param or grid value switches off --------------------------
+
+EKF_WITH_LINK = "feedback: vision_ekf\nlink: {delay_s: 0.01}\n"
+VISION_WITH_ORDER = "feedback: vision\nvision: {moving_average_order: 5}\n"
+
+
+@pytest.mark.parametrize(
+    "text, param, value, expected",
+    [
+        (EKF_WITH_LINK, "feedback", "vision", r"link\.delay_s \(set in the scenario file\) has no effect here: "
+         r"feedback: vision has no serial link: its latency is vision\.transport_delay_s"),
+        (VISION_WITH_ORDER, "vision.smoothing", "none",
+         r"vision\.moving_average_order \(set in the scenario file\) has no effect here: vision\.smoothing is none"),
+        ("feedback: vision\ncontroller: {rate_gyro: imu}\nimu: {gyro_noise_density: 0.001}\n",
+         "controller.rate_gyro", "ideal", r"imu\.gyro_noise_density \(set in the scenario file\) has no effect"),
+        ("feedback: truth\ncontroller: {rate_integrator_limit: [5.0, 5.0, 5.0]}\n", "controller.ki_rate[0]", "0",
+         None),  # the other axes' I terms still act: the limit does
+    ],
+)  # fmt: skip
+def test_a_param_that_switches_off_a_field_the_file_set_is_refused(tmp_path, text, param, value, expected):
+    path = tmp_path / "s.yaml"
+    path.write_text(text)
+    s = load_scenario(path)
+    if expected is None:
+        apply_value(s, param, value)
+        return
+    with pytest.raises(ConfigError, match=rf"^--param {re.escape(param)}={value}: {expected}"):
+        apply_value(s, param, value)
+
+
+def test_only_the_fields_the_user_wrote_are_checked_not_the_defaults(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("feedback: vision_ekf\n")  # link, ekf, imu at their defaults
+    assert apply_value(load_scenario(path), "feedback", "vision").feedback == "vision"
+    assert apply_value(Scenario(feedback="vision_ekf"), "feedback", "vision").feedback == "vision"
+
+
+def test_a_field_an_earlier_param_set_is_named_with_that_param(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("feedback: vision\n")
+    s = apply_value(load_scenario(path), "vision.moving_average_order", "3")
+    with pytest.raises(
+        ConfigError, match=r"moving_average_order \(set in --param vision\.moving_average_order=3\)"
+    ):
+        apply_value(s, "vision.smoothing", "low_pass")
+
+
+def test_what_the_user_wrote_is_not_part_of_a_runs_identity(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(VISION_WITH_ORDER)
+    s = load_scenario(path)
+    bare = copy.deepcopy(s)
+    bare.user_set = ()
+    assert s.user_set == (
+        ("feedback", "the scenario file"),
+        ("vision.moving_average_order", "the scenario file"),
+    )
+    assert scenario_identity(s, 1) == scenario_identity(bare, 1)
+    assert pickle.loads(pickle.dumps(s)).user_set == s.user_set  # a spawn worker checks the same

@@ -261,6 +261,17 @@ def check_active(scenario, paths: Iterable[str], where: str = "") -> None:
             raise ConfigError(f"{where}{path} has no effect here: {reason}")
 
 
+def check_user_set(scenario) -> None:
+    """ConfigError naming the first field the user wrote (`Scenario.user_set`: in the file,
+    or by an earlier `--param`) that has no effect in `scenario`, and where it was written:
+    a `--param` or grid value that switches a field off is refused as the same edit in the
+    file would be. Defaults the user did not write are not checked."""
+    for path, where in scenario.user_set:
+        reason = inactive_reason(scenario, path)
+        if reason is not None:
+            raise ConfigError(f"{path} (set in {where}) has no effect here: {reason}")
+
+
 def set_paths(raw: object) -> list[str]:
     """The `section.field` paths a raw scenario mapping sets (top-level fields as named)."""
     if not isinstance(raw, dict):

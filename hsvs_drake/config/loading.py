@@ -70,7 +70,9 @@ def load_scenario(filename: str | Path) -> Scenario:
         if not scenario.name:
             scenario.name = _stem_text(path)
         validate(scenario)
-        check_active(scenario, set_paths(raw))
+        written = set_paths(raw)
+        check_active(scenario, written)
+        scenario.user_set = tuple((p, "the scenario file") for p in written)
     return scenario
 
 

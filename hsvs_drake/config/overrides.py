@@ -6,7 +6,7 @@ import copy
 import dataclasses as dc
 import typing
 
-from hsvs_drake.config.activity import check_active
+from hsvs_drake.config.activity import check_active, check_user_set
 from hsvs_drake.config.rules import ConfigError
 from hsvs_drake.config.scenario import Scenario
 from hsvs_drake.config.validation import validate
@@ -122,8 +122,10 @@ def apply_value(scenario: Scenario, path: str, value: str) -> Scenario:
     try:
         validate(s)
         check_active(s, [path])
+        check_user_set(s)  # a field the file set that this value switches off
     except ConfigError as e:
         raise ConfigError(f"--param {path}={value}: {e}") from None
+    s.user_set = (*((p, w) for p, w in s.user_set if p != path), (path, f"--param {path}={value}"))
     return s
 
 

@@ -82,6 +82,12 @@ class Scenario:
     evaluation: EvaluationConfig = dc.field(default_factory=EvaluationConfig)
     wind: WindConfig = dc.field(default_factory=WindConfig)
     uncertainty: UncertaintyConfig = dc.field(default_factory=UncertaintyConfig)
+    # The fields the user wrote, ((path, where), ...): the file's (`load_scenario`), then each
+    # `--param` or grid value's (`apply_value`), so that a later value that makes one of them
+    # inactive is refused as the same edit in the file would be. Not a schema field (no
+    # annotation): outside `dc.asdict`, so no run's identity changes; deepcopy and pickling
+    # keep it. The class's empty tuple stands for a scenario built in code.
+    user_set = ()
 
     def check_together(self, where: str = "") -> None:
         """The rules that relate fields of different sections."""
