@@ -298,3 +298,16 @@ def test_a_number_too_large_for_a_float_is_one_line(tmp_path):
     f.write_text("vehicle: {mass_kg: " + "9" * 400 + "}\n")
     with pytest.raises(ConfigError, match=r"vehicle\.mass_kg: 9+… is too large for a number$"):
         load_scenario(f)
+
+
+def test_a_log_of_more_than_a_million_samples_is_refused():
+    s = Scenario()
+    s.simulation.duration_s, s.simulation.log_rate_hz = 3600.0, 100_000
+    with pytest.raises(
+        ConfigError,
+        match=r"^simulation\.log_rate_hz: 100000 over duration_s 3600\.0 makes 3\.6e\+08 log samples; "
+        r"at most 1,000,000 \(about 2 GB of memory\)",
+    ):
+        validate(s)
+    s.simulation.log_rate_hz = 250  # an hour at the default rate: 900 000 samples
+    validate(s)
