@@ -1,5 +1,7 @@
 """Scenario loading: every shipped file loads; bad files give one line naming the field."""
 
+import dataclasses as dc
+import re
 import subprocess
 import sys
 
@@ -298,6 +300,30 @@ def test_a_number_too_large_for_a_float_is_one_line(tmp_path):
     f.write_text("vehicle: {mass_kg: " + "9" * 400 + "}\n")
     with pytest.raises(ConfigError, match=r"vehicle\.mass_kg: 9+… is too large for a number$"):
         load_scenario(f)
+
+
+def _numbers(section: str) -> list[str]:
+    """The float and float-list fields of one section of the schema."""
+    node = getattr(Scenario(), section)
+    return [
+        f"{section}.{f.name}"
+        for f in dc.fields(node)
+        if isinstance(getattr(node, f.name), float)
+        or (isinstance(getattr(node, f.name), list) and isinstance(getattr(node, f.name)[0], float))
+    ]
+
+
+@pytest.mark.parametrize("path", [p for s in ("imu", "baro", "ekf") for p in _numbers(s)])
+def test_vehicle_imu_baro_and_ekf_numbers_have_a_finite_bound(path):
+    """1e300 is refused by the field's own rule (it overflowed the EKF, or drew a rotation
+    that is no number), in one line naming it."""
+    section, name = path.split(".")
+    s = Scenario(feedback="vision_ekf")
+    node = getattr(s, section)
+    old = getattr(node, name)
+    setattr(node, name, [1e300] * len(old) if isinstance(old, list) else 1e300)
+    with pytest.raises(ConfigError, match=rf"^{re.escape(path)}(\[0\])?: 1e\+300 is not allowed; must be "):
+        validate(s)
 
 
 def test_a_log_of_more_than_a_million_samples_is_refused():

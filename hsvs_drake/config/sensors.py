@@ -90,14 +90,29 @@ class ImuConfig:
     """
 
     rate_hz: int = checked(250, RATE_HZ)  # Hz, paper §6.4
-    accel_noise_density: float = checked(0.003, NONNEGATIVE)  # m/s²/√Hz, white noise
-    gyro_noise_density: float = checked(0.0003, NONNEGATIVE)  # rad/s/√Hz, white noise
-    accel_bias_random_walk: float = checked(0.0004, NONNEGATIVE)  # m/s³/√Hz
-    gyro_bias_random_walk: float = checked(0.00002, NONNEGATIVE)  # rad/s²/√Hz
-    accel_turn_on_bias: float = checked(0.05, NONNEGATIVE)  # m/s², sigma of the bias drawn at start
-    gyro_turn_on_bias: float = checked(0.002, NONNEGATIVE)  # rad/s, sigma of the bias drawn at start
-    accel_saturation: float = checked(156.9, POSITIVE)  # m/s², ±16 g
-    gyro_saturation: float = checked(34.9, POSITIVE)  # rad/s, ±2000 deg/s
+    # The upper bounds lie far past any IMU a vehicle flies on (the ICM-20602 of this class:
+    # 100 µg/√Hz = 1e-3 m/s²/√Hz and 0.004 °/s/√Hz = 7e-5 rad/s/√Hz of noise, ±25 mg and
+    # ±1 °/s of offset): the noises a thousand times, the biases 40 to 60 times. Far beyond
+    # them the EKF's covariance overflowed (1e300: OverflowError in estimation/ekf.py).
+    # m/s²/√Hz, white noise; at most 1 (16 m/s² per sample at 250 Hz)
+    accel_noise_density: float = checked(0.003, between(0.0, 1.0))
+    # rad/s/√Hz, white noise; at most 0.1 (1.6 rad/s per sample at 250 Hz)
+    gyro_noise_density: float = checked(0.0003, between(0.0, 0.1))
+    # m/s³/√Hz; at most 1 (the bias wanders 1 m/s² in the first second)
+    accel_bias_random_walk: float = checked(0.0004, between(0.0, 1.0))
+    # rad/s²/√Hz; at most 0.1 (0.1 rad/s in the first second)
+    gyro_bias_random_walk: float = checked(0.00002, between(0.0, 0.1))
+    # m/s², sigma of the bias drawn at start; at most 10 (about 1 g)
+    accel_turn_on_bias: float = checked(0.05, between(0.0, 10.0))
+    # rad/s, sigma of the bias drawn at start; at most 1 (57 °/s)
+    gyro_turn_on_bias: float = checked(0.002, between(0.0, 1.0))
+    # m/s², ±16 g; from ±2 g, a MEMS accelerometer's smallest range (below 1 g it clips the
+    # hover itself: 1e-300 read nothing and "held" 337 mm low), to ±200 g, a high-g one's
+    # (ADXL375)
+    accel_saturation: float = checked(156.9, between(19.6, 2000.0))
+    # rad/s, ±2000 deg/s; from 2 rad/s (±115 deg/s, under a MEMS gyro's smallest ±125 deg/s)
+    # to 100 rad/s (±5700 deg/s, past a flight controller's ±2000-4000)
+    gyro_saturation: float = checked(34.9, between(2.0, 100.0))
 
 
 @dc.dataclass
@@ -106,7 +121,9 @@ class BaroConfig:
     the target-lost failsafe holds, as PX4's EKF2 always has one (EKF2_BARO_CTRL)."""
 
     rate_hz: int = checked(50, integer(0, 1000, "rate in Hz (0: no barometer)"))  # Hz
-    noise_m: float = checked(0.05, NONNEGATIVE)  # m, sigma of each sample (PX4: EKF2_BARO_NOISE)
+    # m, sigma of each sample (PX4: EKF2_BARO_NOISE); at most 10 m, 200 times the default:
+    # more, and the height the failsafe holds on it is no height (1e300 ran unrefused)
+    noise_m: float = checked(0.05, between(0.0, 10.0))
     # rad/s, natural frequency of the height / vertical-velocity complementary filter
     bandwidth_rad_s: float = checked(1.0, between(0.01, 100.0))
 
