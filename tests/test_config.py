@@ -313,10 +313,10 @@ def _numbers(section: str) -> list[str]:
     ]
 
 
-@pytest.mark.parametrize("path", [p for s in ("imu", "baro", "ekf") for p in _numbers(s)])
+@pytest.mark.parametrize("path", [p for s in ("vehicle", "imu", "baro", "ekf") for p in _numbers(s)])
 def test_vehicle_imu_baro_and_ekf_numbers_have_a_finite_bound(path):
-    """1e300 is refused by the field's own rule (it overflowed the EKF, or drew a rotation
-    that is no number), in one line naming it."""
+    """1e300 is refused by the field's own rule (it overflowed the EKF, drew a rotation that
+    is no number, or "held" the start offset with 1e300 m arms), in one line naming it."""
     section, name = path.split(".")
     s = Scenario(feedback="vision_ekf")
     node = getattr(s, section)
@@ -337,3 +337,39 @@ def test_a_log_of_more_than_a_million_samples_is_refused():
         validate(s)
     s.simulation.log_rate_hz = 250  # an hour at the default rate: 900 000 samples
     validate(s)
+
+
+def test_a_motor_lag_the_fixed_step_cannot_integrate_is_refused():
+    """RK2 integrates the lag's pole -1/tau stably for max_step_s <= 2 tau, for the true tau
+    (a tenth of the nominal at the least, with a dispersion)."""
+    from hsvs_drake.config.scenario import TRUE_WORLD_MIN_FACTOR
+    from hsvs_drake.world.uncertainty import MIN_FACTOR
+
+    assert TRUE_WORLD_MIN_FACTOR == MIN_FACTOR
+    s = Scenario()
+    s.vehicle.motor_time_constant_s = 0.005
+    s.uncertainty.motor_time_constant_sigma_percent = 10.0
+    validate(s)  # 0.5 ms at the least, integrated at 1 ms: on the bound
+    s.controller.rate_rate_hz = s.controller.attitude_rate_hz = 250
+    s.simulation.max_step_s = 0.004
+    with pytest.raises(ConfigError, match=r"at least 0\.02 s, or a smaller max_step_s$"):
+        validate(s)
+    s.uncertainty.motor_time_constant_sigma_percent = 0.0
+    s.uncertainty.motor_time_constant_percent = -50.0
+    validate(s)  # 2.5 ms, integrated at 4 ms
+    s.controller.rate_rate_hz = s.controller.attitude_rate_hz = s.controller.position_rate_hz = 100
+    s.simulation.max_step_s = 0.01
+    with pytest.raises(
+        ConfigError, match=r"^vehicle\.motor_time_constant_s: .*0\.5 x nominal.*at least 0\.01 s"
+    ):
+        validate(s)
+
+
+def test_a_rotor_without_drag_torque_is_refused():
+    """0 leaves yaw uncontrollable: the mixer's allocation matrix was singular (LinAlgError)."""
+    s = Scenario()
+    s.vehicle.yaw_moment_ratio_m = 0.0
+    with pytest.raises(
+        ConfigError, match=r"^vehicle\.yaw_moment_ratio_m: 0\.0 is not allowed; must be in \[0\.001"
+    ):
+        validate(s)

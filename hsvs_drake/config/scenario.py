@@ -23,6 +23,9 @@ from hsvs_drake.config.target import TargetConfig
 from hsvs_drake.config.vision import VisionConfig
 from hsvs_drake.config.world import UncertaintyConfig, VehicleConfig, WindConfig
 
+# The least a drawn mass, inertia, thrust or motor lag may be, as a fraction of the
+# nominal (`hsvs_drake.world.uncertainty.MIN_FACTOR`; a test keeps the two equal).
+TRUE_WORLD_MIN_FACTOR = 0.1
 FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
 POSITION_SOURCES = ("vision", "ekf")
 INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
@@ -89,6 +92,25 @@ class Scenario:
     # keep it. The class's empty tuple stands for a scenario built in code.
     user_set = ()
 
+    def _check_motor_lag(self) -> None:
+        """The motor lag's pole, -1/tau, integrated at the fixed step h = max_step_s: explicit
+        Runge-Kutta 2 is stable for h <= 2 tau (0.4 ms at 1 ms diverged, 0.1 ms overflowed),
+        for the true tau, which `uncertainty` may draw down to a tenth of the nominal
+        (`hsvs_drake.world.uncertainty.MIN_FACTOR`, `TRUE_WORLD_MIN_FACTOR` here)."""
+        u, h = self.uncertainty, self.simulation.max_step_s
+        lowest = 1.0 + u.motor_time_constant_percent / 100.0
+        if u.motor_time_constant_sigma_percent > 0:
+            lowest = TRUE_WORLD_MIN_FACTOR  # a tail draw reaches the floor
+        lowest = max(lowest, TRUE_WORLD_MIN_FACTOR)
+        tau = self.vehicle.motor_time_constant_s
+        if tau * lowest < h / 2:
+            drawn = f" (uncertainty draws it down to {lowest:g} x nominal)" if lowest < 1 else ""
+            raise ConfigError(
+                f"vehicle.motor_time_constant_s: {tau!r} is not allowed with simulation.max_step_s {h!r}; the true"
+                f" lag{drawn} must be at least max_step_s / 2 for the fixed step to integrate it: at least"
+                f" {h / 2 / lowest:g} s, or a smaller max_step_s"
+            )
+
     def check_together(self, where: str = "") -> None:
         """The rules that relate fields of different sections."""
         if self.wind.blows() and not self.vehicle.has_drag():
@@ -108,6 +130,7 @@ class Scenario:
                 f"vision.processing_delay_s: {vi.processing_delay_s!r} is not allowed; must be < 1/camera.rate_hz "
                 f"({1.0 / c.rate_hz:.6f} s); put the rest in vision.transport_delay_s"
             )
+        self._check_motor_lag()
         fastest = max(
             self.controller.rate_rate_hz, self.controller.attitude_rate_hz, self.controller.position_rate_hz
         )

@@ -5,8 +5,6 @@ import dataclasses as dc
 import math
 
 from hsvs_drake.config.rules import (
-    NONNEGATIVE,
-    POSITIVE,
     ConfigError,
     VectorRule,
     between,
@@ -22,17 +20,29 @@ from hsvs_drake.geometry.frames import GRAVITY
 class VehicleConfig:
     """The quadrotor: a QAV250 racing frame carrying a Jetson TX2 and a high-speed camera."""
 
-    mass_kg: float = checked(0.88, POSITIVE)  # kg, paper Table 1 (with battery)
+    # The bounds span every multirotor from a 27 g micro quadrotor (Crazyflie: 46 mm arms,
+    # ~1.6e-5 kg·m²) to a heavy lifter (tens of kg, metre arms, rotors of a few hundred N),
+    # broad around this 250-class frame yet finite: 1e300 m arms or a 1e300 s motor lag
+    # were accepted and "held" the start offset with a vehicle that could not move.
+    mass_kg: float = checked(0.88, between(0.01, 100.0))  # kg, paper Table 1 (with battery)
     # kg·m², principal moments about FLU body axes. Assumption: a 0.88 kg, 250 mm
     # class frame with the battery and TX2 stacked on the centre plate.
-    inertia_kgm2: list[float] = checked(lambda: [0.0045, 0.0045, 0.0075], vector(3, POSITIVE))
-    arm_length_m: float = checked(0.125, POSITIVE)  # m, centre to motor axis (250 mm motor to motor)
+    inertia_kgm2: list[float] = checked(lambda: [0.0045, 0.0045, 0.0075], vector(3, between(1e-6, 100.0)))
+    # m, centre to motor axis (250 mm motor to motor)
+    arm_length_m: float = checked(0.125, between(0.01, 2.0))
     # N, per rotor. Assumption: 2205-class motor on 5" props at 4S, thrust/weight ~2.5.
-    thrust_max_per_rotor_n: float = checked(5.5, POSITIVE)
-    thrust_min_per_rotor_n: float = checked(0.1, NONNEGATIVE)  # N, idle thrust per rotor (assumption)
-    # m, rotor drag torque per newton of thrust (assumption, 5" props).
-    yaw_moment_ratio_m: float = checked(0.016, NONNEGATIVE)
-    motor_time_constant_s: float = checked(0.02, POSITIVE)  # s, first-order thrust lag (assumption)
+    thrust_max_per_rotor_n: float = checked(5.5, between(0.0, 1000.0, "(]"))
+    # N, idle thrust per rotor (assumption)
+    thrust_min_per_rotor_n: float = checked(0.1, between(0.0, 1000.0))
+    # m, rotor drag torque per newton of thrust (assumption, 5" props); from 1 mm (0 leaves
+    # yaw uncontrollable: the mixer's allocation was singular, a LinAlgError) to 0.5 m, 30
+    # times this one's
+    yaw_moment_ratio_m: float = checked(0.016, between(0.001, 0.5))
+    # s, first-order thrust lag (assumption); from 5 ms, a quarter of this rotor's, to 1 s,
+    # past a heavy lifter's (a 1 s lag already diverges under these gains). At least
+    # simulation.max_step_s too (`Scenario.check_together`): 0.1 ms integrated at 1 ms
+    # overflowed.
+    motor_time_constant_s: float = checked(0.02, between(0.005, 1.0))
     # 1/s, rotor drag per unit mass along B_x, B_y: F = -m R diag(d_x, d_y, 0) Rᵀ v_rel
     # (Faessler, Franchi, Scaramuzza, RA-L 2018, identified about 0.5 and 0.4 1/s on a
     # 0.7 kg quadrotor). 0: no drag, the paper-reproduction scenarios' idealisation.
