@@ -20,11 +20,21 @@ from hsvs_drake.studies.identity import scenario_identity
 
 from conftest import DIAGRAMS
 
+# Each mode: a shipped file and the edits that make it the mode (the IMU's gyro alone in
+# the rate loop; a rate loop with no I term and a velocity loop with no D term).
 MODES = {
-    "truth": ("position_hold_truth.yaml", None),
-    "vision_features": ("position_hold_vision.yaml", "features"),
-    "vision_ekf_features": ("position_hold.yaml", "features"),
-    "vision_ekf_image": ("position_hold.yaml", "image"),
+    "truth": ("position_hold_truth.yaml", {}),
+    "truth_no_i_rate_no_d_velocity": (
+        "position_hold_truth.yaml",
+        {"controller.ki_rate": [0.0, 0.0, 0.0], "controller.kd_velocity": [0.0, 0.0, 0.0]},
+    ),
+    "vision_features": ("position_hold_vision.yaml", {"camera.mode": "features"}),
+    "vision_imu_gyro_features": (
+        "position_hold_vision.yaml",
+        {"camera.mode": "features", "controller.rate_gyro": "imu"},
+    ),
+    "vision_ekf_features": ("position_hold.yaml", {"camera.mode": "features"}),
+    "vision_ekf_image": ("position_hold.yaml", {"camera.mode": "image"}),
 }
 WORDS = (
     "none",
@@ -35,19 +45,47 @@ WORDS = (
     "features",
     "ekf",
     "vision",
+    "vision_ekf",
+    "truth",
     "imu",
     "ideal",
     "arm",
     "static",
+    "runge_kutta3",
 )
+# Fields that act, but on what a 0.4 s hold from the shipped start never reaches: no value
+# tried changes its log (the walk below says which do not, and these say why).
+ACTS_BEYOND_A_SHORT_HOLD = {
+    "target.motion": "the arm starts moving at target.start_s (3 s), after the run",
+    "target_lost.timeout_s": "a hold never loses the target (tests/test_long_loss.py)",
+    "target_lost.escalate_after_s": "a hold never loses the target (tests/test_long_loss.py)",
+    "target_lost.descent_rate_mps": "a hold never loses the target (tests/test_long_loss.py)",
+    "target_lost.safe_height_m": "a hold never loses the target (tests/test_long_loss.py)",
+    "ekf.reset_after_rejections": "no vision sample of a hold is gated",
+    "vision.reprojection_rms_max_px": "no frame of a clean hold has a PnP residual near it",
+    "vision.tracking": "a clean frame's LEDs are found alike in windows or in the whole frame",
+    "vision.tracking_window_half_px": "a clean frame's LEDs are found alike in any window",
+    "vision.max_bright_pixels": "only glare (camera.spurious_*) lights that many pixels",
+    "imu.accel_saturation": "a hold's specific force (about 1 g) stays inside the smallest range, ±2 g",
+    "imu.gyro_saturation": "a hold's body rates stay inside the smallest range, ±2 rad/s",
+    "controller.max_velocity_up_mps": "the hold starts above its setpoint: it never climbs",
+    "controller.thrust_min_fraction": "the hold's thrust stays near hover, 0.39 of full",
+    "simulation.seed": "feedback: truth draws nothing without uncertainty dispersions or turbulence",
+    "evaluation.start_s": "the evaluation window and tolerances act on the metrics, not the log",
+    "evaluation.end_s": "the evaluation window and tolerances act on the metrics, not the log",
+    "evaluation.settle_tolerance_mm": "the evaluation window and tolerances act on the metrics, not the log",
+    "evaluation.settle_tolerance_deg": "the evaluation window and tolerances act on the metrics, not the log",
+}
 
 
 def _base(mode: str) -> Scenario:
-    name, camera = MODES[mode]
+    name, edits = MODES[mode]
     s = load_scenario(DIAGRAMS / name)
-    if camera:
-        s.camera.mode = camera
+    for path, value in edits.items():
+        section, field = path.split(".")
+        setattr(getattr(s, section), field, value)
     s.simulation.duration_s, s.evaluation.start_s = 0.4, 0.2
+    validate(s)
     return s
 
 
@@ -62,17 +100,31 @@ def _fields(s: Scenario):
 
 
 def _other_values(v):
+    """Other values of a field's type, the nearby first, then ten times and a tenth (a
+    hundredth for a list: a limit a hold reaches)."""
     if isinstance(v, bool):
         return [not v]
     if isinstance(v, int):
-        return [v * 2, v + 1, max(v - 1, 1)]
+        return [v * 2, v + 1, max(v - 1, 1), v * 10, max(v // 10, 1)]
     if isinstance(v, float):
-        return [v * 1.5 if v else 0.01, v * 0.5, 0.3]
+        return [v * 1.5 if v else 0.01, v * 0.5, 0.3, v * 10 if v else 1.0, v * 0.1]
     if isinstance(v, str):
         return [w for w in WORDS if w != v]
     if isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v):
-        return [[x * 1.5 if x else 0.01 for x in v], [x * 0.7 for x in v]]
+        return [[x * 1.5 if x else 0.01 for x in v], [x * 0.7 for x in v], [x * 0.01 for x in v]]
     return []
+
+
+def _same(log, reference) -> bool:
+    return set(log) == set(reference) and all(np.array_equal(log[k], reference[k]) for k in log)
+
+
+def _named_fields(message: str) -> list[str]:
+    """The fields a ConfigError names first ("a.b: ...", "a.b/c: ...", "a.b[1]: ...")."""
+    head = message.split(": ", 1)[0]
+    first, *rest = head.split("/")
+    section = first.split(".")[0] + "."
+    return [first.split("[")[0]] + [section + r.split("[")[0] for r in rest]
 
 
 def _changed(s: Scenario, section, name):
@@ -108,11 +160,72 @@ def test_a_field_the_rules_call_inactive_leaves_the_run_as_it_is(mode):
         other = _changed(s, section, name)
         if other is None:
             continue
-        log = run(other).log
-        same = set(log) == set(reference) and all(np.array_equal(log[k], reference[k]) for k in log)
-        assert same, f"{path} is called inactive with {mode} but changes the run"
+        assert _same(run(other).log, reference), f"{path} is called inactive with {mode} but changes the run"
         checked.append(path)
     assert checked  # every mode has inactive fields (truth: the camera, the EKF, ...)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_field_the_rules_call_active_changes_the_run(mode):
+    """The converse: each field that may be set here changes a short run's log at some
+    other allowed value (the accelerometer with only the gyro wired, an integrator limit
+    with no I term did not), unless it acts only on what the hold never reaches."""
+    s = _base(mode)
+    reference = run(s).log
+    idle = []
+    for section, name in _fields(s):
+        path = f"{section}.{name}" if section else name
+        if inactive_reason(s, path) is not None or path in ACTS_BEYOND_A_SHORT_HOLD:
+            continue
+        tried = False
+        for value in _other_values(getattr(s if section is None else getattr(s, section), name)):
+            other = copy.deepcopy(s)
+            setattr(other if section is None else getattr(other, section), name, value)
+            try:
+                validate(other)
+            except ConfigError:
+                continue
+            tried = True
+            if not _same(run(other).log, reference):
+                break
+        else:
+            if tried:
+                idle.append(path)
+    assert idle == [], f"with {mode} these fields are accepted but no value tried changes the run"
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_value_is_refused_for_a_field_that_acts(mode):
+    """Setting a field that acts is never refused by a rule on one that does not (a 2 kHz
+    feature-level camera was refused for its exposure, which only an image has)."""
+    s = _base(mode)
+    wrong = []
+    for section, name in _fields(s):
+        path = f"{section}.{name}" if section else name
+        if inactive_reason(s, path) is not None:
+            continue
+        for value in _other_values(getattr(s if section is None else getattr(s, section), name)):
+            other = copy.deepcopy(s)
+            setattr(other if section is None else getattr(other, section), name, value)
+            try:
+                validate(other)
+            except ConfigError as e:
+                wrong += [f"{path}={value!r}: {e}" for f in _named_fields(str(e)) if inactive_reason(s, f)]
+    assert wrong == []
+
+
+def test_the_features_camera_runs_at_2_khz_and_still_refuses_an_exposure(tmp_path):
+    path = tmp_path / "s.yaml"
+    fast = "feedback: vision\ncamera: {rate_hz: 2500, mode: features}\nvision: {processing_delay_s: 0.0003}\n"
+    path.write_text(fast)
+    assert load_scenario(path).camera.rate_hz == 2500
+    path.write_text(fast.replace("mode: features", "mode: features, exposure_s: 0.0001"))
+    with pytest.raises(ConfigError, match="camera.exposure_s has no effect here: with camera.mode: features"):
+        load_scenario(path)
+    path.write_text(fast.replace("mode: features", "mode: image"))  # an image is exposed: 0.5 ms > 0.4 ms
+    with pytest.raises(ConfigError, match=r"camera\.exposure_s: 0\.0005 is not allowed; must be shorter"):
+        load_scenario(path)
 
 
 @pytest.mark.parametrize(
@@ -153,19 +266,6 @@ def test_param_names_the_field_that_acts_instead():
     with pytest.raises(ConfigError, match=r"link\.delay_s has no effect here: .*vision\.transport_delay_s"):
         apply_value(s, "link.delay_s", "0.2")
     assert apply_value(s, "vision.transport_delay_s", "0.2").vision.transport_delay_s == 0.2
-
-
-def test_the_features_camera_runs_at_2_khz_and_still_refuses_an_exposure(tmp_path):
-    path = tmp_path / "s.yaml"
-    fast = "feedback: vision\ncamera: {rate_hz: 2500, mode: features}\nvision: {processing_delay_s: 0.0003}\n"
-    path.write_text(fast)
-    assert load_scenario(path).camera.rate_hz == 2500
-    path.write_text(fast.replace("mode: features", "mode: features, exposure_s: 0.0001"))
-    with pytest.raises(ConfigError, match="camera.exposure_s has no effect here: with camera.mode: features"):
-        load_scenario(path)
-    path.write_text(fast.replace("mode: features", "mode: image"))  # an image is exposed: 0.5 ms > 0.4 ms
-    with pytest.raises(ConfigError, match=r"camera\.exposure_s: 0\.0005 is not allowed; must be shorter"):
-        load_scenario(path)
 
 
 # --- a file's field that a --param or grid value switches off --------------------------
