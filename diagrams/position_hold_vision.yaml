@@ -1,5 +1,5 @@
 # Position hold on vision at the paper's recognition rate (350 Hz): rendered frames,
-# Harris/section-centroid LED detection, LM PnP and the m = 7 moving average in the loop.
+# Harris/section-centroid LED detection, LM PnP and the m = 7 moving average (the default order) in the loop.
 # Velocity comes from an alpha-beta filter on the vision position until the EKF lands;
 # tilt and body rates stand in for the flight controller's IMU attitude.
 feedback: vision
@@ -7,7 +7,6 @@ camera:
   rate_hz: 350
   mode: image
 vision:
-  moving_average_order: 7
   processing_delay_s: 0.0005
 setpoint:
   p_BT_m: [0.6, 0.1, 0.1]

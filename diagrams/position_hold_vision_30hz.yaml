@@ -7,7 +7,6 @@ camera:
   rate_hz: 30
   mode: image
 vision:
-  moving_average_order: 7
   processing_delay_s: 0.0005
 setpoint:
   p_BT_m: [0.6, 0.1, 0.1]
