@@ -32,7 +32,9 @@ def test_the_ekf_takes_over_with_the_gyro_bias_of_a_calibration_at_rest():
     built = build_diagram(s)
     imu, sigma = s.imu, s.ekf.initial_gyro_bias_sigma
     # The default sigma is the closed form of averaging the gyro for REST_S at rest.
-    rest = math.hypot(imu.gyro_noise_density / math.sqrt(REST_S), imu.gyro_bias_random_walk * math.sqrt(REST_S))
+    rest = math.hypot(
+        imu.gyro_noise_density / math.sqrt(REST_S), imu.gyro_bias_random_walk * math.sqrt(REST_S)
+    )
     assert 0.9 * rest < sigma < 1.1 * rest
     errors = []
     for seed in range(1, 31):
