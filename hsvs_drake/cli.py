@@ -52,6 +52,22 @@ class _Parser(argparse.ArgumentParser):
         _say(f"hsvs: {message} (see 'hsvs --help')")  # a name that is not Unicode, escaped
         self.exit(EXIT_BAD_INPUT)
 
+    def parse_known_args(self, args=None, namespace=None):
+        # argparse keeps the last of a repeated option silently (`--rates 350 --rates 120`
+        # ran 120 Hz alone): an option that takes one value is refused when given twice.
+        given = sys.argv[1:] if args is None else list(args)
+        for action in self._actions:
+            if not action.option_strings or isinstance(
+                action, (argparse._AppendAction, argparse._HelpAction)
+            ):
+                continue
+            times = sum(
+                a in action.option_strings or a.split("=", 1)[0] in action.option_strings for a in given
+            )
+            if times > 1:
+                self.error(f"{action.option_strings[-1]} given {times} times: give it once")
+        return super().parse_known_args(args, namespace)
+
 
 def make_parser() -> argparse.ArgumentParser:
     """The `hsvs` argument parser, one subparser per command.

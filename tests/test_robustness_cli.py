@@ -17,6 +17,8 @@ from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.studies.sweep import COLUMNS
 
+from conftest import DIAGRAMS
+
 SHORT = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
 
 
@@ -279,3 +281,31 @@ def test_a_scheduler_address_that_answers_garbage_is_said_not_to_be_a_dask_sched
     )
     err = one_line([*argv, "--scheduler", "tcp://127.0.0.1:99999"], capsys)
     assert "port 99999 is not in 1..65535" in err
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (
+            ["envelope", "S", "--require", "pos_error_mean_mm<=3", "--rates", "350", "--rates", "120"],
+            "--rates",
+        ),
+        (["sweep", "S", "--param", "camera.rate_hz=60", "--seeds", "1", "--seeds=2"], "--seeds"),
+        (["diagram", "S", "--out", "a.dot", "--out", "b.dot"], "--out"),
+    ],
+)
+def test_an_option_given_twice_is_refused_not_overridden(tmp_path, capsys, argv, option):
+    """argparse keeps the last of a repeated option silently (the envelope ran 120 Hz
+    alone); only the options that add up (--param of the envelope) may repeat."""
+    monkeypatch_cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        argv = [str(DIAGRAMS / "position_hold.yaml") if a == "S" else a for a in argv]
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+    finally:
+        os.chdir(monkeypatch_cwd)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hsvs: {option} given 2 times: give it once (see 'hsvs --help')"]
+    assert list(tmp_path.iterdir()) == []  # refused before anything ran or was written
