@@ -8,6 +8,7 @@ import csv
 import errno
 import json
 import os
+import re
 import shutil
 import socket
 import struct
@@ -27,6 +28,7 @@ from hypothesis import strategies as st
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.config.overrides import apply_value
 
 from conftest import DIAGRAMS
 
@@ -782,6 +784,9 @@ ABSURD = [
     "imu.gyro_bias_random_walk",
     "vehicle.arm_length_m",
     "vehicle.motor_time_constant_s",
+    # the re-review's: a plate heading, a velocity limit (the camera's below)
+    "target.yaw_deg",
+    "controller.max_velocity_down_mps",
 ]
 
 
@@ -846,3 +851,19 @@ def test_noises_at_their_bounds_run_without_a_warning(tmp_path):
             warnings.simplefilter("error", RuntimeWarning)
             status = run(s).metrics["status"]
         assert status in ("ok", "diverged", "target_lost"), (field, status)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("controller.max_velocity_down_mps", "1e-300"),
+        ("camera.focal_length_mm", "1e-300"),
+        ("camera.pixel_pitch_um", "1e+300"),
+    ],
+)
+def test_a_vanishing_limit_or_lens_is_refused(field, value):
+    """A vehicle that can never descend, a lens that images nothing: refused up front."""
+    with pytest.raises(
+        ConfigError, match=rf"{re.escape(field)}: {re.escape(value)} is not allowed; must be in"
+    ):
+        apply_value(load_scenario(DIAGRAMS / "position_hold.yaml"), field, value)

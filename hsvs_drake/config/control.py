@@ -45,9 +45,12 @@ class ControllerConfig:
     kd_velocity: list[float] = checked(lambda: [0.2, 0.2, 0.0], vector(3, NONNEGATIVE))
     # Hz, low-pass on the D term's velocity derivative
     velocity_derivative_cutoff_hz: float = checked(20.0, POSITIVE)
-    max_velocity_xy_mps: float = checked(5.0, POSITIVE)  # m/s, MPC_XY_VEL_MAX
-    max_velocity_up_mps: float = checked(3.0, POSITIVE)  # m/s, MPC_Z_VEL_MAX_UP
-    max_velocity_down_mps: float = checked(1.5, POSITIVE)  # m/s, MPC_Z_VEL_MAX_DN
+    # Velocity limits within about PX4's parameter ranges, widened (MPC_XY_VEL_MAX 0-20,
+    # MPC_Z_VEL_MAX_UP 0.5-8, MPC_Z_VEL_MAX_DN 0.5-4 m/s): below 5 cm/s a vehicle cannot
+    # servo (1e-300 "never descends" was accepted), above 30 m/s no multirotor this size flies.
+    max_velocity_xy_mps: float = checked(5.0, between(0.05, 30.0))  # m/s, MPC_XY_VEL_MAX
+    max_velocity_up_mps: float = checked(3.0, between(0.05, 30.0))  # m/s, MPC_Z_VEL_MAX_UP
+    max_velocity_down_mps: float = checked(1.5, between(0.05, 30.0))  # m/s, MPC_Z_VEL_MAX_DN
     max_tilt_deg: float = checked(45.0, between(0.0, 90.0, "()"))  # deg, MPC_TILTMAX_AIR
     thrust_min_fraction: float = checked(0.12, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MIN
     thrust_max_fraction: float = checked(0.9, between(0.0, 1.0))  # of full collective thrust, MPC_THR_MAX
@@ -55,7 +58,8 @@ class ControllerConfig:
     kp_attitude: list[float] = checked(lambda: [8.0, 8.0, 4.0], vector(3, NONNEGATIVE))
     yaw_weight: float = checked(0.4, between(0.0, 1.0))  # -, MC_YAW_WEIGHT: yaw error weight against tilt
     # deg/s, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
-    max_rate_deg_s: list[float] = checked(lambda: [220.0, 220.0, 200.0], vector(3, POSITIVE))
+    # (PX4: 0-1800 deg/s; the gyro saturates at 2000 deg/s)
+    max_rate_deg_s: list[float] = checked(lambda: [220.0, 220.0, 200.0], vector(3, between(1.0, 3600.0)))
     # 1/s, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P; < 2 rate_rate_hz
     kp_rate: list[float] = checked(lambda: [25.0, 25.0, 12.0], vector(3, NONNEGATIVE))
     # 1/s², MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I; < 4 rate_rate_hz²

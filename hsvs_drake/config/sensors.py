@@ -44,8 +44,10 @@ class CameraConfig:
     )  # "image": render and detect; "features": project + noise
     width_px: int = checked(648, integer(8, 8192, "pixel count"))  # px, paper Table 1
     height_px: int = checked(488, integer(8, 8192, "pixel count"))  # px, paper Table 1
-    focal_length_mm: float = checked(1.7, POSITIVE)  # mm, paper Table 1
-    pixel_pitch_um: float = checked(7.4, POSITIVE)  # µm, sensor datasheet (assumption)
+    # A machine-vision lens and sensor: 0.5-100 mm focal lengths, 0.5-50 µm pixels (a 1e-300
+    # mm lens or 1e300 µm pixels were accepted and built a camera that sees nothing).
+    focal_length_mm: float = checked(1.7, between(0.5, 100.0))  # mm, paper Table 1
+    pixel_pitch_um: float = checked(7.4, between(0.5, 50.0))  # µm, sensor datasheet (assumption)
     distortion_k1: float = checked(0.0, FINITE)  # -, OpenCV radial coefficient (0: the lens is rectified)
     distortion_k2: float = checked(0.0, FINITE)  # -
     p_BC_m: list[float] = checked(lambda: [0.08, 0.0, 0.02], vector(3))  # m, in B

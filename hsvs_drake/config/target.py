@@ -5,7 +5,7 @@ import dataclasses as dc
 import itertools
 import math
 
-from hsvs_drake.config.rules import FINITE, NONNEGATIVE, ConfigError, between, checked, one_of, vector
+from hsvs_drake.config.rules import NONNEGATIVE, ConfigError, between, checked, one_of, vector
 from hsvs_drake.geometry.plate import (
     affine_weights,
     in_convex_position,
@@ -37,7 +37,8 @@ class TargetConfig:
     p_WO_m: list[float] = checked(
         lambda: [0.0, 0.0, 1.5], vector(3, between(-1000.0, 1000.0))
     )  # m, the plate frame O's origin in W (LED 1 on the default plate)
-    yaw_deg: float = checked(0.0, FINITE)  # deg, heading in W of the plate normal O_z (= T_x)
+    # deg, heading in W of the plate normal O_z (= T_x); within ±360° as setpoint.yaw_deg
+    yaw_deg: float = checked(0.0, between(-360.0, 360.0))
     # m, in W (|.| = 0.6); a robot arm's reach
     stroke_m: list[float] = checked(lambda: [0.2, 0.4, 0.4], vector(3, between(-10.0, 10.0)))
     v_max_mps: float = checked(0.5, between(0.0, 20.0, "(]"))  # m/s, arm cruise speed (paper §6.3)
