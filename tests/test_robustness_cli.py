@@ -236,9 +236,10 @@ def test_a_scenario_path_that_is_no_regular_file_says_what_it_is(tmp_path, capsy
         load_scenario("a\0b.yaml")
 
 
-@pytest.mark.parametrize("text", ["1:30", "1:30:00", "-1:30", "1:30.5"])
+@pytest.mark.parametrize("text", ["1:30", "1:30:00", "-1:30", "1:30.5", "3_0", "1_000.5"])
 def test_a_yaml_11_base_60_number_is_text_and_refused_where_a_number_is_expected(tmp_path, text):
-    """`seed: 1:30` was 90 (YAML 1.1 base 60); YAML 1.2 reads text."""
+    """`seed: 1:30` was 90 (YAML 1.1 base 60), `3_0` 30: YAML 1.1's readings, which
+    YAML 1.2 does not share, are text."""
     f = tmp_path / "s.yaml"
     for field in ("seed", "duration_s"):
         f.write_text(f"feedback: truth\nsimulation: {{{field}: {text}}}\n")
@@ -248,6 +249,17 @@ def test_a_yaml_11_base_60_number_is_text_and_refused_where_a_number_is_expected
             load_scenario(f)
     f.write_text(f"name: {text}\nsimulation: {{seed: 130}}\n")  # text where text is asked
     assert load_scenario(f).name == text and load_scenario(f).simulation.seed == 130
+
+
+def test_a_leading_zero_is_not_octal(tmp_path):
+    """`seed: 017` was 15 (YAML 1.1 octal). Now it is text, as a quoted '017' is: an
+    integer field refuses it, a number field reads it in decimal, as YAML 1.2 does."""
+    f = tmp_path / "s.yaml"
+    f.write_text("feedback: truth\nsimulation: {seed: 017}\n")
+    with pytest.raises(ConfigError, match=r"simulation\.seed: got '017', expected an integer$"):
+        load_scenario(f)
+    f.write_text("feedback: truth\nsimulation: {duration_s: 017}\n")
+    assert load_scenario(f).simulation.duration_s == 17.0
 
 
 # --- a scheduler address where something else answers ----------------------------------

@@ -45,6 +45,8 @@ _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 _QUOTED_OR_COMMENT = re.compile(r'"(?:[^"\\]|\\.)*"|\'(?:[^\']|\'\')*\'|(?:^|(?<=\s))#[^\n]*', re.M)
 _BRACKET = re.compile(r"[\[\]{}]")
 _BASE_60 = re.compile(r"[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?")  # YAML 1.1's 1:30, 1:30.5
+# YAML 1.1's other readings a YAML 1.2 reader does not share: 017 is octal (15), 3_0 is 30.
+_OCTAL_OR_UNDERSCORED = re.compile(r"[-+]?(?:0[0-9_]+|[0-9]+_[0-9_]*(?:\.[0-9_]*)?)")
 
 
 def load_scenario(filename: str | Path) -> Scenario:
@@ -187,10 +189,15 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     keep the last silently; a key merged in by `<<:` may be given again) and a key that
     is not a single value (a list, a mapping), and reading YAML 1.1's base-60 numbers
     as text, as YAML 1.2 does (`seed: 1:30` was 90; pydrake's yaml_load_typed, on
-    PyYAML too, still reads 90)."""
+    PyYAML too, still reads 90), and its leading-zero octals and underscored numbers
+    too (`seed: 017` was 15, `3_0` was 30), so a number field refuses them."""
 
     def resolve(self, kind, value, implicit):
-        if kind is yaml.ScalarNode and implicit[0] and _BASE_60.fullmatch(value):
+        if (
+            kind is yaml.ScalarNode
+            and implicit[0]
+            and (_BASE_60.fullmatch(value) or _OCTAL_OR_UNDERSCORED.fullmatch(value))
+        ):
             return "tag:yaml.org,2002:str"  # text: a number field refuses it in one line
         return super().resolve(kind, value, implicit)
 
