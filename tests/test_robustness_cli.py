@@ -88,11 +88,13 @@ def test_sighup_inside_a_study_raises_terminated_with_code_129_and_nohup_is_kept
 
     saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
+        # From SIGHUP's default, whatever this process inherited (nohup ignores it).
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
         with pytest.raises(Terminated) as e, stop_on_signals():
             os.kill(os.getpid(), signal.SIGHUP)
             time.sleep(5)  # the handler raises at once; a sleep past it would mean it did not
         assert e.value.code == 129 and e.value.signum == signal.SIGHUP
-        assert signal.getsignal(signal.SIGHUP) == saved[signal.SIGHUP]  # restored
+        assert signal.getsignal(signal.SIGHUP) == signal.SIG_DFL  # restored
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
         with stop_on_signals():
             assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN

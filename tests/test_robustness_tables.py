@@ -401,6 +401,9 @@ def test_a_signal_to_the_parent_stops_the_workers_and_keeps_the_finished_rows(tm
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         text=True,
+        # The signal's default disposition, whatever this process inherited: under nohup
+        # SIGHUP is ignored, and the sweep rightly keeps it so.
+        preexec_fn=lambda: signal.signal(signum, signal.SIG_DFL),
     )
     table = out / RESULTS_FILE
     deadline = time.monotonic() + 120
