@@ -36,6 +36,8 @@ MODES = {
     "vision_ekf_features": ("position_hold.yaml", {"camera.mode": "features"}),
     "vision_ekf_image": ("position_hold.yaml", {"camera.mode": "image"}),
 }
+# The converse check's cheaper mode for the fields that act in both.
+COVERED_BY = {"vision_ekf_image": "vision_ekf_features"}
 WORDS = (
     "none",
     "average",
@@ -173,10 +175,15 @@ def test_a_field_the_rules_call_active_changes_the_run(mode):
     with no I term did not), unless it acts only on what the hold never reaches."""
     s = _base(mode)
     reference = run(s).log
+    # A field that acts in the covering mode too is checked there, where a run is cheaper
+    # (rendered images cost ~5x features): here only what acts in this mode alone.
+    covering = _base(COVERED_BY[mode]) if mode in COVERED_BY else None
     idle = []
     for section, name in _fields(s):
         path = f"{section}.{name}" if section else name
         if inactive_reason(s, path) is not None or path in ACTS_BEYOND_A_SHORT_HOLD:
+            continue
+        if covering is not None and inactive_reason(covering, path) is None:
             continue
         tried = False
         for value in _other_values(getattr(s if section is None else getattr(s, section), name)):
