@@ -129,8 +129,8 @@ def _named_fields(message: str) -> list[str]:
     return [first.split("[")[0]] + [section + r.split("[")[0] for r in rest]
 
 
-def _changed(s: Scenario, section, name):
-    """A copy of `s` with the field at another allowed value (None if none is found)."""
+def _variants(s: Scenario, section, name):
+    """Copies of `s` with the field at each other allowed value, in `_other_values` order."""
     node = s if section is None else getattr(s, section)
     for value in _other_values(getattr(node, name)):
         t = copy.deepcopy(s)
@@ -139,8 +139,12 @@ def _changed(s: Scenario, section, name):
             validate(t)
         except ConfigError:
             continue
-        return t
-    return None
+        yield t
+
+
+def _changed(s: Scenario, section, name):
+    """A copy of `s` with the field at another allowed value (None if none is found)."""
+    return next(_variants(s, section, name), None)
 
 
 def test_every_rule_names_a_field_or_a_section():
@@ -186,13 +190,7 @@ def test_a_field_the_rules_call_active_changes_the_run(mode):
         if covering is not None and inactive_reason(covering, path) is None:
             continue
         tried = False
-        for value in _other_values(getattr(s if section is None else getattr(s, section), name)):
-            other = copy.deepcopy(s)
-            setattr(other if section is None else getattr(other, section), name, value)
-            try:
-                validate(other)
-            except ConfigError:
-                continue
+        for other in _variants(s, section, name):
             tried = True
             if not _same(run(other).log, reference):
                 break
