@@ -47,6 +47,11 @@ SUBCOMMANDS = (
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        # no abbreviated options: `--see 1 --seeds 2` would be `--seeds` twice, unseen
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:
         """A bad argument: one line on stderr (not usage + message) and exit 2."""
         _say(f"hsvs: {message} (see 'hsvs --help')")  # a name that is not Unicode, escaped

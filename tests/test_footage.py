@@ -315,18 +315,20 @@ def test_track_names_the_option_that_gave_the_bad_input(tmp_path, capsys):
     (tmp_path / "line.yaml").write_text(
         "led_positions_m: [[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]]\n"
     )
-    base = ["track", str(tmp_path / "frames"), "--calibration", str(calib), "--out", str(tmp_path / "o")]
+    # --calibration is given once per case (a repeated option is refused by the parser)
+    base = ["track", str(tmp_path / "frames"), "--out", str(tmp_path / "o")]
+    good = ["--calibration", str(calib)]
     cases = [
         (
             ["--calibration", str(tmp_path / "none.yaml"), "--fps", "30"],
             f"--calibration {tmp_path / 'none.yaml'}: no such file",
         ),
         (
-            ["--target", str(tmp_path / "line.yaml"), "--fps", "30"],
+            [*good, "--target", str(tmp_path / "line.yaml"), "--fps", "30"],
             f"--target {tmp_path / 'line.yaml'}: led_positions_m: LEDs 1, 2, 3 are (nearly) collinear",
         ),
-        (["--camera-pose=1,2", "--fps", "30"], "--camera-pose '1,2': expected X,Y,Z (m)"),
-        (["--fps", "1e-300"], "--fps 1e-300: must be a frame rate in Hz"),
+        ([*good, "--camera-pose=1,2", "--fps", "30"], "--camera-pose '1,2': expected X,Y,Z (m)"),
+        ([*good, "--fps", "1e-300"], "--fps 1e-300: must be a frame rate in Hz"),
     ]
     for extra, expect in cases:
         assert main(base + extra) == 2
