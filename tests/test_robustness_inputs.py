@@ -1,34 +1,28 @@
-"""Hostile input, issue 19 §4-§6: each case through the CLI entry (`hsvs_drake.cli.main`),
-one line on stderr and exit 2 (3 when a finished run's outputs could not all be written
-where asked), never a traceback; and a fuzz over scenario text that reaches the YAML
-reader's limits (nesting depth, huge integers, lone surrogates, non-scalar keys,
-recursive aliases): a scenario or one line, in bounded time and memory."""
+"""Hostile input, issue 19 §4-§6: scenario text and command-line arguments, each case
+through the CLI entry (`hsvs_drake.cli.main`), one line on stderr and exit 2 (3 when a
+finished run's outputs could not all be written where asked), never a traceback; and a
+fuzz over scenario text that reaches the YAML reader's limits (nesting depth, huge
+integers, lone surrogates, non-scalar keys, recursive aliases): a scenario or one line,
+in bounded time and memory. The tracker's cases are in `tests/test_robustness_track.py`,
+fields that do nothing and absurd numbers in `tests/test_robustness_bounds.py`."""
 
-import csv
 import errno
 import json
 import os
-import re
 import shutil
-import socket
-import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import tracemalloc
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
-from hsvs_drake.config.overrides import apply_value
 
 from conftest import DIAGRAMS
 
@@ -123,14 +117,6 @@ def test_the_triangle_inequality_is_the_same_in_every_command(tmp_path, capsys):
     ok = write(tmp_path, SHORT_TRUTH, "ok.yaml")
     sweep = ["sweep", ok, "--param", "vehicle.inertia_kgm2[2]=0.01", "--seeds", "1", "--out", tmp_path / "w"]
     assert rule in one_line(sweep, capsys)[0]
-
-
-def test_a_recursive_alias_in_a_target_file_is_one_line(frames_dir, tmp_path, capsys):
-    target = write(tmp_path, "led_positions_m: &p [[0, 0, 0], *p]\n", "plate.yaml")
-    argv = ["track", frames_dir["dir"], "--calibration", frames_dir["calibration"], "--fps", "30"]
-    err, _ = one_line(argv + ["--target", target, "--out", tmp_path / "o"], capsys)
-    assert err.startswith(f"hsvs: --target {target}: ") and "recursive alias" in err
-    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("where", ["name", "folder"])
@@ -243,136 +229,7 @@ def test_margins_made_read_only_after_computing_writes_elsewhere(tmp_path, capsy
     shutil.rmtree(rescue)
 
 
-# --- §5: hangs and memory -------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def footage(tmp_path_factory):
-    """0.3 s of position_hold's rendered camera (350 Hz, 648x488, MJPG) and its companions."""
-    d = tmp_path_factory.mktemp("footage")
-    text = (DIAGRAMS / "position_hold.yaml").read_text()
-    text = text.replace("duration_s: 15.0", "duration_s: 0.3").replace("start_s: 3.0", "start_s: 0.1")
-    (d / "s.yaml").write_text(text)
-    assert (
-        main(
-            [
-                "simulate",
-                str(d / "s.yaml"),
-                "--out",
-                str(d / "run"),
-                "--no-replay",
-                "--video",
-                str(d / "camera.avi"),
-            ]
-        )
-        == 0
-    )
-    return d
-
-
-@pytest.fixture(scope="module")
-def frames_dir(tmp_path_factory):
-    """Three dark 64x48 PNG frames and a calibration for them (nothing to detect)."""
-    from hsvs_drake.sensors.calibration import write_calibration
-    from hsvs_drake.sensors.camera_model import CameraModel
-
-    d = tmp_path_factory.mktemp("frames")
-    (d / "frames").mkdir()
-    for k in range(3):
-        cv2.imwrite(str(d / "frames" / f"f{k:03d}.png"), np.zeros((48, 64), np.uint8))
-    calibration = write_calibration(CameraModel(64, 48, 60.0, 60.0, 31.5, 23.5), d / "calibration.yaml")
-    return {"dir": d / "frames", "calibration": calibration}
-
-
-def _claiming(video: Path, path: Path, frames: int) -> Path:
-    """A copy of an AVI whose headers (avih dwTotalFrames, strh dwLength) claim `frames`."""
-    data = bytearray(video.read_bytes())
-    struct.pack_into("<I", data, data.find(b"avih") + 8 + 16, frames)
-    struct.pack_into("<I", data, data.find(b"strh") + 8 + 32, frames)
-    path.write_bytes(bytes(data))
-    return path
-
-
-def test_a_video_header_claiming_2147483647_frames_is_not_believed(footage, tmp_path, capsys):
-    from hsvs_drake.io.frames import open_frames
-
-    real = open_frames(footage / "camera.avi").count
-    liar = _claiming(footage / "camera.avi", tmp_path / "liar.avi", 2**31 - 1)
-    assert cv2.VideoCapture(str(liar)).get(cv2.CAP_PROP_FRAME_COUNT) == 2**31 - 1  # the claim
-    assert open_frames(liar).count == real  # checked first: a believed count would allocate 16 GiB next
-    argv = ["track", liar, "--calibration", footage / "camera_calibration.yaml", "--fps", "350"]
-    assert main([str(a) for a in argv] + ["--out", str(tmp_path / "o")]) == 0
-    with open(tmp_path / "o" / "poses.csv", newline="") as f:
-        assert len(list(csv.DictReader(f))) == real
-    capsys.readouterr()
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _no_long_sleep(monkeypatch) -> list:
-    """Pacing may wait, but a wait of a minute or more fails the test instead of hanging it."""
-    import hsvs_drake.io.mavlink as mavlink
-
-    waits = []
-
-    def sleep(seconds):
-        assert seconds < 60, f"asked to sleep {seconds} s"
-        waits.append(seconds)
-
-    monkeypatch.setattr(mavlink.time, "sleep", sleep)
-    return waits
-
-
-@pytest.mark.parametrize("outlier", ["last", "middle_then_back"])
-def test_a_timestamp_outlier_under_pacing_is_refused_up_front(
-    frames_dir, tmp_path, capsys, monkeypatch, outlier
-):
-    _no_long_sleep(monkeypatch)
-    times = [0.0, 0.1, 1e9] if outlier == "last" else [0.0, 1e9, 0.2]
-    stamps = tmp_path / "t.csv"
-    stamps.write_text("time_s\n" + "".join(f"{t!r}\n" for t in times))
-    argv = ["track", frames_dir["dir"], "--calibration", frames_dir["calibration"], "--timestamps", stamps]
-    argv += ["--mavlink", f"udpout:127.0.0.1:{_free_udp_port()}", "--out", tmp_path / "o"]
-    err, _ = one_line(argv, capsys)
-    expected = "between frames 1 and 2" if outlier == "last" else "times must be increasing"
-    assert err.startswith(f"hsvs: --timestamps {stamps}: ") and expected in err
-    assert not (tmp_path / "o").exists()
-
-
-def test_a_slow_frame_rate_under_pacing_is_refused_and_no_pace_sends_at_once(
-    frames_dir, tmp_path, capsys, monkeypatch
-):
-    waits = _no_long_sleep(monkeypatch)
-    argv = ["track", frames_dir["dir"], "--calibration", frames_dir["calibration"], "--fps", "0.05"]
-    argv += ["--mavlink", f"udpout:127.0.0.1:{_free_udp_port()}"]
-    err, _ = one_line(argv + ["--out", tmp_path / "o"], capsys)
-    assert err.startswith("hsvs: --fps 0.05: 20 s between frames")
-    assert main([str(a) for a in argv] + ["--no-pace", "--out", str(tmp_path / "o")]) == 0
-    assert waits == []
-    capsys.readouterr()
-
-
 # --- §6: the rest ---------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("command", ["simulate", "margins", "sweep", "budget", "track", "diagram"])
-@pytest.mark.parametrize("empty", ["", "  "])
-def test_an_empty_out_is_refused_and_nothing_lands_in_the_current_folder(
-    tmp_path, capsys, monkeypatch, frames_dir, command, empty
-):
-    monkeypatch.chdir(tmp_path)
-    f = write(tmp_path, SHORT_TRUTH)
-    argv = {
-        "track": ["track", frames_dir["dir"], "--calibration", frames_dir["calibration"], "--fps", "30"],
-        "sweep": ["sweep", f, "--param", "vehicle.mass_kg=0.9", "--seeds", "1"],
-    }.get(command, [command, f])
-    err, _ = one_line(argv + ["--out", empty], capsys)
-    assert "--out: empty" in err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]
 
 
 @pytest.mark.parametrize("suffix", [".dot", ".svg"])
@@ -396,176 +253,6 @@ def test_margins_checks_every_argument_before_computing(tmp_path, capsys, option
     err, stdout = one_line(["margins", DIAGRAMS / "position_hold.yaml", option, value, "--out", out], capsys)
     assert err.startswith(f"hsvs: {option} ") and stdout == ""  # no margin printed before
     assert not out.exists()
-
-
-def test_track_with_frames_of_another_size_is_exit_2_even_when_frame_0_is_damaged(
-    frames_dir, tmp_path, capsys
-):
-    from hsvs_drake.sensors.calibration import write_calibration
-    from hsvs_drake.sensors.camera_model import CameraModel
-
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    (frames / "f000.png").write_bytes(b"not a png")
-    for k in (1, 2):
-        cv2.imwrite(str(frames / f"f{k:03d}.png"), np.zeros((48, 64), np.uint8))
-    calibration = write_calibration(CameraModel(640, 480, 600.0, 600.0, 319.5, 239.5), tmp_path / "c.yaml")
-    argv = ["track", frames, "--calibration", calibration, "--fps", "30", "--out", tmp_path / "o"]
-    err, _ = one_line(argv, capsys)
-    assert "frames are 64x48 px, the calibration is for 640x480" in err
-    assert not (tmp_path / "o").exists()
-
-
-def _calibration(tmp_path: Path, K: str) -> Path:
-    f = tmp_path / "c.yaml"
-    f.write_text(
-        "%YAML:1.0\n---\nimage_width: 64\nimage_height: 48\n"
-        f"camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {K} ]\n"
-        "distortion_coefficients: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]\n"
-    )
-    return f
-
-
-@pytest.mark.parametrize(
-    "K, expected",
-    [
-        ("60., 0.5, 31.5, 0., 60., 23.5, 0., 0., 1.", "camera_matrix has a skew of 0.5"),
-        ("60., 0., 31.5, 0., 60., 23.5, 0., 0., 2.", "camera_matrix has row 3 [0, 0, 2]"),
-        ("60., 0., 31.5, 0., 60., 23.5, 0.001, 0., 1.", "camera_matrix has row 3 [0.001, 0, 1]"),
-        ("60., 0., 31.5, 1., 60., 23.5, 0., 0., 1.", "camera_matrix has row 2 [1, 60, 23.5]"),
-    ],
-)
-def test_a_camera_matrix_the_model_cannot_hold_is_refused(frames_dir, tmp_path, capsys, K, expected):
-    argv = ["track", frames_dir["dir"], "--calibration", _calibration(tmp_path, K), "--fps", "30"]
-    err, _ = one_line(argv + ["--out", tmp_path / "o"], capsys)
-    assert err.startswith("hsvs: --calibration ") and expected in err
-    assert not (tmp_path / "o").exists()
-
-
-@pytest.mark.parametrize("base", [100.0, 1_765_000_000.0])
-def test_frame_times_closer_than_a_microsecond_stay_apart(frames_dir, tmp_path, capsys, base):
-    step = 2e-7 if base < 1e6 else 4.8e-7  # a few doubles apart at a Unix time
-    times = [base, base + step, base + 2 * step]
-    assert len(set(times)) == 3
-    stamps = tmp_path / "t.csv"
-    stamps.write_text("time_s\n" + "".join(f"{t!r}\n" for t in times))
-    argv = ["track", frames_dir["dir"], "--calibration", frames_dir["calibration"], "--timestamps", stamps]
-    main([str(a) for a in argv] + ["--out", str(tmp_path / "o")])
-    capsys.readouterr()
-    with open(tmp_path / "o" / "poses.csv", newline="") as f:
-        assert [float(r["time_s"]) for r in csv.DictReader(f)] == times
-
-
-def test_the_rendered_frame_times_keep_every_digit(footage):
-    """camera_timestamps.csv holds the frame times as the doubles they were: 350 Hz ticks
-    to a part in 1e14 (9 significant digits were off by up to 5e-12 s)."""
-    with open(footage / "camera_timestamps.csv", newline="") as f:
-        written = [r["time_s"] for r in csv.DictReader(f)]
-    assert [repr(float(t)) for t in written] == written  # every digit a double needs, no more
-    t = np.array([float(v) for v in written])
-    np.testing.assert_allclose(np.diff(t), 1.0 / 350.0, rtol=0, atol=1e-14)
-
-
-@pytest.mark.parametrize(
-    "bad, change",
-    [
-        ("calibration", {"--calibration": "none.yaml"}),
-        ("fps", {"--fps": "-1"}),
-        ("target", {"--target": "none.yaml"}),
-        ("camera_pose", {"--camera-pose": "1,2"}),
-        ("pixel_sigma", {"--pixel-sigma": "0"}),
-        ("frames", {"FRAMES": "none"}),
-        ("mavlink", {"--mavlink": "udpout:256.0.0.1:14550"}),
-        ("timestamps", {"--timestamps": "none.csv", "--fps": None}),
-    ],
-)
-def test_track_creates_no_out_folder_for_bad_input(frames_dir, tmp_path, capsys, bad, change):
-    args = {"FRAMES": str(frames_dir["dir"]), "--calibration": str(frames_dir["calibration"]), "--fps": "30"}
-    args.update({k: (str(tmp_path / v) if v and v.startswith("none") else v) for k, v in change.items()})
-    argv = ["track", args.pop("FRAMES")] + [a for k, v in args.items() if v is not None for a in (k, v)]
-    one_line(argv + ["--out", tmp_path / "o" / "deep"], capsys)
-    assert not (tmp_path / "o").exists()
-
-
-def test_a_closed_udp_port_is_not_reported_as_delivered(footage, tmp_path, capsys):
-    port = _free_udp_port()  # nobody listens there
-    argv = [
-        "track",
-        footage / "camera.avi",
-        "--calibration",
-        footage / "camera_calibration.yaml",
-        "--fps",
-        "350",
-    ]
-    assert (
-        main(
-            [str(a) for a in argv]
-            + ["--mavlink", f"udpout:127.0.0.1:{port}", "--no-pace", "--out", str(tmp_path / "o")]
-        )
-        == 0
-    )
-    out = capsys.readouterr().out
-    assert "MAVLink poses sent to udpout:" in out
-    assert "nothing came back, and UDP cannot tell whether anyone received them" in out
-
-
-def test_udpin_with_no_peer_says_it_sent_nothing(footage, tmp_path, capsys):
-    argv = [
-        "track",
-        footage / "camera.avi",
-        "--calibration",
-        footage / "camera_calibration.yaml",
-        "--fps",
-        "350",
-    ]
-    port = _free_udp_port()
-    assert (
-        main(
-            [str(a) for a in argv]
-            + ["--mavlink", f"udpin:127.0.0.1:{port}", "--no-pace", "--out", str(tmp_path / "o")]
-        )
-        == 0
-    )
-    assert (
-        f"no MAVLink pose sent to udpin:127.0.0.1:{port}: nobody connected to it" in capsys.readouterr().out
-    )
-
-
-def test_a_peer_that_answers_is_heard(footage, tmp_path, capsys):
-    """The other side of "nothing came back": a listener that sends a HEARTBEAT back."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
-
-    port = _free_udp_port()
-    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
-    argv = [
-        "track",
-        footage / "camera.avi",
-        "--calibration",
-        footage / "camera_calibration.yaml",
-        "--fps",
-        "350",
-    ]
-
-    def answer():
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and listener.recv_match(blocking=True, timeout=0.5) is None:
-            pass
-        for _ in range(20):
-            listener.mav.heartbeat_send(6, 8, 0, 0, 0)
-            time.sleep(0.01)
-
-    t = threading.Thread(target=answer)
-    t.start()
-    try:
-        code = main(
-            [str(a) for a in argv] + ["--mavlink", f"udpout:127.0.0.1:{port}", "--out", str(tmp_path / "o")]
-        )
-    finally:
-        t.join()
-        listener.close()
-    assert code == 0
-    assert "MAVLink messages came back)" in capsys.readouterr().out
 
 
 LOST_FOR_GOOD = (
@@ -631,55 +318,7 @@ def test_fuzz_hostile_yaml_loads_or_fails_in_one_line_in_bounded_time_and_memory
     assert peak < 200e6, f"{peak / 1e6:.0f} MB"
 
 
-PATHS = st.one_of(
-    st.text(max_size=8),
-    st.text(SURROGATES, min_size=1, max_size=2),
-    st.integers(250, 5000).map(lambda n: "p" * n),
-    st.sampled_from(["", " ", "/dev/null/x", "/proc/x", "a\x00b", "~", ".", "..", "/"]),
-)
-
-
-def _printable(text: str) -> bool:
-    """Whether pytest's capture can print `text` (it refuses lone surrogates that a real
-    terminal's stdout prints as the bytes given; `test_a_name_that_is_not_utf8_...`)."""
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
-        return False
-    return True
-
-
-def _file_name(text: str) -> bool:
-    try:
-        os.fsencode(text)
-    except UnicodeEncodeError:
-        return False
-    return True
-
-
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.sampled_from(["--out", "--calibration", "--timestamps", "--target", "FRAMES"]), PATHS)
-def test_fuzz_path_arguments_exit_0_2_or_3_in_one_line(
-    frames_dir, tmp_path, capsys, monkeypatch, option, path
-):
-    """Any text as a path of `hsvs track`: it runs or says in one line why not."""
-    monkeypatch.chdir(tmp_path)  # relative names land here
-    args = {"FRAMES": str(frames_dir["dir"]), "--calibration": str(frames_dir["calibration"]), "--fps": "30"}
-    args["--out"] = str(tmp_path / "o")
-    if option == "--timestamps":
-        del args["--fps"]
-    if option == "--out" and not _printable(path) and _file_name(path):
-        path = path.encode("utf-8", "replace").decode("utf-8")  # a folder whose name is printed
-    args[option] = path
-    argv = ["track", args.pop("FRAMES")] + [a for k, v in args.items() for a in (k, v)]
-    try:
-        code = main(argv)
-    except SystemExit as e:  # argparse's own refusal ("-:" reads as an option): exit 2
-        code = e.code
-    err = capsys.readouterr().err
-    assert code in (0, 2, 3) and "Traceback" not in err, (argv, err)
-    if code:
-        assert err.count("\n") == 1, err
+# --- arguments: names that are not UTF-8, worker counts, argparse, empty values -------
 
 
 def test_a_name_that_is_not_utf8_is_written_and_printed_as_given(tmp_path):
@@ -727,143 +366,3 @@ def test_margins_refuses_an_empty_value_in_one_line(tmp_path, capsys, option, te
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "empty value" in err, err
     assert not (tmp_path / "o").exists()
-
-
-# --- the fresh-clone review of issue 19: fields that do nothing, absurd numbers --------
-
-SHORT = "simulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
-EKF_LINK = "feedback: vision_ekf\ncamera: {mode: features}\nlink: {delay_s: 0.01}\n" + SHORT
-VISION_ORDER = "feedback: vision\ncamera: {mode: features}\nvision: {moving_average_order: 7}\n" + SHORT
-VISION_GYRO = "feedback: vision\ncamera: {mode: features}\ncontroller: {rate_gyro: imu}\n" + SHORT
-ENVELOPE = ["--rates", "350", "--latencies", "0.002", "--require", "pos_error_mean_mm<=1000"]
-
-
-@pytest.mark.parametrize(
-    "text, argv, expected",
-    [
-        (EKF_LINK, ["sweep", "--param", "feedback=vision,vision_ekf", "--seeds", "1"],
-         "--param feedback=vision: link.delay_s (set in the scenario file) has no effect here"),
-        (VISION_ORDER, ["sweep", "--param", "vision.smoothing=none,low_pass", "--seeds", "1"],
-         "--param vision.smoothing=none: vision.moving_average_order (set in the scenario file) has no effect"),
-        (VISION_ORDER, ["envelope", "--smoothing", "none", *ENVELOPE],
-         "--smoothing none: vision.moving_average_order (set in the scenario file) has no effect here"),
-        (EKF_LINK, ["envelope", "--param", "feedback=vision", *ENVELOPE],
-         "--param feedback=vision: link.delay_s (set in the scenario file) has no effect here"),
-        (VISION_GYRO, ["sweep", "--param", "imu.accel_noise_density=0.003,3", "--seeds", "1"],
-         "imu.accel_noise_density has no effect here: with feedback: vision the rate loop reads the IMU's gyro"),
-        (VISION_GYRO, ["envelope", "--param", "imu.accel_turn_on_bias=5", *ENVELOPE],
-         "imu.accel_turn_on_bias has no effect here"),
-        (VISION_GYRO + "imu: {accel_noise_density: 0.5}\n", ["simulate"], "imu.accel_noise_density has no effect"),
-        ("controller: {ki_rate: [0, 0, 0], rate_integrator_limit: [0.001, 0.001, 0.001]}\n" + SHORT,
-         ["simulate"], "controller.rate_integrator_limit has no effect here: controller.ki_rate is zero"),
-        ("simulation: {duration_s: 3600, log_rate_hz: 100000}\n", ["simulate"],
-         "simulation.log_rate_hz: 100000 over duration_s 3600.0 makes 3.6e+08 log samples; at most 1,000,000"),
-    ],
-)  # fmt: skip
-def test_a_field_that_would_do_nothing_is_one_line_before_anything_runs(
-    tmp_path, capsys, text, argv, expected
-):
-    """The review's reproducers: a file's field a study value switches off, the
-    accelerometer with only the gyro wired, an integrator limit with no I term, a log of
-    3.6e8 samples: one line, exit 2, nothing written."""
-    command, *options = argv
-    out = tmp_path / "out"
-    err, _ = one_line([command, write(tmp_path, text), *options, "--out", out], capsys)
-    assert expected in err
-    assert not out.exists() or not any(out.iterdir())
-
-
-ABSURD = [
-    "ekf.target_accel_noise",
-    "ekf.position_noise_m",
-    "ekf.yaw_noise_rad",
-    "ekf.tilt_noise_rad",
-    "ekf.initial_gyro_bias_sigma",
-    "ekf.initial_position_sigma_m",
-    "imu.accel_noise_density",
-    "imu.gyro_bias_random_walk",
-    "vehicle.arm_length_m",
-    "vehicle.motor_time_constant_s",
-    # the re-review's: a plate heading, a velocity limit (the camera's below)
-    "target.yaw_deg",
-    "controller.max_velocity_down_mps",
-]
-
-
-@pytest.mark.parametrize("field", ABSURD)
-def test_an_absurd_noise_or_vehicle_value_is_refused_alike_in_every_command(tmp_path, capsys, field):
-    """1e300 gave OverflowError / math domain error tracebacks (ekf, imu) or an "ok" run that
-    never moved (vehicle); now the field's own bound, in every command alike."""
-    section, name = field.split(".")
-    base = "feedback: vision_ekf\ncamera: {mode: features}\n" + SHORT
-    bad = write(tmp_path, base + f"{section}: {{{name}: 1e300}}\n", "bad.yaml")
-    expected = f"{field}: 1e+300 is not allowed; must be in "
-    for argv in (
-        ["simulate", bad, "--out", tmp_path / "o"],
-        ["metrics", bad],
-        ["margins", bad, "--out", tmp_path / "m"],
-    ):
-        assert expected in one_line(argv, capsys)[0]
-    sweep = [
-        "sweep",
-        write(tmp_path, base),
-        "--param",
-        f"{field}=1e300",
-        "--seeds",
-        "1",
-        "--out",
-        tmp_path / "w",
-    ]
-    assert f"--param {field}=1e300: {expected}" in one_line(sweep, capsys)[0]
-
-
-@pytest.mark.slow
-def test_noises_at_their_bounds_run_without_a_warning(tmp_path):
-    """Each bounded IMU and EKF noise at its largest allowed value: a run, no traceback and
-    no numpy RuntimeWarning on stderr (1e300 leaked 'overflow encountered in square')."""
-    import warnings
-
-    from hsvs_drake.sim.simulate import run
-
-    largest = {
-        "imu.accel_noise_density": 1.0,
-        "imu.gyro_noise_density": 0.1,
-        "imu.accel_bias_random_walk": 1.0,
-        "imu.gyro_bias_random_walk": 0.1,
-        "imu.accel_turn_on_bias": 10.0,
-        "imu.gyro_turn_on_bias": 1.0,
-        "ekf.target_accel_noise": 10.0,
-        "ekf.position_noise_m": 10.0,
-        "ekf.yaw_noise_rad": np.pi,
-        "ekf.tilt_noise_rad": np.pi,
-        "ekf.innovation_gate_sigma": 100.0,
-        "ekf.initial_position_sigma_m": 100.0,
-        "ekf.initial_velocity_sigma_mps": 100.0,
-        "ekf.initial_attitude_sigma_rad": np.pi,
-        "ekf.initial_accel_bias_sigma": 10.0,
-        "ekf.initial_gyro_bias_sigma": 1.0,
-    }
-    for field, value in largest.items():
-        section, name = field.split(".")
-        s = load_scenario(write(tmp_path, "feedback: vision_ekf\ncamera: {mode: features}\n" + SHORT))
-        setattr(getattr(s, section), name, float(value))
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", RuntimeWarning)
-            status = run(s).metrics["status"]
-        assert status in ("ok", "diverged", "target_lost"), (field, status)
-
-
-@pytest.mark.parametrize(
-    "field, value",
-    [
-        ("controller.max_velocity_down_mps", "1e-300"),
-        ("camera.focal_length_mm", "1e-300"),
-        ("camera.pixel_pitch_um", "1e+300"),
-    ],
-)
-def test_a_vanishing_limit_or_lens_is_refused(field, value):
-    """A vehicle that can never descend, a lens that images nothing: refused up front."""
-    with pytest.raises(
-        ConfigError, match=rf"{re.escape(field)}: {re.escape(value)} is not allowed; must be in"
-    ):
-        apply_value(load_scenario(DIAGRAMS / "position_hold.yaml"), field, value)

@@ -1,0 +1,172 @@
+"""Hostile input from issue 19's fresh-clone review, through the CLI entry
+(`hsvs_drake.cli.main`): a field that would do nothing in the scenario's configuration,
+and noise, vehicle, limit and lens values past their bounds, refused alike in every
+command in one line, exit 2, before anything runs."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hsvs_drake.cli import main
+from hsvs_drake.config import ConfigError, load_scenario
+from hsvs_drake.config.overrides import apply_value
+
+from conftest import DIAGRAMS
+
+SHORT_TRUTH = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
+
+
+def write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
+    f = tmp_path / name
+    f.write_text(text, encoding="utf-8", errors="surrogatepass")
+    return f
+
+
+def one_line(argv: list, capsys, code: int = 2) -> tuple[str, str]:
+    """Run the CLI; assert its exit code and a single stderr line without a traceback."""
+    assert main([str(a) for a in argv]) == code
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "Traceback" not in captured.err, captured.err
+    return captured.err, captured.out
+
+
+# --- the fresh-clone review of issue 19: fields that do nothing, absurd numbers --------
+
+SHORT = "simulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
+EKF_LINK = "feedback: vision_ekf\ncamera: {mode: features}\nlink: {delay_s: 0.01}\n" + SHORT
+VISION_ORDER = "feedback: vision\ncamera: {mode: features}\nvision: {moving_average_order: 7}\n" + SHORT
+VISION_GYRO = "feedback: vision\ncamera: {mode: features}\ncontroller: {rate_gyro: imu}\n" + SHORT
+ENVELOPE = ["--rates", "350", "--latencies", "0.002", "--require", "pos_error_mean_mm<=1000"]
+
+
+@pytest.mark.parametrize(
+    "text, argv, expected",
+    [
+        (EKF_LINK, ["sweep", "--param", "feedback=vision,vision_ekf", "--seeds", "1"],
+         "--param feedback=vision: link.delay_s (set in the scenario file) has no effect here"),
+        (VISION_ORDER, ["sweep", "--param", "vision.smoothing=none,low_pass", "--seeds", "1"],
+         "--param vision.smoothing=none: vision.moving_average_order (set in the scenario file) has no effect"),
+        (VISION_ORDER, ["envelope", "--smoothing", "none", *ENVELOPE],
+         "--smoothing none: vision.moving_average_order (set in the scenario file) has no effect here"),
+        (EKF_LINK, ["envelope", "--param", "feedback=vision", *ENVELOPE],
+         "--param feedback=vision: link.delay_s (set in the scenario file) has no effect here"),
+        (VISION_GYRO, ["sweep", "--param", "imu.accel_noise_density=0.003,3", "--seeds", "1"],
+         "imu.accel_noise_density has no effect here: with feedback: vision the rate loop reads the IMU's gyro"),
+        (VISION_GYRO, ["envelope", "--param", "imu.accel_turn_on_bias=5", *ENVELOPE],
+         "imu.accel_turn_on_bias has no effect here"),
+        (VISION_GYRO + "imu: {accel_noise_density: 0.5}\n", ["simulate"], "imu.accel_noise_density has no effect"),
+        ("controller: {ki_rate: [0, 0, 0], rate_integrator_limit: [0.001, 0.001, 0.001]}\n" + SHORT,
+         ["simulate"], "controller.rate_integrator_limit has no effect here: controller.ki_rate is zero"),
+        ("simulation: {duration_s: 3600, log_rate_hz: 100000}\n", ["simulate"],
+         "simulation.log_rate_hz: 100000 over duration_s 3600.0 makes 3.6e+08 log samples; at most 1,000,000"),
+    ],
+)  # fmt: skip
+def test_a_field_that_would_do_nothing_is_one_line_before_anything_runs(
+    tmp_path, capsys, text, argv, expected
+):
+    """The review's reproducers: a file's field a study value switches off, the
+    accelerometer with only the gyro wired, an integrator limit with no I term, a log of
+    3.6e8 samples: one line, exit 2, nothing written."""
+    command, *options = argv
+    out = tmp_path / "out"
+    err, _ = one_line([command, write(tmp_path, text), *options, "--out", out], capsys)
+    assert expected in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+ABSURD = [
+    "ekf.target_accel_noise",
+    "ekf.position_noise_m",
+    "ekf.yaw_noise_rad",
+    "ekf.tilt_noise_rad",
+    "ekf.initial_gyro_bias_sigma",
+    "ekf.initial_position_sigma_m",
+    "imu.accel_noise_density",
+    "imu.gyro_bias_random_walk",
+    "vehicle.arm_length_m",
+    "vehicle.motor_time_constant_s",
+    # the re-review's: a plate heading, a velocity limit (the camera's below)
+    "target.yaw_deg",
+    "controller.max_velocity_down_mps",
+]
+
+
+@pytest.mark.parametrize("field", ABSURD)
+def test_an_absurd_noise_or_vehicle_value_is_refused_alike_in_every_command(tmp_path, capsys, field):
+    """1e300 gave OverflowError / math domain error tracebacks (ekf, imu) or an "ok" run that
+    never moved (vehicle); now the field's own bound, in every command alike."""
+    section, name = field.split(".")
+    base = "feedback: vision_ekf\ncamera: {mode: features}\n" + SHORT
+    bad = write(tmp_path, base + f"{section}: {{{name}: 1e300}}\n", "bad.yaml")
+    expected = f"{field}: 1e+300 is not allowed; must be in "
+    for argv in (
+        ["simulate", bad, "--out", tmp_path / "o"],
+        ["metrics", bad],
+        ["margins", bad, "--out", tmp_path / "m"],
+    ):
+        assert expected in one_line(argv, capsys)[0]
+    sweep = [
+        "sweep",
+        write(tmp_path, base),
+        "--param",
+        f"{field}=1e300",
+        "--seeds",
+        "1",
+        "--out",
+        tmp_path / "w",
+    ]
+    assert f"--param {field}=1e300: {expected}" in one_line(sweep, capsys)[0]
+
+
+@pytest.mark.slow
+def test_noises_at_their_bounds_run_without_a_warning(tmp_path):
+    """Each bounded IMU and EKF noise at its largest allowed value: a run, no traceback and
+    no numpy RuntimeWarning on stderr (1e300 leaked 'overflow encountered in square')."""
+    import warnings
+
+    from hsvs_drake.sim.simulate import run
+
+    largest = {
+        "imu.accel_noise_density": 1.0,
+        "imu.gyro_noise_density": 0.1,
+        "imu.accel_bias_random_walk": 1.0,
+        "imu.gyro_bias_random_walk": 0.1,
+        "imu.accel_turn_on_bias": 10.0,
+        "imu.gyro_turn_on_bias": 1.0,
+        "ekf.target_accel_noise": 10.0,
+        "ekf.position_noise_m": 10.0,
+        "ekf.yaw_noise_rad": np.pi,
+        "ekf.tilt_noise_rad": np.pi,
+        "ekf.innovation_gate_sigma": 100.0,
+        "ekf.initial_position_sigma_m": 100.0,
+        "ekf.initial_velocity_sigma_mps": 100.0,
+        "ekf.initial_attitude_sigma_rad": np.pi,
+        "ekf.initial_accel_bias_sigma": 10.0,
+        "ekf.initial_gyro_bias_sigma": 1.0,
+    }
+    for field, value in largest.items():
+        section, name = field.split(".")
+        s = load_scenario(write(tmp_path, "feedback: vision_ekf\ncamera: {mode: features}\n" + SHORT))
+        setattr(getattr(s, section), name, float(value))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            status = run(s).metrics["status"]
+        assert status in ("ok", "diverged", "target_lost"), (field, status)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("controller.max_velocity_down_mps", "1e-300"),
+        ("camera.focal_length_mm", "1e-300"),
+        ("camera.pixel_pitch_um", "1e+300"),
+    ],
+)
+def test_a_vanishing_limit_or_lens_is_refused(field, value):
+    """A vehicle that can never descend, a lens that images nothing: refused up front."""
+    with pytest.raises(
+        ConfigError, match=rf"{re.escape(field)}: {re.escape(value)} is not allowed; must be in"
+    ):
+        apply_value(load_scenario(DIAGRAMS / "position_hold.yaml"), field, value)
