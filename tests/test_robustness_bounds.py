@@ -1,7 +1,8 @@
 """Hostile input from issue 19's fresh-clone review, through the CLI entry
 (`hsvs_drake.cli.main`): a field that would do nothing in the scenario's configuration,
-and noise, vehicle, limit and lens values past their bounds, refused alike in every
-command in one line, exit 2, before anything runs."""
+noise, vehicle, limit and lens values past their bounds, and studies past the run limit
+(counted before any value is checked), refused alike in every command in one line, exit
+2, before anything runs."""
 
 import re
 from pathlib import Path
@@ -170,3 +171,63 @@ def test_a_vanishing_limit_or_lens_is_refused(field, value):
         ConfigError, match=rf"{re.escape(field)}: {re.escape(value)} is not allowed; must be in"
     ):
         apply_value(load_scenario(DIAGRAMS / "position_hold.yaml"), field, value)
+
+
+# --- a study's size is counted before any of its values is checked ---------------------
+
+
+def _counting_checks(monkeypatch) -> list:
+    """Record each value a sweep or an envelope checks (`normalize_value`), checking it as before."""
+    import hsvs_drake.config.overrides as overrides
+    import hsvs_drake.studies.envelope_grid as grid
+
+    checked, normalize = [], overrides.normalize_value
+
+    def counting(scenario, path, value):
+        checked.append(value)
+        return normalize(scenario, path, value)
+
+    monkeypatch.setattr(overrides, "normalize_value", counting)
+    monkeypatch.setattr(grid, "normalize_value", counting)
+    return checked
+
+
+FEATURES = "feedback: vision\ncamera: {mode: features}\n" + SHORT
+MARGIN = ["--require", "phase_margin_deg>=30"]
+
+
+def test_a_study_past_the_run_limit_is_refused_before_any_value_is_checked(tmp_path, capsys, monkeypatch):
+    """20000 values × 6 seeds: every value was checked (45 s) before the 100000-run limit
+    refused them; 1000 rates × 100 latencies built the scenario of each of the 100000 cells
+    first (over 2 minutes, 360 MB). Now the count comes first: one line, exit 2."""
+    checked = _counting_checks(monkeypatch)
+    f, out = write(tmp_path, FEATURES), tmp_path / "out"
+    values = "camera.rate_hz=" + ",".join(str(k) for k in range(1, 20001))
+    err, _ = one_line(["sweep", f, "--param", values, "--seeds", "6", "--out", out], capsys)
+    assert err == (
+        "hsvs: --seeds 6: 6 × 20000 (values of --param camera.rate_hz) = 120000 runs, at most 100000"
+        " in one study; split it\n"
+    )
+    rates = ",".join(str(k) for k in range(1, 1001))
+    latencies = ",".join(f"{0.001 * k:.3f}" for k in range(1, 101))
+    grid = ["envelope", f, "--rates", rates, "--latencies", latencies, "--seeds", "3", *MARGIN]
+    err, _ = one_line([*grid, "--out", out], capsys)
+    assert err.startswith(
+        "hsvs: --seeds 3: 3 × 100000 (grid cells: 1000 --rates × 100 --latencies × 1 --smoothing"
+        " × 1 --plate-scale) = 300000 runs, at most 100000 in one study"
+    )
+    assert checked == [] and not out.exists()
+
+
+def test_a_value_given_many_times_is_checked_once(tmp_path, capsys, monkeypatch):
+    """20000 copies of one value make one run per seed, within the limit, but each copy was
+    checked as if it were another value."""
+    checked = _counting_checks(monkeypatch)
+    f, out = write(tmp_path, FEATURES), tmp_path / "out"
+    many = "60," * 20000 + "abc"
+    err, _ = one_line(["sweep", f, "--param", f"camera.rate_hz={many}", "--seeds", "1", "--out", out], capsys)
+    assert err.startswith("hsvs: --param camera.rate_hz=abc: ") and checked == ["60", "abc"]
+    checked.clear()
+    err, _ = one_line(["envelope", f, "--rates", many, "--latencies", "0.002", *MARGIN, "--out", out], capsys)
+    assert err.startswith("hsvs: --rates abc: ") and checked == ["60", "abc"]
+    assert not out.exists()

@@ -1,13 +1,17 @@
 """The command line and the process around it under hostile use (the fresh-clone review of
 issue 19): arguments that are not UTF-8, a second `--param` to a sweep, SIGHUP to a
-study's parent, an output folder replaced mid-sweep, a sweep whose every run fails,
-scenario paths that are not regular files, a scheduler address that answers garbage and
-scenario values of the wrong type. Each: a result, or one line and exit 2 (bad input,
-before anything runs) or 3 (a run or its outputs failed, what was computed kept)."""
+study's parent, an output folder replaced mid-study (sweep, budget, envelope), a sweep
+whose every run fails, scenario paths that are not regular files, a scheduler address
+that answers garbage (and leaves no new --out behind) and scenario values of the wrong
+type. Each: a result, or one line and exit 2 (bad input, before anything runs) or 3 (a
+run or its outputs failed, what was computed kept)."""
 
 import os
+import shutil
 import signal
+import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -149,6 +153,92 @@ def test_an_output_folder_replaced_by_a_file_mid_sweep_is_exit_3_with_the_rows_k
     assert "1 run now, 1 reused" in capsys.readouterr().out
 
 
+def _replaced_after_the_first_row(monkeypatch, tmp_path: Path, out: Path):
+    """The user's `rm -r out; touch out` once a study's first row is in its table (the
+    fresh folder for the rows after goes in `tmp_path`); returns the real `append_row`."""
+    import hsvs_drake.studies.table as table
+
+    append_row = table.append_row
+
+    def then_replace(path, row, columns):
+        append_row(path, row, columns)
+        if Path(path).parent == out:
+            shutil.rmtree(out)
+            out.write_text("not a folder")
+
+    monkeypatch.setattr(table, "append_row", then_replace)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    return append_row
+
+
+def test_a_budget_folder_replaced_by_a_file_mid_study_is_exit_3_with_the_rows_kept(
+    tmp_path, capsys, monkeypatch
+):
+    """As the sweep's: the budget ended "cannot be read (Not a directory)", exit 2, the
+    second run lost. Now it goes to a fresh table, one line says where, exit 3, and a rerun
+    there resumes."""
+    import hsvs_drake.studies.table as table
+    from hsvs_drake.studies.budget import RUN_COLUMNS
+
+    f, out = tmp_path / "s.yaml", tmp_path / "out"
+    f.write_text(SHORT)  # two cases, ideal and all: two runs
+    append_row = _replaced_after_the_first_row(monkeypatch, tmp_path, out)
+    argv = ["budget", f, "--seeds", "1", "--workers", "1"]
+    assert main([str(a) for a in [*argv, "--out", out]]) == 3
+    err = capsys.readouterr().err
+    (line,) = _hsvs_lines(err)
+    assert "Traceback" not in err
+    assert line.startswith(
+        f"hsvs: budget: {out}/budget_runs.csv: cannot be read (Not a directory) after 1 row"
+    )
+    rescue = Path(line.split("rerun with --out ")[1].removesuffix(" to resume"))
+    assert f"kept instead in {rescue}/budget_runs.csv: 1 later row (that table is gone)" in line
+    assert rescue.parent == tmp_path and rescue.name.startswith("hsvs-budget-")
+    rows = table.load_table(rescue / "budget_runs.csv", RUN_COLUMNS, repair=False).rows
+    assert len(rows) == 1 and rows[0]["status"] == "ok"
+    monkeypatch.setattr(table, "append_row", append_row)
+    assert main([str(a) for a in [*argv, "--out", rescue]]) == 0  # resumes there: 1 reused, 1 run
+    assert "1 runs, 1 reused" in capsys.readouterr().out
+
+
+VISION = SHORT.replace("feedback: truth", "feedback: vision\ncamera: {mode: features}")
+
+
+def test_an_envelope_folder_replaced_by_a_file_mid_study_keeps_both_tables_rows_in_one_folder(
+    tmp_path, capsys, monkeypatch
+):
+    """The envelope appended its rows itself: the later rows were lost, exit 3 with no word
+    of them. Now the rows of both tables (runs, margins) go to one fresh folder, one line
+    names both, and a rerun there resumes from it."""
+    import hsvs_drake.studies.table as table
+    from hsvs_drake.studies.envelope import MARGIN_TABLE_COLUMNS, RUN_COLUMNS
+
+    f, out = tmp_path / "s.yaml", tmp_path / "out"
+    f.write_text(VISION)
+    append_row = _replaced_after_the_first_row(monkeypatch, tmp_path, out)
+    argv = ["envelope", f, "--rates", "60,350", "--latencies", "0.002", "--seeds", "1", "--workers", "1"]
+    argv += ["--require", "phase_margin_deg>=30"]
+    assert main([str(a) for a in [*argv, "--out", out]]) == 3
+    err = capsys.readouterr().err
+    (line,) = _hsvs_lines(err)
+    assert "Traceback" not in err and line.startswith(f"hsvs: envelope: {out}/")
+    rescue = Path(line.split("rerun with --out ")[1].removesuffix(" to resume"))
+    assert rescue.parent == tmp_path and rescue.name.startswith("hsvs-envelope-")
+    for name in ("envelope.csv", "margins.csv"):
+        assert f"{out}/{name}: cannot be read (Not a directory) after " in line
+        assert f"kept instead in {rescue}/{name}: " in line
+    runs = table.load_table(rescue / "envelope.csv", RUN_COLUMNS, repair=False).rows
+    margins = table.load_table(rescue / "margins.csv", MARGIN_TABLE_COLUMNS, repair=False).rows
+    assert len(runs) + len(margins) == 3  # 2 runs and 2 margins, the first written before the folder went
+    monkeypatch.setattr(table, "append_row", append_row)
+    assert main([str(a) for a in [*argv, "--out", rescue]]) == 0
+    done = capsys.readouterr().out
+    assert (
+        f"runs: {2 - len(runs)} simulated, {len(runs)} reused; model margins: {2 - len(margins)} computed"
+        in done
+    )
+
+
 def test_a_file_failing_once_runs_have_finished_is_exit_3_not_2(tmp_path, capsys):
     """exit 2 is bad input found before anything runs; the same error after runs finished
     (the table gone before it is read back, a cluster left without workers) is exit 3."""
@@ -267,34 +357,63 @@ def test_a_leading_zero_is_not_octal(tmp_path):
 # --- a scheduler address where something else answers ----------------------------------
 
 
-def test_a_scheduler_address_that_answers_garbage_is_said_not_to_be_a_dask_scheduler(tmp_path, capsys):
-    """An HTTP reply read as a Dask frame: "cannot connect (MemoryError: Unable to
-    allocate 3.07 EiB ...)"; a port out of range reached the connection."""
-    import socket
-    import threading
-
+@pytest.fixture
+def not_a_scheduler():
+    """tcp://HOST:PORT of a server that answers each connection in HTTP, not as Dask does."""
     server = socket.create_server(("127.0.0.1", 0))
 
     def answer() -> None:
         while True:
-            conn, _ = server.accept()
+            try:
+                conn, _ = server.accept()
+            except OSError:  # closed: the test is over
+                return
             conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
             conn.close()
 
     threading.Thread(target=answer, daemon=True).start()
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    server.close()
+
+
+def test_a_scheduler_address_that_answers_garbage_is_said_not_to_be_a_dask_scheduler(
+    tmp_path, capsys, not_a_scheduler
+):
+    """An HTTP reply read as a Dask frame: "cannot connect (MemoryError: Unable to
+    allocate 3.07 EiB ...)"; a port out of range reached the connection."""
     f = tmp_path / "s.yaml"
     f.write_text(SHORT)
     argv = ["sweep", f, "--param", "vehicle.mass_kg=0.9", "--seeds", "1", "--out", tmp_path / "out"]
-    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
-    try:
-        err = one_line([*argv, "--scheduler", address], capsys)
-    finally:
-        server.close()
-    assert err == f"hsvs: --scheduler {address}: something answered, but not as a Dask scheduler does" + (
-        " (is it a Dask scheduler's address?)\n"
+    err = one_line([*argv, "--scheduler", not_a_scheduler], capsys)
+    assert (
+        err
+        == f"hsvs: --scheduler {not_a_scheduler}: something answered, but not as a Dask scheduler does"
+        + (" (is it a Dask scheduler's address?)\n")
     )
     err = one_line([*argv, "--scheduler", "tcp://127.0.0.1:99999"], capsys)
     assert "port 99999 is not in 1..65535" in err
+
+
+STUDIES = {
+    "sweep": (SHORT, ["--param", "vehicle.mass_kg=0.9", "--seeds", "1"]),
+    "budget": (SHORT, ["--seeds", "1"]),
+    "envelope": (VISION, ["--rates", "350", "--latencies", "0.002", "--require", "phase_margin_deg>=30"]),
+}
+
+
+@pytest.mark.parametrize("command", sorted(STUDIES))
+def test_a_refused_scheduler_leaves_no_new_folder_behind(tmp_path, capsys, not_a_scheduler, command):
+    """The scheduler is reached once --out exists: its refusal (exit 2, nothing computed)
+    left an empty --out folder, and its parents, behind. A folder there before stays."""
+    text, options = STUDIES[command]
+    f, new, old = tmp_path / "s.yaml", tmp_path / "new", tmp_path / "old"
+    f.write_text(text)
+    old.mkdir()
+    for out in (new / "deep" / "out", old):
+        err = one_line([command, f, *options, "--scheduler", not_a_scheduler, "--out", out], capsys)
+        assert f"--scheduler {not_a_scheduler}: something answered, but not as a Dask scheduler does" in err
+    assert not new.exists()
+    assert old.is_dir() and list(old.iterdir()) == []
 
 
 @pytest.mark.parametrize(

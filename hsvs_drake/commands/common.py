@@ -8,7 +8,8 @@ import argparse
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -151,6 +152,40 @@ def writable_dir(path: str | Path, option: str = "--out") -> Path:
         reason = e.strerror or type(e).__name__
         raise ConfigError(f"{option} {short(str(out), 100)}: cannot write there ({reason})") from None
     return out
+
+
+@contextmanager
+def study_dir(path: str | Path, option: str = "--out") -> Iterator[Path]:
+    """`writable_dir` for a study command's body: should the body refuse its input
+    (`ConfigError`, exit 2: a --scheduler that does not answer, say, found once the folder
+    exists), the folders made here are removed again while still empty, so a refusal
+    leaves nothing behind; a folder that existed before is left as it was.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output folder, created (with its parents) if missing.
+    option : str, optional
+        The command-line option that named it, for the error message.
+
+    Yields
+    ------
+    Path
+        `path`, an existing, writable folder.
+    """
+    try:  # the folder and its parents that are missing now, deepest first
+        made = [p for p in (Path(path), *Path(path).parents) if not p.exists()]
+    except OSError:  # not even to be looked at: writable_dir says why
+        made = []
+    try:
+        yield writable_dir(path, option)
+    except ConfigError:
+        for folder in made:
+            try:
+                folder.rmdir()  # only while empty
+            except OSError:
+                break
+        raise
 
 
 def write_or_rescue(

@@ -5,6 +5,7 @@ the answer printed and written to envelope.json, with envelope.csv and envelope.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
 from pathlib import Path
@@ -15,7 +16,7 @@ from hsvs_drake.commands.common import (
     add_scenario_command,
     check_run_options,
     checked_blocks,
-    writable_dir,
+    study_dir,
 )
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
 
@@ -60,6 +61,25 @@ def _overridden(scenario: Scenario, params: list[str], latency_field: str) -> Sc
             raise first
         left = failed
     return scenario
+
+
+def _check_grid_size(args: argparse.Namespace) -> None:
+    """The study's size before any value is checked (each cell is a scenario built, so a
+    grid of 100000 cells took minutes and memory): the distinct texts of each option,
+    multiplied, times the seeds, at most `MAX_RUNS` (normalizing can only merge more)."""
+    from hsvs_drake.commands.studies import _check_seed_count
+
+    sizes = {
+        option: len(dict.fromkeys(t.strip() for t in _split(text) if t.strip())) or 1
+        for option, text in (
+            ("--rates", args.rates),
+            ("--latencies", args.latencies),
+            ("--smoothing", args.smoothing),
+            ("--plate-scale", args.plate_scale),
+        )
+    }
+    cells = math.prod(sizes.values())
+    _check_seed_count(args.seeds, cells, "grid cells: " + " × ".join(f"{n} {o}" for o, n in sizes.items()))
 
 
 def _check_seeds(args: argparse.Namespace, bounds: list, cells: int) -> None:
@@ -114,6 +134,7 @@ def _envelope(args: argparse.Namespace) -> int:
 
     start, load = time.perf_counter(), os.getloadavg()
     check_run_options(args)
+    _check_grid_size(args)
     bounds = parse_requirement(args.require)
     base = load_scenario(args.scenario)
     scenario = _overridden(base, args.param or [], latency_field(base))
@@ -126,7 +147,7 @@ def _envelope(args: argparse.Namespace) -> int:
     )
     _check_seeds(args, bounds, len(grid.cells))
     blocks = checked_blocks(args, scenario)  # before --out is created
-    out = writable_dir(args.out or f"results/envelope/{Path(args.scenario).stem}")
+    out = Path(args.out or f"results/envelope/{Path(args.scenario).stem}")
     counts: dict = {}
 
     def run() -> int:
@@ -149,7 +170,8 @@ def _envelope(args: argparse.Namespace) -> int:
         )
         return 0
 
-    return _interruptible("envelope", lambda: out / TABLE_FILE, counts)(run)
+    with study_dir(out) as out:  # a refusal found later (--scheduler) leaves no new folder
+        return _interruptible("envelope", lambda: out / TABLE_FILE, counts)(run)
 
 
 def add_envelope_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:

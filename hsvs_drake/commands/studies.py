@@ -24,7 +24,7 @@ from hsvs_drake.commands.common import (
     add_scenario_command,
     check_run_options,
     checked_blocks,
-    writable_dir,
+    study_dir,
     write_or_rescue,
 )
 from hsvs_drake.config import ConfigError, load_scenario
@@ -121,16 +121,18 @@ def _interruptible(study: str, table: Callable[[], Path], counts: dict) -> Calla
     return wrap
 
 
-def _check_seed_count(seeds: int, runs_per_seed: int) -> None:
+def _check_seed_count(seeds: int, runs_per_seed: int, per_seed: str = "") -> None:
     """--seeds N runs seeds 0..N-1: N at most 2**32 (seeds are 32-bit), and at most
-    `MAX_RUNS` runs in all; ConfigError otherwise, before anything is built."""
+    `MAX_RUNS` runs in all (`per_seed` says what the runs of a seed are, if given);
+    ConfigError otherwise, before anything is built."""
     from hsvs_drake.studies.executor import MAX_RUNS, MAX_SEED
 
     if seeds > MAX_SEED + 1:
         raise ConfigError(f"--seeds {seeds}: seeds 0..N-1 must fit 32 bits (N at most {MAX_SEED + 1})")
     if seeds * runs_per_seed > MAX_RUNS:
+        what = f" ({per_seed})" if per_seed else ""
         raise ConfigError(
-            f"--seeds {seeds}: {seeds} × {runs_per_seed} = {seeds * runs_per_seed} runs, "
+            f"--seeds {seeds}: {seeds} × {runs_per_seed}{what} = {seeds * runs_per_seed} runs, "
             f"at most {MAX_RUNS} in one study; split it"
         )
 
@@ -148,11 +150,14 @@ def _sweep(args: argparse.Namespace) -> int:
             " varies one field; set any other in the scenario file"
         )
     field, values = parse_param(args.param[0])
+    # The study's size first, from the distinct texts given (normalizing can only merge
+    # more): 20000 values were checked one by one for 45 s before the limit refused them.
+    _check_seed_count(args.seeds, len(dict.fromkeys(values)), f"values of --param {field}")
     out = Path(args.out or f"results/sweeps/{Path(args.scenario).stem}_{field.replace('.', '_')}")
     scenario = load_scenario(args.scenario)
-    values = normalized_values(scenario, field, values)  # every value checked before the blocks are built
-    _check_seed_count(args.seeds, len(values))
-    out = writable_dir(out)
+    # Every value checked before the blocks are built, each distinct text once.
+    values = normalized_values(scenario, field, list(dict.fromkeys(values)))
+    _check_seed_count(args.seeds, len(values), f"values of --param {field}")
     blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
     counts: dict = {}
@@ -175,7 +180,8 @@ def _sweep(args: argparse.Namespace) -> int:
             print(f"hsvs: sweep: {'; '.join(problems)}", file=sys.stderr)
         return EXIT_RUN_FAILED if problems else 0
 
-    return _interruptible("sweep", lambda: out / RESULTS_FILE, counts)(run)
+    with study_dir(out) as out:  # a refusal found later (--scheduler) leaves no new folder
+        return _interruptible("sweep", lambda: out / RESULTS_FILE, counts)(run)
 
 
 def _print_sweep(
@@ -239,8 +245,8 @@ def _budget(args: argparse.Namespace) -> int:
 
     check_run_options(args)
     scenario = load_scenario(args.scenario)
-    _check_seed_count(args.seeds, len(budget_cases(scenario)))
-    out = writable_dir(args.out or f"results/budget/{Path(args.scenario).stem}")
+    _check_seed_count(args.seeds, len(budget_cases(scenario)), "budget cases")
+    out = Path(args.out or f"results/budget/{Path(args.scenario).stem}")
     blocks = checked_blocks(args, scenario)
     start = time.perf_counter()
     counts: dict = {}
@@ -251,7 +257,8 @@ def _budget(args: argparse.Namespace) -> int:
         _print_budget(rows, done, Path(args.scenario).name, out, time.perf_counter() - start)
         return 0
 
-    return _interruptible("budget", lambda: out / RUNS_FILE, counts)(run)
+    with study_dir(out) as out:  # a refusal found later (--scheduler) leaves no new folder
+        return _interruptible("budget", lambda: out / RUNS_FILE, counts)(run)
 
 
 def _print_budget(rows: list[dict], counts: dict, name: str, out: Path, elapsed: float) -> None:

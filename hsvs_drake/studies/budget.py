@@ -27,7 +27,7 @@ from hsvs_drake.config import Scenario, UncertaintyConfig, WindConfig, load_scen
 from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.executor import checked_seeds, executor, progress_bar, wait_all
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.table import append_row, load_table, rewrite_table
+from hsvs_drake.studies.table import RowWriter, load_table, rewrite_table
 
 RUNS_FILE = "budget_runs.csv"
 BUDGET_FILE = "budget.csv"
@@ -200,7 +200,9 @@ def budget(
     Returns
     -------
     (list of dict, dict)
-        The per-case rows of budget.csv, and {"reused": n, "ran": n, "stale": n}.
+        The per-case rows of budget.csv, and {"reused": n, "ran": n, "stale": n}. A
+        budget_runs.csv that cannot take the rows mid-budget: `TableRescued` once the runs
+        are done, every row kept in a table elsewhere (`hsvs_drake.studies.table.RowWriter`).
     """
     scenario = scenario_file if isinstance(scenario_file, Scenario) else load_scenario(scenario_file)
     validate(scenario)
@@ -219,6 +221,8 @@ def budget(
     todo = [(c, seed) for (c, seed) in wanted if (c, seed) not in done]
     if todo:
         n = workers or min(len(todo), os.cpu_count() or 1)
+        # The folder gone or read-only mid-budget: the rows go to a table elsewhere.
+        table = RowWriter(runs_path, RUN_COLUMNS, "budget")
         with executor(n, scheduler) as pool, progress_bar(len(wanted), len(done), "budget") as bar:
             futures = [
                 pool.submit_as(f"case {c} seed {seed}", run_case, c, cases[c], seed, blocks)
@@ -227,13 +231,14 @@ def budget(
             written: set = set()
             try:
                 for fut in wait_all(pool, futures, "budget"):
-                    append_row(runs_path, fut.result(), RUN_COLUMNS)
+                    table.append(fut.result())
                     written.add(fut)
                     bar.update()
             finally:  # interrupted: keep what finished, then the executor stops the workers
                 for fut in futures:
                     if fut not in written and fut.done() and not fut.cancelled() and fut.exception() is None:
-                        append_row(runs_path, fut.result(), RUN_COLUMNS)
+                        table.append(fut.result())
+        table.check()  # TableRescued: where the rows went if budget_runs.csv could not take them
     runs = [r for r in load_runs(runs_path) if wanted.get((r["case"], int(r["seed"]))) == r["identity"]]
     rows = summarize_budget(runs, list(cases))
     rewrite_table(out / BUDGET_FILE, rows, _summary_columns(rows), checksum=False)

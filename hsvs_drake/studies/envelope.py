@@ -13,7 +13,9 @@ each cell's margins; a row whose identity matches the run asked for is reused, s
 that changes only the requirement simulates nothing. The verdict columns of envelope.csv
 (margins, status, why) are of the last requirement, written for the cells asked for and
 left empty on the table's other rows. Jobs run through `executor` (local processes or a
-Dask cluster), each row written as it finishes.
+Dask cluster), each row written as it finishes; rows that a table cannot take mid-study
+(its folder gone or read-only) go to one folder elsewhere for both tables (`RowWriter`),
+and the study stops with `TableRescued` saying where, once the batch is done.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from hsvs_drake.studies.envelope_require import (
 )
 from hsvs_drake.studies.executor import checked_seeds, executor, progress_bar, wait_all
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.table import append_row, load_table, rewrite_table
+from hsvs_drake.studies.table import RowWriter, load_table, rewrite_table
 
 TABLE_FILE, MARGINS_FILE = "envelope.csv", "margins.csv"
 ANSWER_FILE, FIGURE_FILE = "envelope.json", "envelope.png"
@@ -152,16 +154,18 @@ class Plan:
         return out
 
 
-def _run_jobs(pool, bar, jobs: list[tuple[Callable, tuple, Path, tuple]], counts: dict) -> None:
+def _run_jobs(
+    pool, bar, jobs: list[tuple[Callable, tuple, Path, tuple]], counts: dict, writers: Mapping
+) -> None:
     """Run (function, arguments, table, columns) jobs on `pool`, each row appended to its
-    table as it finishes; on an interruption the rows finished before it are written too."""
-    futures = {pool.submit(fn, *args): (table, columns) for fn, args, table, columns in jobs}
+    table as it finishes (through its `writers[table]`, `_writers`); on an interruption the
+    rows finished before it are written too."""
+    futures = {pool.submit(fn, *args): table for fn, args, table, _ in jobs}
     written: set[Future] = set()
 
     def write(fut: Future) -> None:
         row = fut.result()
-        table, columns = futures[fut]
-        append_row(table, row, columns)
+        writers[futures[fut]].append(row)
         written.add(fut)
         counts["finished"] += 1
         counts["job_s"] += float(row.get("job_time_s") or 0.0)
@@ -181,15 +185,26 @@ def _run_jobs(pool, bar, jobs: list[tuple[Callable, tuple, Path, tuple]], counts
 LONG_MARGINS_S = 0.05
 
 
-def _phase(jobs: list[tuple], label: str, workers: int | None, scheduler: str | None, counts: dict) -> None:
-    """Run one batch of jobs on a fresh pool, adding to the counts its jobs' time and the
-    wall time they would take spread perfectly over its workers ("ideal_s")."""
+def _writers(out: Path) -> dict[Path, RowWriter]:
+    """The writers of the envelope's two tables, by path: a table that cannot take its
+    rows mid-study (its folder gone, say) sends them to one rescue folder for both."""
+    runs = RowWriter(out / TABLE_FILE, RUN_COLUMNS, "envelope")
+    margins = RowWriter(out / MARGINS_FILE, MARGIN_TABLE_COLUMNS, "envelope", shares=runs)
+    return {runs.path: runs, margins.path: margins}
+
+
+def _phase(jobs: list[tuple], label: str, where: tuple, counts: dict, writers: Mapping) -> None:
+    """Run one batch of jobs on a fresh pool (`where` = (workers, scheduler)), adding to the
+    counts its jobs' time and the wall time they would take spread perfectly over its
+    workers ("ideal_s"); `TableRescued` once it is done if a table could not take its rows."""
+    workers, scheduler = where
     n = workers or min(len(jobs), os.cpu_count() or 1)
     before = counts["job_s"]
     with executor(n, scheduler) as pool, progress_bar(len(jobs), 0, label) as bar:
-        _run_jobs(pool, bar, jobs, counts)
+        _run_jobs(pool, bar, jobs, counts, writers)
     counts["workers"] = max(counts.get("workers", 0), n)
     counts["ideal_s"] += (counts["job_s"] - before) / n
+    next(iter(writers.values())).check()  # one line for both tables (they share a folder)
 
 
 def _execute(plan: Plan, tables: Tables, confirm: bool, where: tuple, counts: dict) -> None:
@@ -197,8 +212,7 @@ def _execute(plan: Plan, tables: Tables, confirm: bool, where: tuple, counts: di
     then the runs, fastest cameras first and the seeds of a cell together, so that a
     worker reuses its diagram, then the other margins); then, with `confirm`, the
     measured margins of the cells near a margin bound."""
-    workers, scheduler = where
-    out = tables.out
+    out, writers = tables.out, _writers(tables.out)
     runs = [(cell, seed) for (cell, seed), ident in plan.run_ids.items() if ident not in tables.runs]
     cells = [c for c, ident in plan.cell_ids.items() if (ident, "model") not in tables.margins]
     counts.update(runs_ran=len(runs), runs_reused=len(plan.run_ids) - len(runs), margins_ran=len(cells))
@@ -215,7 +229,7 @@ def _execute(plan: Plan, tables: Tables, confirm: bool, where: tuple, counts: di
         + spec[long:]
     )
     if jobs:
-        _phase(jobs, "envelope", workers, scheduler, counts)
+        _phase(jobs, "envelope", where, counts, writers)
     if not confirm:
         return
     tables.load()
@@ -225,9 +239,9 @@ def _execute(plan: Plan, tables: Tables, confirm: bool, where: tuple, counts: di
         _phase(
             [margins_job_spec(plan, c, measured_job, out) for c in near],
             "measured",
-            workers,
-            scheduler,
+            where,
             counts,
+            writers,
         )
 
 
@@ -379,6 +393,7 @@ def envelope(
     -------
     Outcome
         The verdicts, values, answers (one per smoothing and plate scale) and the rows.
+        `TableRescued` if a table could not take its rows mid-study (kept elsewhere).
     """
     import sys
 

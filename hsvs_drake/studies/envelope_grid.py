@@ -86,8 +86,8 @@ def scaled_plate(leds: Sequence[Sequence[float]], scale: float) -> list[list[flo
 
 def _values(scenario: Scenario, field: str, texts: Sequence[str], option: str, example: str) -> list[str]:
     """Canonical texts of an option's values (duplicates dropped), each checked as a run
-    would be; ConfigError naming the option."""
-    texts = [t.strip() for t in texts if t.strip()]
+    would be (each distinct text once); ConfigError naming the option."""
+    texts = list(dict.fromkeys(t.strip() for t in texts if t.strip()))
     if not texts:
         raise ConfigError(f"{option}: empty; give {example}")
     out = []
@@ -101,8 +101,8 @@ def _values(scenario: Scenario, field: str, texts: Sequence[str], option: str, e
 
 def _plate_scales(scenario: Scenario, texts: Sequence[str]) -> list[str]:
     """Canonical texts of the plate scales, each a positive number whose plate passes the
-    plate rule; ConfigError naming --plate-scale."""
-    texts = [t.strip() for t in texts if t.strip()]
+    plate rule (each distinct text once); ConfigError naming --plate-scale."""
+    texts = list(dict.fromkeys(t.strip() for t in texts if t.strip()))
     if not texts:
         raise ConfigError("--plate-scale: empty; give scales of the plate such as 0.5,1,2")
     out = []

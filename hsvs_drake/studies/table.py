@@ -10,9 +10,9 @@ whole without it (the other lines byte for byte, the header restored if it was l
 the run is redone once and the table is clean again for every later study. A table path
 that is not a regular file (a folder, a symbolic link, a FIFO) is refused with one line
 (`ConfigError`), never followed or read. A study's rows that its table cannot take
-mid-study (its folder gone, say) go to a fresh table instead (`RowWriter`).
-"""
+mid-study (its folder gone, say) go to a fresh table instead (`RowWriter`)."""
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -409,14 +409,15 @@ class TableRescued(RuntimeError):
 class RowWriter:
     """A study's rows appended to its table `path` (`append_row`, in `columns`); from the
     first the table cannot take mid-study (its folder removed, replaced by a file or made
-    read-only, the disk full) on, to a table of that name in a fresh folder (hsvs-`study`-)
-    beside the system's temporary files, which starts as a copy of the table if it can
-    still be read: no finished run is lost, and `check` raises `TableRescued` saying where."""
+    read-only, the disk full) on, to a table of that name in one fresh folder (hsvs-`study`-,
+    beside the temporary files) for it and the writer it `shares`, a copy of the table first
+    if it can still be read: no finished run is lost; `check` raises `TableRescued` saying where."""
 
-    def __init__(self, path: Path, columns: tuple[str, ...], study: str) -> None:
+    def __init__(self, path: Path, columns: tuple[str, ...], study: str, shares: "RowWriter | None" = None):
         self.path, self.columns, self.study = Path(path), columns, study
-        self.rescue: Path | None = None
-        self.written, self.rescued, self.copied, self.reason = 0, 0, False, ""
+        self.rescue, self.written, self.rescued, self.copied, self.reason = None, 0, 0, False, ""
+        self.group = shares.group if shares else []  # the writers of one study's tables
+        self.group.append(self)
 
     def append(self, row: dict) -> None:
         """Append `row` to the table, or to the rescue table; OSError if neither takes it."""
@@ -428,22 +429,22 @@ class RowWriter:
             except (OSError, ConfigError) as e:  # ConfigError: "<path>: <reason>; give another --out"
                 plain = isinstance(e, ConfigError) or not e.strerror
                 self.reason = str(e).removeprefix(f"{self.path}: ").split("; ")[0] if plain else e.strerror
-            self.rescue = Path(tempfile.mkdtemp(prefix=f"hsvs-{self.study}-")) / self.path.name
-            try:  # the table as it was, if it can still be read
+            folder = next((w.rescue.parent for w in self.group if w.rescue), None)
+            self.rescue = (folder or Path(tempfile.mkdtemp(prefix=f"hsvs-{self.study}-"))) / self.path.name
+            with contextlib.suppress(ConfigError):  # the table as it was, if it can still be read
                 with _open_regular(self.path) or io.BytesIO() as f, open(self.rescue, "xb") as out:
                     shutil.copyfileobj(f, out)
                     self.copied = out.tell() > 0
-            except ConfigError:
-                pass
         append_row(self.rescue, row, self.columns)
         self.rescued += 1
 
     def check(self) -> None:
         """`TableRescued` (one line: what went wrong, where the rows are) if any went elsewhere."""
-        if self.rescue is not None:
-            n, later = self.written, f"{self.rescued} later row{'s' * (self.rescued != 1)}"
-            kept = f"that table as it was and {later}" if self.copied else f"{later} (that table is gone)"
-            raise TableRescued(
-                f"{self.study}: {self.path}: {self.reason} after {n} row{'s' * (n != 1)} of this {self.study};"
-                f" kept instead in {self.rescue}: {kept}; rerun with --out {self.rescue.parent} to resume"
-            )
+        if lost := [w for w in self.group if w.rescue]:
+            why = "; ".join(w._lost() for w in lost)
+            raise TableRescued(f"{self.study}: {why}; rerun with --out {lost[0].rescue.parent} to resume")
+
+    def _lost(self) -> str:
+        n, later = self.written, f"{self.rescued} later row{'s' * (self.rescued != 1)}"
+        kept = f"that table as it was and {later}" if self.copied else f"{later} (that table is gone)"
+        return f"{self.path}: {self.reason} after {n} row{'s' * (n != 1)} of this {self.study}; kept instead in {self.rescue}: {kept}"
