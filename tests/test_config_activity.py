@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hsvs_drake.config import ConfigError, Scenario, load_scenario
-from hsvs_drake.config.activity import RULES, inactive_reason
+from hsvs_drake.config.activity import PER_AXIS, RULES, inactive_reason
 from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.config.validation import validate
 from hsvs_drake.sim.simulate import run
@@ -273,6 +273,67 @@ def test_param_names_the_field_that_acts_instead():
     assert apply_value(s, "vision.transport_delay_s", "0.2").vision.transport_delay_s == 0.2
 
 
+# --- a per-axis field's entry that acts on nothing (`PER_AXIS`) --------------------------
+
+
+def test_every_per_axis_rule_names_two_list_fields_of_one_length():
+    s = Scenario()
+    for field, through, _ in PER_AXIS:
+        values = [getattr(getattr(s, f.split(".")[0]), f.split(".")[1]) for f in (field, through)]
+        assert all(isinstance(v, list) for v in values) and len(values[0]) == len(values[1]), field
+
+
+def test_an_integrator_limit_is_refused_only_on_the_axis_without_an_i_term(tmp_path):
+    """`ki_rate: [0.2, 0.2, 0]` took any z limit (the rule asked whether any axis had an I
+    term): the z limit acts on nothing there and is refused by name, the x and y limits act."""
+    path = tmp_path / "s.yaml"
+    text = "feedback: truth\ncontroller: {ki_rate: [0.2, 0.2, 0], rate_integrator_limit: %s}\n"
+    expected = r"controller\.rate_integrator_limit\[2\] has no effect here: controller\.ki_rate\[2\] is zero"
+    path.write_text(text % "[5.0, 7.0, 5.0]")
+    with pytest.raises(ConfigError, match=expected):
+        load_scenario(path)
+    path.write_text(text % "[5.0, 7.0, 10.0]")  # z at its default: the x and y limits act
+    s = load_scenario(path)
+    assert apply_value(s, "controller.rate_integrator_limit[1]", "3").controller.rate_integrator_limit[1] == 3
+    with pytest.raises(ConfigError, match=rf"^--param controller\.rate_integrator_limit\[2\]=3: {expected}"):
+        apply_value(s, "controller.rate_integrator_limit[2]", "3")
+
+
+def _entry_variants(s: Scenario, field: str, i: int):
+    """Copies of `s` with entry `i` of the list `field` at each other allowed value."""
+    section, name = field.split(".")
+    for value in _other_values(getattr(getattr(s, section), name)[i]):
+        t = copy.deepcopy(s)
+        getattr(getattr(t, section), name)[i] = value
+        try:
+            validate(t)
+        except ConfigError:
+            continue
+        yield t
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("rule", PER_AXIS, ids=lambda rule: rule[0])
+def test_an_entry_the_rules_call_inactive_leaves_the_run_as_it_is_and_the_others_act(rule, axis):
+    """The walk of the per-axis rules: with the field an entry acts through zero on one
+    axis, that entry is inactive and no other value of it changes a short run's log, while
+    the field acts (on the other axes) and each other entry changes it at some value."""
+    field, through, _ = rule
+    s = _base("truth")
+    section, name = through.split(".")
+    getattr(getattr(s, section), name)[axis] = 0.0
+    validate(s)
+    reference = run(s).log
+    assert inactive_reason(s, field) is None
+    for i in range(len(getattr(getattr(s, section), name))):
+        path = f"{field}[{i}]"
+        inactive = inactive_reason(s, path) is not None
+        assert inactive == (i == axis), path
+        same = [_same(run(t).log, reference) for t in _entry_variants(s, field, i)]
+        assert same and (all(same) if inactive else not all(same)), (path, same)
+
+
 # --- a file's field that a --param or grid value switches off --------------------------
 
 EKF_WITH_LINK = "feedback: vision_ekf\nlink: {delay_s: 0.01}\n"
@@ -288,8 +349,11 @@ VISION_WITH_ORDER = "feedback: vision\nvision: {moving_average_order: 5}\n"
          r"vision\.moving_average_order \(set in the scenario file\) has no effect here: vision\.smoothing is none"),
         ("feedback: vision\ncontroller: {rate_gyro: imu}\nimu: {gyro_noise_density: 0.001}\n",
          "controller.rate_gyro", "ideal", r"imu\.gyro_noise_density \(set in the scenario file\) has no effect"),
+        ("feedback: truth\ncontroller: {rate_integrator_limit: [30.0, 5.0, 5.0]}\n", "controller.ki_rate[0]", "0",
+         None),  # the other axes' I terms still act, and x's limit is its default: the limit does
         ("feedback: truth\ncontroller: {rate_integrator_limit: [5.0, 5.0, 5.0]}\n", "controller.ki_rate[0]", "0",
-         None),  # the other axes' I terms still act: the limit does
+         r"controller\.rate_integrator_limit\[0\] \(set in the scenario file\) has no effect here: "
+         r"controller\.ki_rate\[0\] is zero \(no I term on that axis to limit\); leave it at its default 30"),
     ],
 )  # fmt: skip
 def test_a_param_that_switches_off_a_field_the_file_set_is_refused(tmp_path, text, param, value, expected):

@@ -5,13 +5,17 @@ sets it, with the field that acts instead, so that no study answers "it does not
 about a field the loop never reads.
 
 A rule is (a section or a `section.field`, when it acts, why not otherwise); a field acts
-when its section's rule and its own both say so. `tests/test_config_activity.py` checks
-every rule's "no effect" against simulation: setting such a field leaves the log as it is.
+when its section's rule and its own both say so. A per-axis field's entry acts only where
+the same entry of the field it acts through is not zero (`PER_AXIS`): an entry written
+away from its default there is refused, naming the entry. `tests/test_config_activity.py`
+checks every rule's "no effect" against simulation (the entries' too): setting such a
+field leaves the log as it is.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import dataclasses as dc
+from collections.abc import Callable, Iterable, Iterator
 
 from hsvs_drake.config.rules import ConfigError
 
@@ -229,6 +233,62 @@ RULES: tuple[Rule, ...] = (
 )
 
 
+# (a list field, the list field its entry i acts through, what it acts on): entry i acts
+# only where that field's entry i is not zero (the rate loop's integrator on an axis
+# whose I gain is zero stays at zero, and its limit clamps nothing).
+PER_AXIS: tuple[tuple[str, str, str], ...] = (
+    ("controller.rate_integrator_limit", "controller.ki_rate", "no I term on that axis to limit"),
+)
+
+
+def _entry_reason(scenario, field: str, index: int) -> str | None:
+    """Why entry `index` of the list field `field` has no effect (`PER_AXIS`), or None."""
+    for target, through, what in PER_AXIS:
+        if target == field:
+            section, name = through.split(".")
+            gains = getattr(getattr(scenario, section), name)
+            if 0 <= index < len(gains) and gains[index] == 0:
+                default = _default(scenario, field)[index]
+                return f"{through}[{index}] is zero ({what}); leave it at its default {default:g}"
+    return None
+
+
+def _default(scenario, field: str):
+    """The default value of the field `section.name` of `scenario`."""
+    section, name = field.split(".")
+    f = next(f for f in dc.fields(getattr(scenario, section)) if f.name == name)
+    return f.default_factory() if f.default is dc.MISSING else f.default
+
+
+def inactive_entries(scenario, path: str, skip: Iterable[str] = ()) -> Iterator[tuple[str, str]]:
+    """The entries of a whole per-axis field `path` (`PER_AXIS`) that have no effect in
+    `scenario` although written away from their defaults, as (``path[i]``, why); those
+    named in `skip` are left out (they are checked under their own name).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The configuration the field is set in.
+    path : str
+        The field, as a file names it (no index: an indexed path is `inactive_reason`'s).
+    skip : iterable of str, optional
+        Entry paths not to yield.
+
+    Yields
+    ------
+    (str, str)
+        The entry's path and one clause saying why it has no effect.
+    """
+    if not any(target == path for target, _, _ in PER_AXIS):
+        return
+    section, name = path.split(".")
+    values, default, skip = getattr(getattr(scenario, section), name), _default(scenario, path), set(skip)
+    for i, (value, base) in enumerate(zip(values, default)):
+        reason = _entry_reason(scenario, path, i)
+        if value != base and reason is not None and f"{path}[{i}]" not in skip:
+            yield f"{path}[{i}]", reason
+
+
 def inactive_reason(scenario, path: str) -> str | None:
     """Why the field `path` (``section.field``, an index allowed: ``x.y[2]``) has no effect
     in `scenario`, or None when it acts.
@@ -245,31 +305,42 @@ def inactive_reason(scenario, path: str) -> str | None:
     str or None
         One clause saying why not and what acts instead, or None.
     """
-    field = path.split("[", 1)[0]
+    field, _, index = path.partition("[")
     section = field.split(".", 1)[0]
     for target, acts, why in RULES:
         if target in (field, section) and not acts(scenario):
             return why(scenario)
+    if index.endswith("]") and index[:-1].isdigit():  # one entry: its own rule (`PER_AXIS`)
+        return _entry_reason(scenario, field, int(index[:-1]))
     return None
 
 
 def check_active(scenario, paths: Iterable[str], where: str = "") -> None:
-    """ConfigError naming the first of `paths` that has no effect in `scenario`."""
+    """ConfigError naming the first of `paths` (or of their entries, `inactive_entries`)
+    that has no effect in `scenario`."""
     for path in paths:
         reason = inactive_reason(scenario, path)
         if reason is not None:
             raise ConfigError(f"{where}{path} has no effect here: {reason}")
+        entry = next(inactive_entries(scenario, path), None)
+        if entry is not None:
+            raise ConfigError(f"{where}{entry[0]} has no effect here: {entry[1]}")
 
 
 def check_user_set(scenario) -> None:
     """ConfigError naming the first field the user wrote (`Scenario.user_set`: in the file,
     or by an earlier `--param`) that has no effect in `scenario`, and where it was written:
     a `--param` or grid value that switches a field off is refused as the same edit in the
-    file would be. Defaults the user did not write are not checked."""
+    file would be. Defaults the user did not write are not checked, nor entries of a
+    per-axis field left at their defaults (`inactive_entries`)."""
+    written = [p for p, _ in scenario.user_set]
     for path, where in scenario.user_set:
         reason = inactive_reason(scenario, path)
         if reason is not None:
             raise ConfigError(f"{path} (set in {where}) has no effect here: {reason}")
+        entry = next(inactive_entries(scenario, path, skip=written), None)
+        if entry is not None:
+            raise ConfigError(f"{entry[0]} (set in {where}) has no effect here: {entry[1]}")
 
 
 def set_paths(raw: object) -> list[str]:
