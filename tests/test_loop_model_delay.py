@@ -19,10 +19,13 @@ from pydrake.systems.primitives import (
 )
 from test_studies import _chain_response
 
+from hsvs_drake.config import load_scenario
 from hsvs_drake.studies.leaf_linear import Jacobian, LeafProbe, leaf_model, leaf_models
 from hsvs_drake.studies.linearize import OperatingPoint, flatten, linearize_loop
 from hsvs_drake.studies.loop_model import LoopModel
 from hsvs_drake.studies.margins import loop_margins
+
+from conftest import DIAGRAMS
 
 STEP_S = 0.001  # the delay lines' tick (the link's, `loop.link`)
 OMEGA = np.array([0.5, 2.0, 13.0, 90.0, 400.0])  # rad/s
@@ -211,3 +214,23 @@ def test_a_block_with_unreached_states_matches_its_simulation():
         ratio = modelled / simulated
         assert abs(20 * math.log10(abs(ratio))) < 0.002, hz
         assert abs(math.degrees(np.angle(ratio))) < 0.03, hz
+
+
+def test_an_operating_point_without_a_vision_path_is_not_linearized():
+    """A hold whose last frame is rejected (LED 4 hidden from 0.3 s) is no operating point
+    to linearize: its vision path is cut, and linearized there the loop reads as open
+    (tracking_fast with a 0.3 s link oscillated LED 4 out of view by 5 s without tripping
+    the divergence monitor, and `make reproduce` stopped on "the loop is open")."""
+    from hsvs_drake.config import OcclusionConfig
+    from hsvs_drake.loop.diagram import build_diagram
+    from hsvs_drake.sim.simulate import simulate
+    from hsvs_drake.studies.linearize import _diverged
+
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    s.camera.mode, s.simulation.duration_s = "features", 0.35
+    seen = simulate(s, built := build_diagram(s))
+    assert not _diverged(built, seen.simulator.get_context())  # every frame seen: a vision path
+    s.camera.occlusions = [OcclusionConfig(led=4, start_s=0.3, end_s=1.0)]
+    hidden = simulate(s, built := build_diagram(s))
+    assert seen.failure is None and hidden.failure is None
+    assert _diverged(built, hidden.simulator.get_context())

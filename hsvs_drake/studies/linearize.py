@@ -135,6 +135,7 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
     OperatingPoint
         The built diagram, its simulator at `settle_s` and the flattened diagram.
     """
+    from hsvs_drake.config.latency import vision_age_on_arrival_s
     from hsvs_drake.loop.diagram import build_diagram
     from hsvs_drake.sim.simulate import simulate
 
@@ -142,8 +143,10 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
     s.camera.mode = "features"
     s.simulation.initial_offset_m = [0.0, 0.0, 0.0]
     s.simulation.initial_yaw_offset_deg = 0.0
-    for settle in dict.fromkeys((settle_s, min(settle_s, SHORT_SETTLE_S))):
-        # A loop unstable enough to leave in `settle_s` is linearized near its start.
+    # A loop unstable enough to leave in `settle_s` is linearized near its start, once
+    # vision has reached the EKF (a 0.3 s link delivers nothing before 0.31 s).
+    short = max(SHORT_SETTLE_S, vision_age_on_arrival_s(s) + 0.1)
+    for settle in dict.fromkeys((settle_s, min(settle_s, short))):
         s.simulation.duration_s = settle
         built = build_diagram(s, blocks=blocks)
         run = simulate(s, built)
@@ -153,13 +156,27 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
 
 
 def _diverged(built, context: Context) -> bool:
-    """Whether the run's divergence monitor (`sim.monitor`) has tripped."""
+    """Whether the run is no operating point to linearize: its divergence monitor
+    (`sim.monitor`) has tripped, or its vision path is cut (the target lost, or the last
+    frame rejected). A loop that oscillates out of the camera's view without tripping
+    the monitor (tracking_fast with a 0.3 s link, at 5 s: LED 4 out of view) has no
+    vision path left to linearize, so it is taken near its start too."""
     from hsvs_drake.sim.monitor import MONITOR
+    from hsvs_drake.vision.estimator import SAMPLE
 
-    if built.monitor is None:
-        return False
-    verdict = built.monitor.GetOutputPort("divergence").Eval(built.monitor.GetMyContextFromRoot(context))
-    return bool(verdict[MONITOR.tripped])
+    if built.monitor is not None:
+        verdict = built.monitor.GetOutputPort("divergence").Eval(built.monitor.GetMyContextFromRoot(context))
+        if verdict[MONITOR.tripped]:
+            return True
+    estimator, cascade = built.estimator, built.cascade
+    if estimator is not None and estimator.HasOutputPort("sample"):
+        sample = estimator.GetOutputPort("sample").Eval(estimator.GetMyContextFromRoot(context))
+        if sample[SAMPLE.valid] < 0.5:
+            return True
+    if cascade is not None and cascade.HasInputPort("target_lost"):
+        lost = cascade.GetInputPort("target_lost").Eval(cascade.GetMyContextFromRoot(context))
+        return bool(lost[0] > 0.5)
+    return False
 
 
 # --- which leaf is what -----------------------------------------------------------------
