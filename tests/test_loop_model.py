@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.framework import LeafSystem
@@ -198,3 +199,18 @@ def test_the_resolvent_is_the_direct_solve_for_every_form(shape):
     assert levels == {"upper": n, "lower": n, "full": 1}.get(shape, levels)  # solved by components
     if shape == "components":
         assert 1 < levels < n
+
+
+def test_an_input_that_reaches_no_output_through_a_delay_line_has_a_zero_response():
+    """A nilpotent block whose input reaches none of its outputs through A has no Markov
+    parameters (H of shape (0, ny, nu)): its response is zero, not a reshape error
+    (`hsvs margins` on a position_source: ekf scenario stopped on it)."""
+    from hsvs_drake.studies.loop_model import _markov, _time_invariant
+
+    A = scipy.sparse.csr_matrix(np.diag([1.0, 1.0], k=-1))  # a 3-state shift register
+    B = np.array([[0.0], [0.0], [1.0]])  # fed at its last state, which feeds nothing
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # reads the first two
+    lags, H = _markov(A, B, C)
+    assert lags.size == 0 and H.shape == (0, 2, 1)
+    w = np.exp(1j * np.linspace(0.1, 3.0, 5))
+    np.testing.assert_array_equal(_time_invariant(("fir", lags, H), w), np.zeros((5, 2, 1)))
