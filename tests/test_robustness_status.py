@@ -218,3 +218,20 @@ def test_an_evaluation_window_past_the_run_is_refused(tmp_path, capsys):
     assert main(["simulate", str(f), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "evaluation.end_s:" in err and "simulation.duration_s" in err
+
+
+def test_an_envelope_whose_model_margins_failed_says_so_and_exits_3(capsys):
+    """The envelope kept a cell's failed model margins in margins.csv and envelope.json
+    alone, and exited 0 (every margin bound "uncertain", the answer "nothing meets it",
+    nothing on stderr): now one line says how many cells and why, exit 3."""
+    from types import SimpleNamespace
+
+    from hsvs_drake.commands.envelope import _failures
+
+    ok = {"why": []}
+    bad = {"why": ["pos_error_mean_z_mm uncertain", "model margins failed: ValueError: cannot reshape"]}
+    assert _failures(SimpleNamespace(answers=[{"cells": [ok, ok]}])) == 0
+    assert capsys.readouterr().err == ""
+    assert _failures(SimpleNamespace(answers=[{"cells": [ok, bad]}, {"cells": [bad]}])) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "failed in 2 of 3 cells" in err and "ValueError: cannot reshape" in err

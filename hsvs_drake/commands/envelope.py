@@ -7,10 +7,12 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
 from hsvs_drake.commands.common import (
+    EXIT_RUN_FAILED,
     add_blocks_option,
     add_run_options,
     add_scenario_command,
@@ -124,6 +126,21 @@ def _print_answers(outcome, grid, counts: dict, out: Path) -> None:
         print(f"  wrote {out / name}")
 
 
+def _failures(outcome) -> int:
+    """0, or 3 with one line on stderr when a cell's model margins failed (its margin
+    bounds are then uncertain: the answer is not the model's, and must not pass unseen)."""
+    cells = [c for a in outcome.answers for c in a["cells"]]
+    failed = [w for c in cells for w in c["why"] if w.startswith("model margins failed")]
+    if not failed:
+        return 0
+    print(
+        f"hsvs: envelope: the model margins failed in {len(failed)} of {len(cells)} cells, their margin"
+        f" bounds uncertain (first: {failed[0].split(': ', 1)[1]}); the rest is written",
+        file=sys.stderr,
+    )
+    return EXIT_RUN_FAILED
+
+
 def _envelope(args: argparse.Namespace) -> int:
     """`hsvs envelope SCENARIO --require ...`: 0 (130 on SIGINT, 143 on SIGTERM, 129 on
     SIGHUP, the finished runs kept)."""
@@ -168,7 +185,7 @@ def _envelope(args: argparse.Namespace) -> int:
         print(
             f"  load average {load[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end ({os.cpu_count()} cores)"
         )
-        return 0
+        return _failures(outcome)
 
     with study_dir(out) as out:  # a refusal found later (--scheduler) leaves no new folder
         return _interruptible("envelope", lambda: out / TABLE_FILE, counts)(run)
