@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
@@ -314,7 +314,9 @@ def test_led_layout_and_frames():
     assert np.isclose(np.linalg.det(R_TO), 1.0)
 
 
-@settings(max_examples=60, deadline=None)
+# No shrinking: the known failure (the xfail's reason, already shrunk) is found again on
+# most runs, and shrinking it anew cost 25-50 s of the suite each time.
+@settings(max_examples=60, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
 @given(
     st.lists(
         st.tuples(
