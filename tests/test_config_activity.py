@@ -35,9 +35,16 @@ MODES = {
     ),
     "vision_ekf_features": ("position_hold.yaml", {"camera.mode": "features"}),
     "vision_ekf_image": ("position_hold.yaml", {"camera.mode": "image"}),
+    # the controllers on the EKF's position: the smoothing's output goes unread
+    "vision_ekf_position_ekf_features": (
+        "position_hold.yaml",
+        {"camera.mode": "features", "position_source": "ekf"},
+    ),
 }
-# The converse check's cheaper mode for the fields that act in both.
-COVERED_BY = {"vision_ekf_image": "vision_ekf_features"}
+# A mode that differs from a cheaper one in one respect (rendered images, ~5x the cost of
+# features; the rate loop's gyro) is walked only for the fields whose activity differs
+# there: a field that acts, or does not, in both is checked in the cheaper one.
+COVERED_BY = {"vision_ekf_image": "vision_ekf_features", "vision_imu_gyro_features": "vision_features"}
 WORDS = (
     "none",
     "average",
@@ -84,8 +91,8 @@ def _base(mode: str) -> Scenario:
     name, edits = MODES[mode]
     s = load_scenario(DIAGRAMS / name)
     for path, value in edits.items():
-        section, field = path.split(".")
-        setattr(getattr(s, section), field, value)
+        *section, field = path.split(".")
+        setattr(getattr(s, section[0]) if section else s, field, value)
     s.simulation.duration_s, s.evaluation.start_s = 0.4, 0.2
     validate(s)
     return s
@@ -158,17 +165,22 @@ def test_every_rule_names_a_field_or_a_section():
 def test_a_field_the_rules_call_inactive_leaves_the_run_as_it_is(mode):
     s = _base(mode)
     reference = run(s).log
+    covering = _base(COVERED_BY[mode]) if mode in COVERED_BY else None
     checked = []
     for section, name in _fields(s):
         path = f"{section}.{name}" if section else name
         if inactive_reason(s, path) is None:
             continue
+        if covering is not None and inactive_reason(covering, path) is not None:
+            continue  # checked in the covering mode
         other = _changed(s, section, name)
         if other is None:
             continue
         assert _same(run(other).log, reference), f"{path} is called inactive with {mode} but changes the run"
         checked.append(path)
-    assert checked  # every mode has inactive fields (truth: the camera, the EKF, ...)
+    # every mode has inactive fields of its own (truth: the camera, the EKF, ...); a
+    # covered mode may have none beyond its covering mode's (the IMU's gyro: none)
+    assert checked or covering is not None
 
 
 @pytest.mark.slow
@@ -179,8 +191,7 @@ def test_a_field_the_rules_call_active_changes_the_run(mode):
     with no I term did not), unless it acts only on what the hold never reaches."""
     s = _base(mode)
     reference = run(s).log
-    # A field that acts in the covering mode too is checked there, where a run is cheaper
-    # (rendered images cost ~5x features): here only what acts in this mode alone.
+    # A field that acts in the covering mode too is checked there (`COVERED_BY`).
     covering = _base(COVERED_BY[mode]) if mode in COVERED_BY else None
     idle = []
     for section, name in _fields(s):
