@@ -253,7 +253,8 @@ def track(
     frames : FrameSource
         The footage.
     camera : CameraModel
-        Intrinsics from the calibration; every frame must have its size.
+        Intrinsics from the calibration; every frame must have its size (a frame whose
+        header gives another is rejected as "size" without being decoded).
     times : (N,) ndarray
         Capture times, s.
     vision : VisionConfig, optional
@@ -284,7 +285,7 @@ def track(
     bar = tqdm(total=frames.count, unit="frame", delay=3.0, disable=not sys.stderr.isatty())
     start = time.perf_counter()
     sized = False  # whether a frame has been read: the first one read must have the calibration's size
-    for k, image in frames:
+    for k, image in frames.read((camera.width, camera.height)):
         row = {"frame": k, "time_s": float(times[k]), "valid": 0, "reason": ""}
         if on_frame is not None:
             on_frame(row["time_s"])

@@ -2,8 +2,11 @@
 
 Frames come from a video OpenCV can read or a folder of numbered PNG/JPEG files, grey,
 with the time spent decoding them; the capture times from a frame rate or a timestamps
-file. Bad footage input raises `FootageError`: one line that names the input (the
-frames, the fps, the timestamps file, ...) and what is wrong with it.
+file. A frame's size is read from its header first (`header_size`): a file of a few
+hundred kilobytes may claim 32000x32000 px, gigabytes once decoded, so a frame of
+another size than the calibration's is never decoded. Bad footage input raises
+`FootageError`: one line that names the input (the frames, the fps, the timestamps
+file, ...) and what is wrong with it.
 """
 
 from __future__ import annotations
@@ -14,11 +17,13 @@ import io
 import math
 import os
 import re
+import struct
 import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
@@ -35,6 +40,12 @@ MAX_TIMESTAMPS_BYTES = 40 * MAX_FRAMES  # a time per line, at most 40 characters
 # longer pause than this between two frames is no recording played as live (one outlier
 # of 1e9 s would wait for decades).
 MAX_PACED_GAP_S = 10.0
+# The largest side a calibration takes (`hsvs_drake.sensors.calibration`, 8..8192 px): a
+# frame with a longer side can match no calibration, so it is never decoded.
+MAX_FRAME_SIDE_PX = 8192
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# JPEG frame headers SOF0..SOF15 (0xC4 DHT, 0xC8 JPG and 0xCC DAC are other markers).
+JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
 class FootageError(ConfigError):
@@ -79,11 +90,29 @@ class FrameSource:
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
         """(index, grey uint8 frame, or None if that frame cannot be decoded)."""
+        return self.read()
+
+    def read(self, size: tuple[int, int] | None = None) -> Iterator[tuple[int, np.ndarray | None]]:
+        """(index, grey uint8 frame, or None if that frame cannot be decoded).
+
+        Parameters
+        ----------
+        size : (int, int), optional
+            (width, height) px the frames should have (the calibration's). A frame whose
+            header (`header_size`; a video's container) gives another size is not
+            decoded: it comes as a read-only array of the header's shape holding no
+            pixels (zero strides), for the caller to reject by its shape.
+        """
+        claimed = None
+        if self.capture is not None and size is not None:
+            claimed = container_size(self.capture)
+            claimed = claimed if min(claimed) > 0 and claimed != tuple(size) else None
         for k in range(self.count):
             start = time.perf_counter()
-            if self.files:
-                with quiet_native_stderr():
-                    image = cv2.imread(str(self.files[k]), cv2.IMREAD_GRAYSCALE)
+            if claimed is not None:
+                image = _no_pixels(claimed)
+            elif self.files:
+                image = self._read_file(self.files[k], size)
             else:
                 with quiet_native_stderr():
                     ok, image = self.capture.read()
@@ -95,6 +124,112 @@ class FrameSource:
                     image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
             self.decode_s += time.perf_counter() - start
             yield k, image
+
+    @staticmethod
+    def _read_file(path: Path, size: tuple[int, int] | None) -> np.ndarray | None:
+        """One frame file, grey; not decoded if its header gives neither `size` nor
+        `size` turned by 90 deg (an EXIF orientation turns the decoded frame)."""
+        header = header_size(path) if size is not None else None
+        if header is not None and header not in (tuple(size), tuple(size)[::-1]):
+            return _no_pixels(header)
+        with quiet_native_stderr():
+            return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
+def container_size(capture: cv2.VideoCapture) -> tuple[int, int]:
+    """(width, height) px a video's container reports, (0, 0) when it reports none: with
+    FFmpeg the size of the first frame it decoded on opening the video (not the size a
+    container header claims), turned by the stream's rotation."""
+    w, h = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)
+    return (int(w), int(h)) if math.isfinite(w) and math.isfinite(h) else (0, 0)
+
+
+def _no_pixels(size: tuple[int, int]) -> np.ndarray:
+    """A read-only (height, width) uint8 array of zeros that takes no memory."""
+    return np.broadcast_to(np.zeros((), np.uint8), (size[1], size[0]))
+
+
+def header_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) px an image file's header gives, read without decoding it (and
+    before an EXIF orientation turns it): PNG (IHDR), JPEG (its SOFn marker) or BMP (the
+    DIB header), told apart by their first bytes as `cv2.imread` does, not by the name.
+
+    Parameters
+    ----------
+    path : str or Path
+        The image.
+
+    Returns
+    -------
+    (int, int) or None
+        None for another format, or a header that cannot be parsed: the decoder judges
+        that file. OpenCV has no header-only read for the other formats it decodes
+        (TIFF, WebP, ...); those are decoded as they are, within OpenCV's own limit of
+        2**30 px (OPENCV_IO_MAX_IMAGE_PIXELS).
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+            if head.startswith(PNG_SIGNATURE) and head[12:16] == b"IHDR":
+                w, h = struct.unpack(">II", head[16:24])
+                return (w, h) if 0 < w < 2**31 and 0 < h < 2**31 else None
+            if head.startswith(b"\xff\xd8"):
+                return _jpeg_size(f)
+            if head.startswith(b"BM") and len(head) == 26:
+                return _bmp_size(head)
+    except OSError:
+        pass
+    return None
+
+
+def _bmp_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a BMP's first 26 bytes; a negative height is top-down."""
+    (dib,) = struct.unpack("<I", head[14:18])
+    w, h = struct.unpack("<HH", head[18:22]) if dib == 12 else struct.unpack("<ii", head[18:26])
+    return (w, abs(h)) if w > 0 and 0 < abs(h) < 2**31 else None
+
+
+def _jpeg_size(f: BinaryIO) -> tuple[int, int] | None:
+    """(width, height) from the first frame header (SOFn) of the JPEG `f`, walking the
+    marker segments that come before it; None if the scan (SOS) or the end comes first."""
+    f.seek(2)
+    while (marker := _next_jpeg_marker(f)) not in (None, 0xD9, 0xDA):
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:
+            continue  # TEM, RSTn, SOI: no length follows
+        segment = f.read(7 if marker in JPEG_SOF else 2)
+        if len(segment) < 2 or int.from_bytes(segment[:2], "big") < 2:
+            return None
+        if marker in JPEG_SOF:
+            if len(segment) < 7:
+                return None
+            h, w = struct.unpack(">HH", segment[3:7])  # length, precision, height, width
+            return (w, h) if w > 0 and h > 0 else None  # height 0: set later by DNL
+        f.seek(int.from_bytes(segment, "big") - 2, os.SEEK_CUR)
+    return None
+
+
+def _next_jpeg_marker(f: BinaryIO) -> int | None:
+    """The code of the next marker in `f`, skipping what libjpeg skips before one (stray
+    bytes, fill 0xFF bytes, a stuffed 0xFF00); None at the end of the file."""
+    while True:
+        start = f.tell()
+        block = f.read(4096)
+        i = block.find(b"\xff")
+        if i < 0:
+            if len(block) < 4096:
+                return None
+            continue
+        j = i + 1
+        while j < len(block) and block[j] == 0xFF:
+            j += 1
+        if j == len(block):  # the 0xFFs run to the block's end: go on from the last one
+            if len(block) < 4096:
+                return None
+            f.seek(start + j - 1)
+            continue
+        f.seek(start + j + 1)
+        if block[j] != 0:
+            return block[j]
 
 
 def _frame_number(p: Path) -> int:
@@ -166,7 +301,10 @@ def _count_video_frames(path: Path) -> int:
 
 def first_frame_size(source: FrameSource) -> tuple[int, int] | None:
     """(width, height) in px of the first frame of `source` that decodes, read apart from
-    `source` (which is not advanced); None if no frame decodes.
+    `source` (which is not advanced); None if no frame decodes. A frame file whose header
+    gives a side longer than `MAX_FRAME_SIDE_PX` is not decoded: its header's size is
+    the answer, one no calibration has. (FFmpeg decodes a video's first frame when it
+    opens it: the size it reports is that frame's, whatever the container says.)
 
     Parameters
     ----------
@@ -181,6 +319,9 @@ def first_frame_size(source: FrameSource) -> tuple[int, int] | None:
     with quiet_native_stderr():
         if source.files:
             for f in source.files:
+                header = header_size(f)
+                if header is not None and max(header) > MAX_FRAME_SIDE_PX:
+                    return header
                 image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
                 if image is not None:
                     return image.shape[1], image.shape[0]
