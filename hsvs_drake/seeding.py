@@ -49,7 +49,12 @@ def stream(seed: int, label: str, *keys: int) -> np.random.Generator:
     numpy.random.Generator
         A generator seeded by [seed, the label's two words, len(keys), *keys].
     """
-    return np.random.default_rng([int(seed), *_label_words(label), len(keys), *(int(k) for k in keys)])
+    words = [int(seed), *_label_words(label), len(keys), *(int(k) for k in keys)]
+    if max(words) < 2**32 and min(words) >= 0:
+        # The words as one uint32 array: the generator default_rng(words) is, a third
+        # faster to seed (streams are seeded per frame).
+        words = np.array(words, dtype=np.uint32)
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(words)))
 
 
 class SeededSystem(LeafSystem):

@@ -227,8 +227,7 @@ def _time_invariant(part: tuple, w: np.ndarray) -> np.ndarray:
     """(K, ny, nu) C (w_k I - A)⁻¹ B from `LoopModel._prepared`'s "fir" or "solve" part."""
     if part[0] == "fir":  # Σ_i H_i w^{-(lags_i + 1)}
         _, lags, H = part
-        # (an input that reaches no output through A: no lags, H of shape (0, ny, nu))
-        flat = H.reshape(len(H), H.shape[1] * H.shape[2])
+        flat = H.reshape(len(H), H.shape[1] * H.shape[2])  # H may be (0, ny, nu): no lags
         return (w[:, None] ** -(lags[None, :] + 1.0) @ flat).reshape(len(w), *H.shape[1:])
     _, solver, B, C = part
     return C @ solver.solve(w, np.broadcast_to(B, (len(w), *B.shape)))
