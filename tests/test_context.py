@@ -6,6 +6,8 @@ import copy
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.systems.analysis import InitializeParams, Simulator
 
 from hsvs_drake.config import (
@@ -413,3 +415,18 @@ def test_camera_seed_is_a_context_parameter():
     cam.set_seed(ctx, 11)
     assert ctx.get_numeric_parameter(0).GetAtIndex(0) == 11
     assert cam.CreateDefaultContext().get_numeric_parameter(0).GetAtIndex(0) == 3
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.text(max_size=20),
+    st.lists(st.integers(0, 2**40), max_size=3),
+)
+def test_a_stream_is_numpys_default_rng_of_its_words(seed, label, keys):
+    """`stream` seeds PCG64 from [seed, the label's two words, len(keys), *keys] exactly as
+    numpy's default_rng would (a faster construction must not change a single draw)."""
+    from hsvs_drake.seeding import _label_words, stream
+
+    reference = np.random.default_rng([seed, *_label_words(label), len(keys), *keys])
+    np.testing.assert_array_equal(stream(seed, label, *keys).standard_normal(6), reference.standard_normal(6))
