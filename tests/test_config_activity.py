@@ -255,6 +255,8 @@ def test_the_features_camera_runs_at_2_khz_and_still_refuses_an_exposure(tmp_pat
         ("vision_ekf", "truth_feedback: {rate_hz: 500}", "truth_feedback.rate_hz"),
         ("vision_ekf", "camera: {mode: features, read_noise_dn: 3.0}", "camera.read_noise_dn"),
         ("vision_ekf", "vision: {smoothing: none, moving_average_order: 3}", "vision.moving_average_order"),
+        ("vision_ekf", "position_source: ekf\nvision: {smoothing: none}", "vision.smoothing"),
+        ("vision_ekf", "position_source: ekf\nvision: {low_pass_cutoff_hz: 5}", "vision.low_pass_cutoff_hz"),
         ("vision", "position_source: ekf", "position_source"),
         (
             "vision",
@@ -275,6 +277,28 @@ def test_a_file_that_sets_an_inactive_field_is_one_line_naming_it(tmp_path, mode
     path.write_text(textwrap.dedent(f"feedback: {mode}\n{text}\n"))
     with pytest.raises(ConfigError, match=rf"{field} has no effect here: "):
         load_scenario(path)
+
+
+def test_the_smoothing_is_refused_on_the_ekf_position_and_acts_on_the_vision_position(tmp_path):
+    """With position_source: ekf the controllers read the EKF's position, which fuses each
+    frame unsmoothed: `vision.smoothing: none` and `low_pass` gave byte-identical logs. It
+    is refused there, naming the EKF's noise, and every smoothing field acts on vision's."""
+    path = tmp_path / "s.yaml"
+    path.write_text("feedback: vision_ekf\nposition_source: ekf\n")
+    s = load_scenario(path)
+    expected = (
+        r"vision\.{} has no effect here: with position_source: ekf the controllers read the EKF's position, "
+        r"which fuses each frame unsmoothed \(its noise is ekf\.position_noise_m\)$"
+    )
+    edits = {"smoothing": "low_pass", "moving_average_order": "3", "low_pass_cutoff_hz": "5"}
+    for field, value in edits.items():
+        with pytest.raises(ConfigError, match=f"^--param vision\\.{field}={value}: {expected.format(field)}"):
+            apply_value(s, f"vision.{field}", value)
+    assert apply_value(s, "ekf.position_noise_m", "0.002").ekf.position_noise_m == 0.002
+    vision = apply_value(s, "position_source", "vision")
+    assert apply_value(vision, "vision.moving_average_order", "3").vision.moving_average_order == 3
+    low_pass = apply_value(vision, "vision.smoothing", "low_pass")
+    assert apply_value(low_pass, "vision.low_pass_cutoff_hz", "5").vision.low_pass_cutoff_hz == 5.0
 
 
 def test_param_names_the_field_that_acts_instead():
@@ -349,6 +373,7 @@ def test_an_entry_the_rules_call_inactive_leaves_the_run_as_it_is_and_the_others
 
 EKF_WITH_LINK = "feedback: vision_ekf\nlink: {delay_s: 0.01}\n"
 VISION_WITH_ORDER = "feedback: vision\nvision: {moving_average_order: 5}\n"
+EKF_WITH_LOW_PASS = "feedback: vision_ekf\nvision: {smoothing: low_pass, low_pass_cutoff_hz: 5}\n"
 
 
 @pytest.mark.parametrize(
@@ -358,6 +383,8 @@ VISION_WITH_ORDER = "feedback: vision\nvision: {moving_average_order: 5}\n"
          r"feedback: vision has no serial link: its latency is vision\.transport_delay_s"),
         (VISION_WITH_ORDER, "vision.smoothing", "none",
          r"vision\.moving_average_order \(set in the scenario file\) has no effect here: vision\.smoothing is none"),
+        (EKF_WITH_LOW_PASS, "position_source", "ekf", r"vision\.smoothing \(set in the scenario file\) has no "
+         r"effect here: with position_source: ekf the controllers read the EKF's position"),
         ("feedback: vision\ncontroller: {rate_gyro: imu}\nimu: {gyro_noise_density: 0.001}\n",
          "controller.rate_gyro", "ideal", r"imu\.gyro_noise_density \(set in the scenario file\) has no effect"),
         ("feedback: truth\ncontroller: {rate_integrator_limit: [30.0, 5.0, 5.0]}\n", "controller.ki_rate[0]", "0",

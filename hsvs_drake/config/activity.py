@@ -1,8 +1,8 @@
 """Which fields act in which configuration: a field that has no effect in the scenario's
 configuration (the serial link with `feedback: vision`, the detector's thresholds with a
-feature-level camera, the EKF without one) is refused when a file, `--param` or a study
-sets it, with the field that acts instead, so that no study answers "it does not matter"
-about a field the loop never reads.
+feature-level camera, the EKF without one, the smoothing with `position_source: ekf`) is
+refused when a file, `--param` or a study sets it, with the field that acts instead, so
+that no study answers "it does not matter" about a field the loop never reads.
 
 A rule is (a section or a `section.field`, when it acts, why not otherwise); a field acts
 when its section's rule and its own both say so. A per-axis field's entry acts only where
@@ -74,6 +74,10 @@ ACCELEROMETER = (
     "imu.accel_turn_on_bias",
     "imu.accel_saturation",
 )
+# The smoothing filter (eq 5): only the position controller reads its output, and with
+# `position_source: ekf` it reads the EKF's position instead, which fuses each frame's raw
+# PnP (`hsvs_drake.estimation.ekf_system`): none vs low_pass gave a byte-identical log.
+SMOOTHING = ("vision.smoothing", "vision.moving_average_order", "vision.low_pass_cutoff_hz")
 
 
 def _vision(s) -> bool:
@@ -86,6 +90,10 @@ def _ekf(s) -> bool:
 
 def _imu(s) -> bool:
     return s.feedback == "vision_ekf" or (s.feedback == "vision" and s.controller.rate_gyro == "imu")
+
+
+def _smoothed(s) -> bool:
+    return not (s.feedback == "vision_ekf" and s.position_source == "ekf")
 
 
 def _image(s) -> bool:
@@ -152,6 +160,17 @@ RULES: tuple[Rule, ...] = (
         lambda s: (
             "with feedback: vision_ekf the EKF fuses each frame's yaw (ekf.yaw_noise_rad), not the filtered one"
         ),
+    ),
+    *(
+        (
+            f,
+            _smoothed,
+            lambda s: (
+                "with position_source: ekf the controllers read the EKF's position, which fuses each frame "
+                "unsmoothed (its noise is ekf.position_noise_m)"
+            ),
+        )
+        for f in SMOOTHING
     ),
     (
         "vision.moving_average_order",

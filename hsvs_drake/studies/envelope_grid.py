@@ -163,7 +163,8 @@ def make_grid(
     rates, latencies : sequence of str
         Recognition rates (Hz) and latencies (s), as text.
     smoothings : sequence of str, optional
-        `vision.smoothing` choices (default: the scenario's).
+        `vision.smoothing` choices (default: the scenario's, taken as it is, so that a
+        scenario where the smoothing has no effect has an envelope).
     plate_scales : sequence of str
         Scales of `target.led_positions_m` about LED 1.
 
@@ -179,12 +180,12 @@ def make_grid(
     latencies = _values(
         scenario, field, latencies, "--latencies", f"latencies in s ({field}) such as 0.002,0.02,0.2"
     )
-    smoothings = _values(
-        scenario,
-        SMOOTHING_FIELD,
-        smoothings or [scenario.vision.smoothing],
-        "--smoothing",
-        "none,moving_average,low_pass",
+    # Without --smoothing the scenario's own is the only choice, and is not set again: where
+    # it has no effect (position_source: ekf) only a --smoothing given is refused.
+    smoothings = (
+        _values(scenario, SMOOTHING_FIELD, smoothings, "--smoothing", "none,moving_average,low_pass")
+        if smoothings
+        else [scenario.vision.smoothing]
     )
     scales = _plate_scales(scenario, plate_scales)
     cells = {}
@@ -202,7 +203,8 @@ def cell_scenario(scenario: Scenario, cell: Cell, field: str) -> Scenario:
     try:
         s = apply_value(scenario, RATE_FIELD, cell.rate)
         s = apply_value(s, field, cell.latency)
-        s = apply_value(s, SMOOTHING_FIELD, cell.smoothing)
+        if cell.smoothing != s.vision.smoothing:  # the scenario's own is not set (see `make_grid`)
+            s = apply_value(s, SMOOTHING_FIELD, cell.smoothing)
         s.target.led_positions_m = scaled_plate(s.target.led_positions_m, float(cell.plate_scale))
         validate(s)
     except ConfigError as e:
