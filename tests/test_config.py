@@ -50,6 +50,7 @@ BAD = {
     "short_vector": ("setpoint:\n  p_BT_m: [0.6, 0.1]\n", "setpoint.p_BT_m: has 2 entries; must have 3"),
     "bad_choice": ("feedback: gps\n", "feedback: 'gps' is not allowed; must be one of truth"),
     "bad_yaml": ("controller: [unclosed\n", "not valid YAML"),
+    "control_in_name": ('name: "a\\x00b"\n', "name: 'a\\x00b' is not allowed; must be text without control"),
 }
 
 
@@ -132,7 +133,7 @@ NUMERIC = (int, float, list[float], list[int])
 
 def test_every_numeric_or_choice_field_carries_a_rule():
     missing = [path for path, f, tp in _fields() if (tp in NUMERIC or tp is str) and "rule" not in f.metadata]
-    assert missing == ["name"]  # a scenario's name is free text
+    assert missing == []  # a scenario's name too: free text, without control characters
 
 
 def _bad_value(tp):
@@ -158,7 +159,8 @@ def test_each_rule_rejects_a_bad_value_naming_its_field(path):
     for part in sections:
         node = node.occlusions[0] if part == "occlusions[0]" else getattr(node, part)
     tp = type(getattr(node, name))
-    setattr(node, name, _bad_value(list[float] if tp is list else tp))
+    bad = "a\x00b" if path == "name" else _bad_value(list[float] if tp is list else tp)  # free text
+    setattr(node, name, bad)
     with pytest.raises(ConfigError) as err:
         validate(s)
     message = str(err.value)

@@ -1,6 +1,7 @@
 """Hostile input from issue 19's fresh-clone review, through the CLI entry
 (`hsvs_drake.cli.main`): a field that would do nothing in the scenario's configuration,
-noise, vehicle, limit and lens values past their bounds, and studies past the run limit
+a name with a control character, noise, vehicle, limit and lens values past their bounds,
+and studies past the run limit
 (counted before any value is checked), refused alike in every command in one line, exit
 2, before anything runs."""
 
@@ -40,6 +41,11 @@ EKF_LINK = "feedback: vision_ekf\ncamera: {mode: features}\nlink: {delay_s: 0.01
 VISION_ORDER = "feedback: vision\ncamera: {mode: features}\nvision: {moving_average_order: 7}\n" + SHORT
 VISION_GYRO = "feedback: vision\ncamera: {mode: features}\ncontroller: {rate_gyro: imu}\n" + SHORT
 ENVELOPE = ["--rates", "350", "--latencies", "0.002", "--require", "pos_error_mean_mm<=1000"]
+# The controllers on the EKF's position, which fuses each frame unsmoothed; and a file of
+# `position_source: vision` that sets the smoothing, where it acts.
+EKF_POSITION = "feedback: vision_ekf\nposition_source: ekf\ncamera: {mode: features}\n" + SHORT
+EKF_LOW_PASS = "feedback: vision_ekf\ncamera: {mode: features}\nvision: {smoothing: low_pass}\n" + SHORT
+NO_SMOOTHING = "vision.smoothing has no effect here: with position_source: ekf the controllers read the EKF's"
 
 
 @pytest.mark.parametrize(
@@ -60,6 +66,18 @@ ENVELOPE = ["--rates", "350", "--latencies", "0.002", "--require", "pos_error_me
         (VISION_GYRO + "imu: {accel_noise_density: 0.5}\n", ["simulate"], "imu.accel_noise_density has no effect"),
         ("controller: {ki_rate: [0, 0, 0], rate_integrator_limit: [0.001, 0.001, 0.001]}\n" + SHORT,
          ["simulate"], "controller.rate_integrator_limit has no effect here: controller.ki_rate is zero"),
+        (EKF_POSITION + "vision: {smoothing: low_pass}\n", ["simulate"], NO_SMOOTHING),
+        (EKF_POSITION + "vision: {low_pass_cutoff_hz: 5.0}\n", ["simulate"],
+         "vision.low_pass_cutoff_hz has no effect here: with position_source: ekf"),
+        (EKF_POSITION, ["sweep", "--param", "vision.smoothing=none,low_pass", "--seeds", "1"],
+         f"--param vision.smoothing=none: {NO_SMOOTHING}"),
+        (EKF_POSITION, ["sweep", "--param", "vision.moving_average_order=3,11", "--seeds", "1"],
+         "--param vision.moving_average_order=3: vision.moving_average_order has no effect here"),
+        (EKF_POSITION, ["envelope", "--smoothing", "none,low_pass", *ENVELOPE], f"--smoothing none: {NO_SMOOTHING}"),
+        (EKF_LOW_PASS, ["sweep", "--param", "position_source=ekf", "--seeds", "1"],
+         "--param position_source=ekf: vision.smoothing (set in the scenario file) has no effect here"),
+        (EKF_LOW_PASS, ["envelope", "--param", "position_source=ekf", *ENVELOPE],
+         "--param position_source=ekf: vision.smoothing (set in the scenario file) has no effect here"),
         ("simulation: {duration_s: 3600, log_rate_hz: 100000}\n", ["simulate"],
          "simulation.log_rate_hz: 100000 over duration_s 3600.0 makes 3.6e+08 log samples; at most 1,000,000"),
     ],
@@ -75,6 +93,39 @@ def test_a_field_that_would_do_nothing_is_one_line_before_anything_runs(
     err, _ = one_line([command, write(tmp_path, text), *options, "--out", out], capsys)
     assert expected in err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_the_envelope_of_a_scenario_on_the_ekf_position_takes_its_smoothing_as_it_is(tmp_path):
+    """Without --smoothing the envelope keeps the scenario's own smoothing: with
+    position_source: ekf, where a --smoothing is refused, the grid is still built (each
+    cell's smoothing the scenario's), and with position_source: vision it acts as given."""
+    from hsvs_drake.studies.envelope_grid import make_grid
+
+    s = load_scenario(write(tmp_path, EKF_POSITION))
+    grid = make_grid(s, ["120", "350"], ["0.002"])
+    assert grid.smoothings == ["moving_average"] and len(grid.cells) == 2
+    assert all(c.vision.smoothing == "moving_average" for c in grid.scenarios.values())
+    with pytest.raises(ConfigError, match=rf"^--smoothing moving_average: {NO_SMOOTHING}"):
+        make_grid(s, ["120"], ["0.002"], ["moving_average"])
+    vision = load_scenario(write(tmp_path, EKF_LOW_PASS, "v.yaml"))
+    grid = make_grid(vision, ["120"], ["0.002"], ["none", "low_pass"])
+    assert [c.vision.smoothing for c in grid.scenarios.values()] == ["none", "low_pass"]
+
+
+@pytest.mark.parametrize("char", ["\x00", "\x07", "\t", "\n", "\x1b", "\x7f", "\x85"])
+def test_a_name_with_a_control_character_is_refused_in_one_line(tmp_path, capsys, char):
+    """`name: "a\\x00b"` ran, and matplotlib warned "Glyph 0 missing" on stderr: a control
+    character (Unicode Cc) has no glyph, and a line break or ESC breaks a printed line."""
+    quoted = '"a' + char.encode("unicode_escape").decode() + 'b"'
+    f, out = write(tmp_path, f"name: {quoted}\n" + SHORT_TRUTH), tmp_path / "out"
+    err, _ = one_line(["simulate", f, "--out", out], capsys)
+    assert f"name: {'a' + char + 'b'!r} is not allowed; must be text without control characters" in err
+    assert not out.exists()
+    if char not in "\x00\n":  # an argument can hold neither a NUL nor (here) a line break
+        good = write(tmp_path, SHORT_TRUTH, "good.yaml")
+        sweep = ["sweep", good, "--param", f"name=a{char}b", "--seeds", "1", "--out", out]
+        assert "is not allowed; must be text without control characters" in one_line(sweep, capsys)[0]
+    assert load_scenario(write(tmp_path, 'name: "é — $x^2$ 10 µs"\n', "text.yaml")).name == "é — $x^2$ 10 µs"
 
 
 ABSURD = [

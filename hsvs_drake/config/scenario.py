@@ -2,6 +2,7 @@
 settings, and the rules that relate fields of different sections."""
 
 import dataclasses as dc
+import unicodedata
 
 from hsvs_drake.config.control import ControllerConfig, SetpointConfig
 from hsvs_drake.config.estimation import EkfConfig
@@ -12,6 +13,7 @@ from hsvs_drake.config.rules import (
     RATE_HZ,
     STEP_S,
     ConfigError,
+    Rule,
     between,
     checked,
     integer,
@@ -29,6 +31,14 @@ TRUE_WORLD_MIN_FACTOR = 0.1
 FEEDBACK_MODES = ("truth", "vision", "vision_ekf")
 POSITION_SOURCES = ("vision", "ekf")
 INTEGRATION_SCHEMES = ("runge_kutta2", "runge_kutta3", "runge_kutta5")
+# A name is free text, shown in figure titles, tables and messages: a control character
+# has no glyph (NUL ran, with matplotlib's "Glyph 0 missing" warning on stderr) and breaks
+# the line it is printed in (a line break, ESC).
+NAME = Rule(
+    lambda v: isinstance(v, str) and not any(unicodedata.category(c) == "Cc" for c in v),
+    "text without control characters (Unicode category Cc: NUL, tab, line breaks, ESC, ...);"
+    " without name: it is the file's stem",
+)
 
 
 @dc.dataclass
@@ -64,7 +74,7 @@ class EvaluationConfig:
 class Scenario:
     """One experiment: every component's configuration."""
 
-    name: str = ""  # defaults to the file's stem
+    name: str = checked("", NAME)  # defaults to the file's stem
     feedback: str = checked("truth", one_of(*FEEDBACK_MODES))  # "truth", "vision" or "vision_ekf"
     # "vision": the position controller takes the smoothed vision position, as the
     # paper; "ekf": the EKF's position. Velocity and attitude come from the EKF.
