@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import unicodedata
 
 from hsvs_drake.commands.common import (
     EXIT_BAD_INPUT,
@@ -101,9 +102,9 @@ def _print_names_as_given() -> None:
 
 
 def _say(message: str) -> None:
-    """One line on stderr: a line break in a name shown as \\n, a name that is not
-    Unicode escaped (\\udcff)."""
-    line = message.replace("\r", "\\r").replace("\n", "\\n")
+    """One line on stderr: a line break or another control character in a name shown
+    escaped (\\n, \\x1b), a name that is not Unicode escaped (\\udcff)."""
+    line = "".join(repr(c)[1:-1] if unicodedata.category(c) == "Cc" else c for c in message)
     print(line.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
 
 

@@ -234,3 +234,7 @@ def test_an_operating_point_without_a_vision_path_is_not_linearized():
     hidden = simulate(s, built := build_diagram(s))
     assert seen.failure is None and hidden.failure is None
     assert _diverged(built, hidden.simulator.get_context())
+    truth = load_scenario(DIAGRAMS / "position_hold_truth.yaml")  # no vision path to cut
+    truth.simulation.duration_s = 0.35
+    held = simulate(truth, truth_built := build_diagram(truth))
+    assert not _diverged(truth_built, held.simulator.get_context())

@@ -235,3 +235,15 @@ def test_an_envelope_whose_model_margins_failed_says_so_and_exits_3(capsys):
     assert _failures(SimpleNamespace(answers=[{"cells": [ok, bad]}, {"cells": [bad]}])) == 3
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "failed in 2 of 3 cells" in err and "ValueError: cannot reshape" in err
+
+
+def test_a_control_character_in_a_name_is_shown_escaped_in_the_one_line(tmp_path, capsys):
+    """An ESC or a NUL in a path or a --param value reached the terminal raw (an ESC
+    starts an escape sequence); every control character is shown escaped."""
+    from hsvs_drake.cli import main
+
+    missing = tmp_path / "a\x1b[2Jb\x01.yaml"
+    assert main(["simulate", str(missing), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "\x1b" not in err and "\x01" not in err, err
+    assert "a\\x1b[2Jb\\x01.yaml" in err

@@ -174,8 +174,8 @@ def _diverged(built, context: Context) -> bool:
         if sample[SAMPLE.valid] < 0.5:
             return True
     if cascade is not None and cascade.HasInputPort("target_lost"):
-        lost = cascade.GetInputPort("target_lost").Eval(cascade.GetMyContextFromRoot(context))
-        return bool(lost[0] > 0.5)
+        port, mine = cascade.GetInputPort("target_lost"), cascade.GetMyContextFromRoot(context)
+        return bool(port.HasValue(mine) and port.Eval(mine)[0] > 0.5)  # unwired with truth feedback
     return False
 
 
