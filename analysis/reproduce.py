@@ -156,12 +156,14 @@ def reproduce(
         margin_rows, margin_plots = margins(hold), plot_margins(hold, out / "margins")
     with t.part("error budgets"):
         budgets = run_budgets(diagrams, out, budget_seeds, workers)
+    with t.part("margins against rate and latency (model), the latency figure"):
+        latency_png = latency_figure(fast, rate_rows, delay_rows, out / "latency.png")
     r = Reproduction(
         metrics=metrics,
         propagation=error_propagation(hold),
         margin_rows=margin_rows,
         margin_plots=margin_plots,
-        latency_png=latency_figure(fast, rate_rows, delay_rows, out / "latency.png"),
+        latency_png=latency_png,
         rate_rows=rate_rows,
         delay_rows=delay_rows,
         filter_rows=filters,
