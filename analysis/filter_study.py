@@ -13,11 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from analysis.latency_study import DIAGRAMS, study_point
+from analysis.latency_study import DIAGRAMS, smallest_phase_margin, study_point
 from analysis.paper import run_script
-from hsvs_drake.config import load_scenario
 from hsvs_drake.studies.executor import executor
-from hsvs_drake.studies.margins import margins_against
 
 FILTERS = ["none", "moving_average", "low_pass"]
 
@@ -26,7 +24,9 @@ def filter_rows(scenario_file: Path, pool) -> list[dict]:
     """Per filter: the fast-tracking sweep row plus `phase_margin_deg`, the smallest over
     the axes of the same scenario's position loop with that filter."""
     rows = list(pool.map(study_point, [(str(scenario_file), "vision.smoothing", f) for f in FILTERS]))
-    pms = margins_against(load_scenario(scenario_file), "vision.smoothing", FILTERS)
+    pms = list(
+        pool.map(smallest_phase_margin, [(str(scenario_file), "vision.smoothing", f) for f in FILTERS])
+    )
     for row, pm in zip(rows, pms):
         row["phase_margin_deg"] = pm
     return rows

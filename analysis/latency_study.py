@@ -43,13 +43,29 @@ def rate_and_latency_rows(scenario_file: Path, pool) -> tuple[list[dict], list[d
     return rate_rows, delay_rows
 
 
-def latency_figure(scenario_file: Path, rate_rows: list[dict], delay_rows: list[dict], path: Path) -> Path:
-    """Tracking error and phase margin against recognition rate and against latency."""
-    scenario = load_scenario(scenario_file)
+def smallest_phase_margin(args: tuple[str, str, float]) -> float:
+    """(scenario file, field, value) → the smallest phase margin of its model, deg; a
+    worker's job (its derived loop is dropped after: a long delay's is large)."""
+    from hsvs_drake.studies import margins as loop_margins
+
+    scenario_file, field, value = args
+    try:
+        return margins_against(load_scenario(scenario_file), field, [value])[0]
+    finally:
+        loop_margins._CACHE.clear()
+
+
+def latency_figure(
+    scenario_file: Path, rate_rows: list[dict], delay_rows: list[dict], path: Path, pool=None
+) -> Path:
+    """Tracking error and phase margin against recognition rate and against latency; the
+    margins' derivations on `pool` (a concurrent.futures executor) when given."""
     rates = [float(r["value"]) for r in rate_rows]
     delays = [float(r["value"]) for r in delay_rows]
-    pm_rate = margins_against(scenario, "camera.rate_hz", rates)
-    pm_delay = margins_against(scenario, "link.delay_s", delays)
+    jobs = [(str(scenario_file), "camera.rate_hz", r) for r in rates]
+    jobs += [(str(scenario_file), "link.delay_s", d) for d in delays]
+    pms = list((pool.map if pool is not None else map)(smallest_phase_margin, jobs))
+    pm_rate, pm_delay = pms[: len(rates)], pms[len(rates) :]
     fig = new_figure(figsize=(11, 7))
     axes = fig.subplots(2, 2)
     for ax, rows, xs in ((axes[0, 0], rate_rows, rates), (axes[0, 1], delay_rows, delays)):

@@ -152,12 +152,12 @@ def reproduce(
             rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
         with t.part("smoothing filters"):
             filters = filter_rows(fast, pool)
+        with t.part("margins against rate and latency (model), the latency figure"):
+            latency_png = latency_figure(fast, rate_rows, delay_rows, out / "latency.png", pool)
     with t.part("position-loop margins and Bode plots (model)"):
         margin_rows, margin_plots = margins(hold), plot_margins(hold, out / "margins")
     with t.part("error budgets"):
         budgets = run_budgets(diagrams, out, budget_seeds, workers)
-    with t.part("margins against rate and latency (model), the latency figure"):
-        latency_png = latency_figure(fast, rate_rows, delay_rows, out / "latency.png")
     r = Reproduction(
         metrics=metrics,
         propagation=error_propagation(hold),
