@@ -224,17 +224,17 @@ def test_an_operating_point_without_a_vision_path_is_not_linearized():
     from hsvs_drake.config import OcclusionConfig
     from hsvs_drake.loop.diagram import build_diagram
     from hsvs_drake.sim.simulate import simulate
-    from hsvs_drake.studies.linearize import _diverged
+    from hsvs_drake.studies.linearize import _unusable
 
     s = load_scenario(DIAGRAMS / "position_hold.yaml")
     s.camera.mode, s.simulation.duration_s = "features", 0.35
     seen = simulate(s, built := build_diagram(s))
-    assert not _diverged(built, seen.simulator.get_context())  # every frame seen: a vision path
+    assert not _unusable(built, seen.simulator.get_context())  # every frame seen: a vision path
     s.camera.occlusions = [OcclusionConfig(led=4, start_s=0.3, end_s=1.0)]
     hidden = simulate(s, built := build_diagram(s))
     assert seen.failure is None and hidden.failure is None
-    assert _diverged(built, hidden.simulator.get_context())
+    assert _unusable(built, hidden.simulator.get_context())
     truth = load_scenario(DIAGRAMS / "position_hold_truth.yaml")  # no vision path to cut
     truth.simulation.duration_s = 0.35
     held = simulate(truth, truth_built := build_diagram(truth))
-    assert not _diverged(truth_built, held.simulator.get_context())
+    assert not _unusable(truth_built, held.simulator.get_context())

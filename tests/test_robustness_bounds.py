@@ -6,33 +6,15 @@ and studies past the run limit
 2, before anything runs."""
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_checks import SHORT_TRUTH, one_line, write
 
-from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
 from hsvs_drake.config.overrides import apply_value
 
 from conftest import DIAGRAMS
-
-SHORT_TRUTH = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
-
-
-def write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
-    f = tmp_path / name
-    f.write_text(text, encoding="utf-8", errors="surrogatepass")
-    return f
-
-
-def one_line(argv: list, capsys, code: int = 2) -> tuple[str, str]:
-    """Run the CLI; assert its exit code and a single stderr line without a traceback."""
-    assert main([str(a) for a in argv]) == code
-    captured = capsys.readouterr()
-    assert captured.err.count("\n") == 1 and "Traceback" not in captured.err, captured.err
-    return captured.err, captured.out
-
 
 # --- the fresh-clone review of issue 19: fields that do nothing, absurd numbers --------
 

@@ -18,6 +18,7 @@ import tracemalloc
 from pathlib import Path
 
 import pytest
+from cli_checks import SHORT_TRUTH, one_line, write
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -25,23 +26,6 @@ from hsvs_drake.cli import main
 from hsvs_drake.config import ConfigError, load_scenario
 
 from conftest import DIAGRAMS
-
-SHORT_TRUTH = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
-
-
-def write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
-    f = tmp_path / name
-    f.write_text(text, encoding="utf-8", errors="surrogatepass")
-    return f
-
-
-def one_line(argv: list, capsys, code: int = 2) -> tuple[str, str]:
-    """Run the CLI; assert its exit code and a single stderr line without a traceback."""
-    assert main([str(a) for a in argv]) == code
-    captured = capsys.readouterr()
-    assert captured.err.count("\n") == 1 and "Traceback" not in captured.err, captured.err
-    return captured.err, captured.out
-
 
 # --- §4: tracebacks where one line and exit 2 were promised ---------------------------
 

@@ -17,29 +17,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from cli_checks import SHORT_TRUTH, one_line, write
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hsvs_drake.cli import main
 
 from conftest import DIAGRAMS
-
-SHORT_TRUTH = "feedback: truth\nsimulation: {duration_s: 0.6}\nevaluation: {start_s: 0.2}\n"
-
-
-def write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
-    f = tmp_path / name
-    f.write_text(text, encoding="utf-8", errors="surrogatepass")
-    return f
-
-
-def one_line(argv: list, capsys, code: int = 2) -> tuple[str, str]:
-    """Run the CLI; assert its exit code and a single stderr line without a traceback."""
-    assert main([str(a) for a in argv]) == code
-    captured = capsys.readouterr()
-    assert captured.err.count("\n") == 1 and "Traceback" not in captured.err, captured.err
-    return captured.err, captured.out
-
 
 # --- the tracker's footage and frames -------------------------------------------------
 
@@ -273,9 +257,9 @@ def test_track_creates_no_out_folder_for_bad_input(frames_dir, tmp_path, capsys,
     assert not (tmp_path / "o").exists()
 
 
-def test_a_closed_udp_port_is_not_reported_as_delivered(footage, tmp_path, capsys):
-    port = _free_udp_port()  # nobody listens there
-    argv = [
+def _track_argv(footage: Path) -> list:
+    """`hsvs track` of the footage's video at 350 Hz, without --out."""
+    return [
         "track",
         footage / "camera.avi",
         "--calibration",
@@ -283,6 +267,11 @@ def test_a_closed_udp_port_is_not_reported_as_delivered(footage, tmp_path, capsy
         "--fps",
         "350",
     ]
+
+
+def test_a_closed_udp_port_is_not_reported_as_delivered(footage, tmp_path, capsys):
+    port = _free_udp_port()  # nobody listens there
+    argv = _track_argv(footage)
     assert (
         main(
             [str(a) for a in argv]
@@ -296,14 +285,7 @@ def test_a_closed_udp_port_is_not_reported_as_delivered(footage, tmp_path, capsy
 
 
 def test_udpin_with_no_peer_says_it_sent_nothing(footage, tmp_path, capsys):
-    argv = [
-        "track",
-        footage / "camera.avi",
-        "--calibration",
-        footage / "camera_calibration.yaml",
-        "--fps",
-        "350",
-    ]
+    argv = _track_argv(footage)
     port = _free_udp_port()
     assert (
         main(
@@ -324,14 +306,7 @@ def test_a_peer_that_answers_is_heard(footage, tmp_path, capsys):
 
     port = _free_udp_port()
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
-    argv = [
-        "track",
-        footage / "camera.avi",
-        "--calibration",
-        footage / "camera_calibration.yaml",
-        "--fps",
-        "350",
-    ]
+    argv = _track_argv(footage)
 
     def answer():
         deadline = time.monotonic() + 30

@@ -150,12 +150,14 @@ def operating_point(scenario: Scenario, blocks=None, settle_s: float = SETTLE_S)
         s.simulation.duration_s = settle
         built = build_diagram(s, blocks=blocks)
         run = simulate(s, built)
-        if not run.failure and not _diverged(built, run.simulator.get_context()):
+        if not run.failure and not _unusable(built, run.simulator.get_context()):
             return OperatingPoint(built, run.simulator, flatten(built.diagram))
-    raise RuntimeError(f"{scenario.name}: the operating point did not settle: {run.failure or 'diverged'}")
+    raise RuntimeError(
+        f"{scenario.name}: the operating point did not settle: {run.failure or 'diverged or lost its vision'}"
+    )
 
 
-def _diverged(built, context: Context) -> bool:
+def _unusable(built, context: Context) -> bool:
     """Whether the run is no operating point to linearize: its divergence monitor
     (`sim.monitor`) has tripped, or its vision path is cut (the target lost, or the last
     frame rejected). A loop that oscillates out of the camera's view without tripping
