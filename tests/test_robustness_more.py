@@ -157,6 +157,34 @@ def test_margins_against_delays_says_on_stderr_which_value_it_computes(tmp_path,
     assert "link.delay_s=0.1: x PM 50.0 deg" in out and "link.delay_s=0.2: x PM 50.0 deg" in out
 
 
+@pytest.mark.parametrize(
+    "text, fed",
+    [
+        ("feedback: vision_ekf\nposition_source: ekf\n", "ekf position"),
+        ("feedback: vision_ekf\nvision: {smoothing: low_pass}\n", "low_pass"),
+        ("feedback: truth\n", "true position"),
+    ],
+)
+def test_the_margins_plots_say_what_the_position_loop_is_fed(tmp_path, monkeypatch, text, fed):
+    """With position_source: ekf the controllers read the EKF's position (the smoothing is
+    not in the loop, its fields are refused there): the plots said "moving_average", the
+    default filter, all the same. The model is stubbed: what is tested is the label."""
+    import hsvs_drake.studies.margins as study
+
+    titles = []
+    monkeypatch.setattr(
+        study, "margins", lambda *args, **k: [AxisMargins(a, 10.0, 50.0, 3.0, 9.0, 0.1) for a in "xyz"]
+    )
+    monkeypatch.setattr(
+        study, "loop_response", lambda scenario, axis, omega, blocks=None: np.ones(omega.shape)
+    )
+    monkeypatch.setattr(study, "plot_loop_responses", lambda title, *a, **k: titles.append(title) or [])
+    path = tmp_path / "s.yaml"
+    path.write_text(text)
+    assert main(["margins", str(path), "--out", str(tmp_path / "out")]) == 0
+    assert titles == [f"s: position loop (from the diagram's blocks, {fed})"]
+
+
 # --- the camera clock offset acts only where a stamp is read against the IMU's clock --------
 
 

@@ -253,6 +253,29 @@ def margins_against(
     return out
 
 
+def position_feed(scenario: Scenario) -> str:
+    """What the position loop is fed, for a label.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    str
+        The smoothing filter's name (``vision.smoothing``) where the controllers read the
+        smoothed vision position; "ekf position" with ``feedback: vision_ekf`` and
+        ``position_source: ekf`` and "true position" with ``feedback: truth``, where the
+        smoothing is not in the loop (its fields are refused there, `config.activity`).
+    """
+    if scenario.feedback == "truth":
+        return "true position"
+    if scenario.feedback == "vision_ekf" and scenario.position_source == "ekf":
+        return "ekf position"
+    return scenario.vision.smoothing
+
+
 def plot_margins(
     scenario: Scenario,
     out_dir: str | Path,
@@ -283,5 +306,5 @@ def plot_margins(
     """
     omega = omega if omega is not None else default_omega()
     model = {a: (omega, loop_response(scenario, a, omega, blocks)) for a in AXES}
-    what = f"from the diagram's blocks, {scenario.vision.smoothing}" + ("; and measured" if measured else "")
+    what = f"from the diagram's blocks, {position_feed(scenario)}" + ("; and measured" if measured else "")
     return plot_loop_responses(f"{scenario.name}: position loop ({what})", model, Path(out_dir), measured)
