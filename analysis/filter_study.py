@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from analysis.latency_study import DIAGRAMS, smallest_phase_margin, study_point
+from analysis.latency_study import DIAGRAMS, labelled, smallest_phase_margin, study_point
 from analysis.paper import run_script
 from hsvs_drake.studies.executor import executor
 
@@ -23,10 +23,9 @@ FILTERS = ["none", "moving_average", "low_pass"]
 def filter_rows(scenario_file: Path, pool) -> list[dict]:
     """Per filter: the fast-tracking sweep row plus `phase_margin_deg`, the smallest over
     the axes of the same scenario's position loop with that filter."""
-    rows = list(pool.map(study_point, [(str(scenario_file), "vision.smoothing", f) for f in FILTERS]))
-    pms = list(
-        pool.map(smallest_phase_margin, [(str(scenario_file), "vision.smoothing", f) for f in FILTERS])
-    )
+    jobs = [(str(scenario_file), "vision.smoothing", f) for f in FILTERS]
+    rows = labelled(list(pool.map(study_point, jobs)), jobs)
+    pms = list(pool.map(smallest_phase_margin, jobs))
     for row, pm in zip(rows, pms):
         row["phase_margin_deg"] = pm
     return rows

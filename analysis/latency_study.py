@@ -10,14 +10,17 @@ scenario. Run from the repository root:
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from analysis.paper import run_script
-from hsvs_drake.config import load_scenario
+from hsvs_drake.config import Scenario, load_scenario
+from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.executor import executor
+from hsvs_drake.studies.identity import scenario_identity
 from hsvs_drake.studies.margins import margins_against
 from hsvs_drake.studies.sweep import run_one
 
@@ -26,21 +29,75 @@ RATES = ["30", "60", "120", "240", "350", "1000"]
 DELAYS = ["0.004", "0.05", "0.1", "0.2", "0.3"]
 
 
-def study_point(args: tuple[str, str, str]) -> dict:
-    """One study run: (scenario file, field, value) → a sweep row (feature-level camera, seed 1)."""
-    scenario_file, param, value = args
+def _study_base(scenario_file: str, param: str) -> Scenario:
+    """The scenario a study run varies: feature-level camera, and a longer target-lost
+    timeout where the link's delay is what varies."""
     s = load_scenario(scenario_file)
     s.camera.mode = "features"
     if param == "link.delay_s":
         s.target_lost.timeout_s = max(s.target_lost.timeout_s, 0.2)
-    return run_one(s, param, value, 1)
+    return s
+
+
+def study_point(args: tuple[str, str, str]) -> dict:
+    """One study run: (scenario file, field, value) → a sweep row (feature-level camera, seed 1)."""
+    scenario_file, param, value = args
+    return run_one(_study_base(scenario_file, param), param, value, 1)
+
+
+def _text(value) -> str:
+    return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
+
+
+def _run_key(args: tuple[str, str, str]) -> str:
+    scenario_file, param, value = args
+    return scenario_identity(apply_value(_study_base(scenario_file, param), param, _text(value)), 1)
+
+
+def _derivation_key(args: tuple[str, str, float]) -> str:
+    scenario_file, field, value = args
+    return scenario_identity(apply_value(load_scenario(scenario_file), field, _text(value)), None)
+
+
+class SharedJobs:
+    """A pool whose `map` runs each distinct study job once, across calls: the studies'
+    jobs that resolve to the same scenario (the rate study's 350 Hz point is the base
+    scenario, as is the latency study's 4 ms point for the margins and the filter study's
+    default filter) share one run or one derivation. Other functions map as the pool does.
+    """
+
+    # A job's key: the identity of the scenario it resolves to (equal keys, equal results).
+    KEYS: dict[Callable, Callable] = {}
+
+    def __init__(self, pool):
+        self.pool, self.done = pool, {}
+
+    def map(self, fn: Callable, jobs: list) -> list:
+        key = self.KEYS.get(fn)
+        if key is None:
+            return list(self.pool.map(fn, jobs))
+        keys = [(fn.__name__, key(job)) for job in jobs]
+        todo = {}
+        for k, job in zip(keys, jobs):
+            if k not in self.done:
+                todo.setdefault(k, job)
+        self.done.update(zip(todo, self.pool.map(fn, list(todo.values()))))
+        return [self.done[k] for k in keys]
+
+
+def labelled(rows: list[dict], jobs: list[tuple[str, str, str]]) -> list[dict]:
+    """Each row a copy labelled with its own job's field and value (a shared run's row
+    carries the first job's)."""
+    return [{**row, "param": param, "value": value} for row, (_, param, value) in zip(rows, jobs)]
 
 
 def rate_and_latency_rows(scenario_file: Path, pool) -> tuple[list[dict], list[dict]]:
-    """The rate and the link-delay rows, run on `pool` (a concurrent.futures executor)."""
-    rate_rows = list(pool.map(study_point, [(str(scenario_file), "camera.rate_hz", r) for r in RATES]))
-    delay_rows = list(pool.map(study_point, [(str(scenario_file), "link.delay_s", d) for d in DELAYS]))
-    return rate_rows, delay_rows
+    """The rate and the link-delay rows, run on `pool` (a concurrent.futures executor, or
+    `SharedJobs` around one)."""
+    rate_jobs = [(str(scenario_file), "camera.rate_hz", r) for r in RATES]
+    delay_jobs = [(str(scenario_file), "link.delay_s", d) for d in DELAYS]
+    rows = labelled(list(pool.map(study_point, rate_jobs + delay_jobs)), rate_jobs + delay_jobs)
+    return rows[: len(rate_jobs)], rows[len(rate_jobs) :]
 
 
 def smallest_phase_margin(args: tuple[str, str, float]) -> float:
@@ -53,6 +110,9 @@ def smallest_phase_margin(args: tuple[str, str, float]) -> float:
         return margins_against(load_scenario(scenario_file), field, [value])[0]
     finally:
         loop_margins._CACHE.clear()
+
+
+SharedJobs.KEYS.update({study_point: _run_key, smallest_phase_margin: _derivation_key})
 
 
 def latency_figure(

@@ -25,7 +25,7 @@ import numpy as np
 
 from analysis.envelope_study import EnvelopeStudy, tracking_envelope
 from analysis.filter_study import filter_rows
-from analysis.latency_study import DIAGRAMS, latency_figure, rate_and_latency_rows
+from analysis.latency_study import DIAGRAMS, SharedJobs, latency_figure, rate_and_latency_rows
 from analysis.paper import EXPERIMENTS, PAPER_DELTA_P_MM
 from analysis.realism import REALISTIC_TEMPLATE, realistic_variant, run_budgets
 from analysis.report import report_text
@@ -148,12 +148,14 @@ def reproduce(
         with t.part("paper experiments, rendered images (nominal and realistic)"):
             metrics = dict(pool.map(_run_experiment, [(f, str(out), False) for f in files]))
             realistic = dict(pool.map(_run_experiment, [(f, str(out), True) for f in files]))
+        # The three studies of fast tracking share their runs and derivations of one scenario.
+        shared = SharedJobs(pool)
         with t.part("rate and latency study"):
-            rate_rows, delay_rows = rate_and_latency_rows(fast, pool)
+            rate_rows, delay_rows = rate_and_latency_rows(fast, shared)
         with t.part("smoothing filters"):
-            filters = filter_rows(fast, pool)
+            filters = filter_rows(fast, shared)
         with t.part("margins against rate and latency (model), the latency figure"):
-            latency_png = latency_figure(fast, rate_rows, delay_rows, out / "latency.png", pool)
+            latency_png = latency_figure(fast, rate_rows, delay_rows, out / "latency.png", shared)
     with t.part("position-loop margins and Bode plots (model)"):
         margin_rows, margin_plots = margins(hold), plot_margins(hold, out / "margins")
     with t.part("error budgets"):
