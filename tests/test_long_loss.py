@@ -5,13 +5,14 @@ the IMU and barometer, descending at a bounded rate to the safe height, with sta
 `target_lost` at the time it escalated. Never diverged."""
 
 import math
+import re
 
 import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from hsvs_drake.config import ConfigError, OcclusionConfig, VehicleConfig, load_scenario
+from hsvs_drake.config import ConfigError, OcclusionConfig, TargetLostConfig, VehicleConfig, load_scenario
 from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.feedback.failsafe import (
     Drag,
@@ -21,7 +22,8 @@ from hsvs_drake.feedback.failsafe import (
 )
 from hsvs_drake.feedback.target_lost import TARGET_LOST
 from hsvs_drake.geometry.frames import GRAVITY
-from hsvs_drake.sim.monitor import CAUSE_STRAY, MONITOR, DivergenceMonitor
+from hsvs_drake.sim.monitor import CAUSE_STRAY, MONITOR, DivergenceMonitor, initial_monitor
+from hsvs_drake.sim.results import escalation_reason
 from hsvs_drake.sim.simulate import run
 
 from conftest import DIAGRAMS
@@ -201,6 +203,53 @@ def test_the_monitor_judges_a_lost_vehicle_by_its_stray_in_the_world():
     sim.AdvanceTo(0.03)
     verdict = monitor.GetOutputPort("divergence").Eval(ctx)
     assert verdict[MONITOR.cause] == CAUSE_STRAY
+
+
+def _short_escalation(safe_height_m: float):
+    """position_hold (features, 2 s) with every LED hidden from 0.5 s, escalating 0.3 s
+    after the loss, at the vehicle's ~1.4 m."""
+    s = load_scenario(DIAGRAMS / "position_hold.yaml")
+    s.camera.mode, s.simulation.duration_s, s.evaluation.start_s = "features", 2.0, 0.2
+    s.camera.occlusions = [OcclusionConfig(led=i, start_s=0.5, end_s=2.0) for i in (1, 2, 3, 4)]
+    s.target_lost.escalate_after_s, s.target_lost.safe_height_m = 0.3, safe_height_m
+    return run(s)
+
+
+@pytest.mark.parametrize("safe_height_m, descends", [(10.0, False), (0.5, True)])
+def test_the_escalation_says_whether_it_descends_or_holds_its_height(safe_height_m, descends):
+    """The failsafe never climbs: with the safe height above the vehicle it holds its
+    height, and the status said "descending at 0.3 m/s to 10 m" all the same."""
+    r = _short_escalation(safe_height_m)
+    m, log = r.metrics, r.log
+    assert m["status"] == "target_lost", m["status_reason"]
+    t, z = log["time"], log["p_WB_z"]
+    lost_s = float(re.search(r"vision lost from t = ([0-9.]+) s", m["status_reason"]).group(1))
+    z_lost = float(np.interp(lost_s, t, z))
+    assert (z_lost > safe_height_m) == descends  # each case is the one it is named
+    descent = z_lost - z[-1]  # in the 1.1 s after escalating, at most 0.3 m/s
+    if descends:
+        assert m["status_reason"].endswith(", descending at 0.3 m/s to 0.5 m")
+        assert descent > 0.2
+    else:
+        held = re.search(r"holding its world position and its height \(([0-9.]+) m when vision was lost; "
+                         r"target_lost\.safe_height_m 10 m is not below it", m["status_reason"])  # fmt: skip
+        assert held, m["status_reason"]
+        assert float(held.group(1)) == pytest.approx(z_lost, abs=0.01)  # the log's height then
+        assert abs(descent) < 0.1 and "descending" not in m["status_reason"]
+
+
+def test_a_safe_height_at_the_height_where_vision_was_lost_is_held():
+    monitor = initial_monitor()
+    monitor[MONITOR.lost_at_W], monitor[MONITOR.lost_s], monitor[MONITOR.escalated_s] = [0, 0, 1.25], 1.0, 6.1
+    lost = TargetLostConfig(safe_height_m=1.25)
+    assert escalation_reason(monitor, lost).endswith(
+        "holding its world position and its height (1.25 m when vision was lost; "
+        "target_lost.safe_height_m 1.25 m is not below it and the failsafe never climbs)"
+    )
+    lost = TargetLostConfig(safe_height_m=1.2)
+    assert escalation_reason(monitor, lost).endswith(
+        "holding its world position, descending at 0.3 m/s to 1.2 m"
+    )
 
 
 # --- the escalation's fields act only where it exists ----------------------------------------

@@ -215,8 +215,21 @@ def run_status(
 
 def escalation_reason(monitor: np.ndarray, lost: TargetLostConfig | None) -> str:
     """One clause: since when vision was lost, when the failsafe escalated and what it did
-    (the monitor's ticks, at the controller rate)."""
-    how = f", descending at {lost.descent_rate_mps:g} m/s to {lost.safe_height_m:g} m" if lost else ""
+    (the monitor's ticks, at the controller rate).
+
+    The failsafe never climbs (`feedback.vision_ekf_feedback`: it descends to the lower of
+    the safe height and its height), so a safe height not below the height where vision
+    was lost (the monitor's ``lost_at_W``, world z) is said as holding that height.
+    """
+    how = ""
+    if lost:
+        z_lost = float(monitor[MONITOR.lost_at_W][2])
+        how = (
+            f", descending at {lost.descent_rate_mps:g} m/s to {lost.safe_height_m:g} m"
+            if lost.safe_height_m < z_lost
+            else f" and its height ({z_lost:.2f} m when vision was lost; target_lost.safe_height_m "
+            f"{lost.safe_height_m:g} m is not below it and the failsafe never climbs)"
+        )
     return (
         f"vision lost from t = {monitor[MONITOR.lost_s]:.2f} s; the failsafe escalated at t = "
         f"{monitor[MONITOR.escalated_s]:.2f} s (target_lost.escalate_after_s): level, holding its world "
