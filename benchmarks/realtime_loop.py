@@ -6,8 +6,9 @@ factor, and beside it the ratio of the loop's time to both floors (`benchmarks/f
 the event-schedule floor, the same events and C++ plant with no Python work, and the
 dispatch floor, Python no-op ticks in the same places), all measured in this one run.
 Then, for the feature-level loop, a table of each Python system's µs per call and share
-of a simulated second (`hsvs_drake.sim.profile`, under cProfile), so the next person sees
-where the time goes without a profiler.
+of a simulated second (`hsvs_drake.sim.profile`: each callback timed, not under a
+profiler), so the next person sees where the time goes, and what is left for Python at
+the target of 2.5x the dispatch floor's time once Drake's own share is paid.
 
     .venv/bin/python benchmarks/realtime_loop.py [--repeats 3] [--duration 10] [--no-table]
 """
@@ -54,23 +55,40 @@ def main() -> int:
             f"{floor / median:.1f}x the floor's time, {dispatch / median:.1f}x the dispatch floor's"
         )
     if not args.no_table:
-        print_table(args.duration)
+        print_table(args.duration, dispatch)
     return 0
 
 
-def print_table(duration: float) -> None:
-    """Each Python system's µs per call and share of a simulated second, feature level."""
+# The Done-when figure of the speed issue: the feature-level loop within this many times
+# the dispatch floor's time.
+TARGET = 2.5
+
+
+def print_table(duration: float, dispatch: float) -> None:
+    """Each Python system's µs per call and share of a simulated second, feature level,
+    and what the target leaves for Python after Drake's own time (`dispatch`: the
+    dispatch floor's real-time factor, this run's)."""
     s = load_scenario(ROOT / "diagrams" / "position_hold.yaml")
     s.camera.mode, s.simulation.duration_s = "features", duration
     rows, wall, sim = system_times(s)
-    print(f"\nfeature-level loop under cProfile: {wall / sim * 1e3:.0f} ms per simulated second")
+    print(f"\nfeature-level loop, each callback timed: {wall / sim * 1e3:.0f} ms per simulated second")
     print(f"{'system':24s} {'calls/sim s':>11s} {'µs/call':>8s} {'share':>6s}")
     for r in rows:
         print(
             f"{r.name:24s} {r.calls / sim:11.0f} {1e6 * r.seconds / max(r.calls, 1):8.0f} {r.seconds / wall:6.1%}"
         )
-    rest = wall - sum(r.seconds for r in rows)
-    print(f"{'AdvanceTo and C++ (rest)':24s} {'':11s} {'':8s} {rest / wall:6.1%}")
+    python = sum(r.seconds for r in rows)
+    print(f"{'AdvanceTo and C++ (rest)':24s} {'':11s} {'':8s} {(wall - python) / wall:6.1%}")
+    per_s = 1e3 / sim  # s of this run -> ms per simulated second
+    floor_ms, drake_ms = 1e3 / dispatch, (wall - python) * per_s
+    calls = sum(r.calls for r in rows) / sim
+    left_ms = TARGET * floor_ms - drake_ms
+    print(
+        f"Drake's own time: {drake_ms:.0f} ms per simulated second, {drake_ms / floor_ms:.2f}x the dispatch "
+        f"floor's {floor_ms:.0f} ms; at {TARGET}x the floor's time, Python would have {left_ms:.0f} ms for "
+        f"{calls:.0f} callbacks: {max(left_ms, 0.0) * 1e3 / calls:.0f} µs each on average, against "
+        f"{python * per_s * 1e3 / calls:.0f} µs today"
+    )
 
 
 if __name__ == "__main__":
