@@ -93,6 +93,14 @@ def test_every_number_of_metrics_json_can_be_required():
         ("phase_margin_deg>=nan", "is not a finite number"),
         ("phase_margin_deg", "expected NAME<=VALUE or NAME>=VALUE"),
         (" , ", "--require: empty"),
+        (
+            "pos_error_mean_mm<=40,pos_error_mean_mm<=40",
+            "--require pos_error_mean_mm<=40: the same bound is given twice",
+        ),
+        (
+            "phase_margin_deg>=45, pos_error_mean_mm[2]<=30,phase_margin_deg >= 45.0",
+            "--require phase_margin_deg>=45: the same bound is given twice",
+        ),
     ],
 )
 def test_a_bad_requirement_is_one_line_before_anything_runs(tmp_path, capsys, require, says):

@@ -168,11 +168,16 @@ def parse_bound(text: str, option: str = "--require") -> Bound:
 
 def parse_requirement(text: str | None, option: str = "--require") -> list[Bound]:
     """The bounds of a comma-separated requirement (`parse_bound` each); ConfigError if
-    there is none."""
+    there is none, or if one bound is given twice (as parsed: ``x<=40`` and ``x <= 40.0``
+    are one bound), which would be judged and reported twice."""
     items = [t for t in (text or "").split(",") if t.strip()]
     if not items:
         raise ConfigError(f"{option}: empty; give bounds such as {REQUIRE_EXAMPLE}")
-    return [parse_bound(t, option) for t in items]
+    bounds = [parse_bound(t, option) for t in items]
+    for k, bound in enumerate(bounds):
+        if bound in bounds[:k]:
+            raise ConfigError(f"{option} {bound.text}: the same bound is given twice; give each bound once")
+    return bounds
 
 
 def mean_interval(values: Sequence[float], level: float = LEVEL) -> tuple[float, float, float]:
