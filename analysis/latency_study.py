@@ -115,6 +115,19 @@ def smallest_phase_margin(args: tuple[str, str, float]) -> float:
 SharedJobs.KEYS.update({study_point: _run_key, smallest_phase_margin: _derivation_key})
 
 
+def longest_first(mapper: Callable, fn: Callable, jobs: list[tuple[str, str, float]]) -> list:
+    """`mapper(fn, jobs)` (a pool's map) with the longest link delays submitted first, so
+    that two workers do not end on one long derivation alone (a link delay's derivation
+    grows with its delay line: 0.3 s takes about a minute); results in the jobs' order."""
+    order = sorted(
+        range(len(jobs)), key=lambda i: -float(jobs[i][2]) if jobs[i][1] == "link.delay_s" else 0.0
+    )
+    results = [None] * len(jobs)
+    for i, result in zip(order, mapper(fn, [jobs[i] for i in order])):
+        results[i] = result
+    return results
+
+
 def latency_figure(
     scenario_file: Path, rate_rows: list[dict], delay_rows: list[dict], path: Path, pool=None
 ) -> Path:
@@ -124,7 +137,7 @@ def latency_figure(
     delays = [float(r["value"]) for r in delay_rows]
     jobs = [(str(scenario_file), "camera.rate_hz", r) for r in rates]
     jobs += [(str(scenario_file), "link.delay_s", d) for d in delays]
-    pms = list((pool.map if pool is not None else map)(smallest_phase_margin, jobs))
+    pms = longest_first(pool.map if pool is not None else map, smallest_phase_margin, jobs)
     pm_rate, pm_delay = pms[: len(rates)], pms[len(rates) :]
     fig = new_figure(figsize=(11, 7))
     axes = fig.subplots(2, 2)

@@ -5,7 +5,14 @@ them."""
 from pathlib import Path
 
 from analysis.filter_study import filter_rows
-from analysis.latency_study import DELAYS, RATES, SharedJobs, rate_and_latency_rows, smallest_phase_margin
+from analysis.latency_study import (
+    DELAYS,
+    RATES,
+    SharedJobs,
+    longest_first,
+    rate_and_latency_rows,
+    smallest_phase_margin,
+)
 from hsvs_drake.config import load_scenario
 from hsvs_drake.config.overrides import apply_value
 
@@ -57,3 +64,17 @@ def test_shared_jobs_run_each_distinct_scenario_once_and_label_rows_by_their_own
         smallest_phase_margin, [(str(FAST), "camera.rate_hz", 350.0), (str(FAST), "link.delay_s", 0.004)]
     )
     assert len([j for j in pool.jobs if j[0] == "smallest_phase_margin"]) == 3
+
+
+def test_longest_delays_are_submitted_first_and_results_come_back_in_job_order():
+    jobs = [("f", "camera.rate_hz", 30.0), ("f", "link.delay_s", 0.05), ("f", "link.delay_s", 0.3)]
+    jobs += [("f", "link.delay_s", 0.1), ("f", "camera.rate_hz", 350.0)]
+    asked = []
+
+    def mapper(fn, submitted):
+        asked.extend(submitted)
+        return [fn(job) for job in submitted]
+
+    results = longest_first(mapper, lambda job: f"{job[1]}={job[2]}", jobs)
+    assert [job[2] for job in asked[:3]] == [0.3, 0.1, 0.05]
+    assert results == [f"{p}={v}" for _, p, v in jobs]
