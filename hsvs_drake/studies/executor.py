@@ -388,12 +388,17 @@ def wait_all(pool: Pool, futures: list[Future], what: str) -> Iterator[Future]:
     Yields
     ------
     Future
-        Each finished future, in the order they finish.
+        Each finished future, in the order they finish (those that finish between two
+        looks, in the order given).
     """
     pending = set(futures)
+    # Futures that finish between two waits come back as a set: they are yielded in the
+    # order they were given, so the same runs give the same order.
+    place = {id(f): i for i, f in enumerate(futures)}
     idle_since = None
     while pending:
         finished, pending = wait(pending, timeout=5.0, return_when=FIRST_COMPLETED)
+        finished = sorted(finished, key=lambda f: place[id(f)])
         broken = [f for f in finished if not f.cancelled() and _worker_lost(f.exception())]
         yield from (f for f in finished if f not in broken)
         if broken:
