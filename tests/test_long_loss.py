@@ -215,6 +215,16 @@ def _short_escalation(safe_height_m: float):
     return run(s)
 
 
+def _escalation_heights(m: dict, log: dict) -> tuple[float, float]:
+    """The vehicle's world z (m) when vision was lost and when the failsafe escalated,
+    read off the log at the times the status gives."""
+    t, z = log["time"], log["p_WB_z"]
+    times = re.search(
+        r"vision lost from t = ([0-9.]+) s; the failsafe escalated at t = ([0-9.]+) s", m["status_reason"]
+    )
+    return float(np.interp(float(times.group(1)), t, z)), float(np.interp(float(times.group(2)), t, z))
+
+
 @pytest.mark.parametrize("safe_height_m, descends", [(10.0, False), (0.5, True)])
 def test_the_escalation_says_whether_it_descends_or_holds_its_height(safe_height_m, descends):
     """The failsafe never climbs: with the safe height above the vehicle it holds its
@@ -222,34 +232,47 @@ def test_the_escalation_says_whether_it_descends_or_holds_its_height(safe_height
     r = _short_escalation(safe_height_m)
     m, log = r.metrics, r.log
     assert m["status"] == "target_lost", m["status_reason"]
-    t, z = log["time"], log["p_WB_z"]
-    lost_s = float(re.search(r"vision lost from t = ([0-9.]+) s", m["status_reason"]).group(1))
-    z_lost = float(np.interp(lost_s, t, z))
-    assert (z_lost > safe_height_m) == descends  # each case is the one it is named
-    descent = z_lost - z[-1]  # in the 1.1 s after escalating, at most 0.3 m/s
+    _, z_esc = _escalation_heights(m, log)
+    assert (z_esc > safe_height_m) == descends  # each case is the one it is named
+    descent = z_esc - log["p_WB_z"][-1]  # in the 1.1 s after escalating, at most 0.3 m/s
     if descends:
         assert m["status_reason"].endswith(", descending at 0.3 m/s to 0.5 m")
         assert descent > 0.2
     else:
-        held = re.search(r"holding its world position and its height \(([0-9.]+) m when vision was lost; "
+        held = re.search(r"holding its world position and its height \(([0-9.]+) m when it escalated; "
                          r"target_lost\.safe_height_m 10 m is not below it", m["status_reason"])  # fmt: skip
         assert held, m["status_reason"]
-        assert float(held.group(1)) == pytest.approx(z_lost, abs=0.01)  # the log's height then
+        assert float(held.group(1)) == pytest.approx(z_esc, abs=0.01)  # the log's height then
         assert abs(descent) < 0.1 and "descending" not in m["status_reason"]
 
 
-def test_a_safe_height_at_the_height_where_vision_was_lost_is_held():
+def test_a_safe_height_between_the_heights_at_the_loss_and_at_the_escalation_is_held():
+    """The vehicle sinks a little between losing vision and escalating: a safe height
+    between the two is above it when the failsafe decides, so it holds (the same flight as
+    with a safe height of 10 m), and the status says so (it said "descending to" it)."""
+    high = _short_escalation(10.0)
+    z_lost, z_esc = _escalation_heights(high.metrics, high.log)
+    assert z_lost - z_esc > 0.005  # the case exists in this flight
+    between = _short_escalation(0.5 * (z_lost + z_esc))
+    np.testing.assert_allclose(between.log["p_WB_z"], high.log["p_WB_z"], atol=1e-9)  # held, as at 10 m
+    assert "and its height" in between.metrics["status_reason"]
+    assert "descending" not in between.metrics["status_reason"]
+
+
+def test_a_safe_height_at_the_height_where_it_escalated_is_held():
     monitor = initial_monitor()
-    monitor[MONITOR.lost_at_W], monitor[MONITOR.lost_s], monitor[MONITOR.escalated_s] = [0, 0, 1.25], 1.0, 6.1
+    monitor[MONITOR.lost_at_W], monitor[MONITOR.lost_s], monitor[MONITOR.escalated_s] = [0, 0, 1.3], 1.0, 6.1
     lost = TargetLostConfig(safe_height_m=1.25)
-    assert escalation_reason(monitor, lost).endswith(
-        "holding its world position and its height (1.25 m when vision was lost; "
+    assert escalation_reason(monitor, lost, z_escalated=1.25).endswith(
+        "holding its world position and its height (1.25 m when it escalated; "
         "target_lost.safe_height_m 1.25 m is not below it and the failsafe never climbs)"
     )
     lost = TargetLostConfig(safe_height_m=1.2)
-    assert escalation_reason(monitor, lost).endswith(
+    assert escalation_reason(monitor, lost, z_escalated=1.25).endswith(
         "holding its world position, descending at 0.3 m/s to 1.2 m"
     )
+    # Without the height at the escalation, the height where vision was lost decides.
+    assert "descending" in escalation_reason(monitor, TargetLostConfig(safe_height_m=1.28))
 
 
 # --- the escalation's fields act only where it exists ----------------------------------------

@@ -199,7 +199,9 @@ def run_status(
     if monitor[MONITOR.escalated_s] >= 0:
         return {
             "status": "target_lost",
-            "status_reason": escalation_reason(monitor, lost_config),
+            "status_reason": escalation_reason(
+                monitor, lost_config, _z_at(log, monitor[MONITOR.escalated_s])
+            ),
             "status_time_s": float(monitor[MONITOR.escalated_s]),
         }
     if "target_lost" in log and log["target_lost"][-1] > 0.5:
@@ -213,21 +215,31 @@ def run_status(
     return {"status": "ok", "status_reason": "", "status_time_s": None}
 
 
-def escalation_reason(monitor: np.ndarray, lost: TargetLostConfig | None) -> str:
+def _z_at(log: dict[str, np.ndarray], time_s: float) -> float | None:
+    """The vehicle's world z at `time_s` from the log (None without a p_WB_z column)."""
+    return float(np.interp(time_s, log["time"], log["p_WB_z"])) if "p_WB_z" in log else None
+
+
+def escalation_reason(
+    monitor: np.ndarray, lost: TargetLostConfig | None, z_escalated: float | None = None
+) -> str:
     """One clause: since when vision was lost, when the failsafe escalated and what it did
     (the monitor's ticks, at the controller rate).
 
-    The failsafe never climbs (`feedback.vision_ekf_feedback`: it descends to the lower of
-    the safe height and its height), so a safe height not below the height where vision
-    was lost (the monitor's ``lost_at_W``, world z) is said as holding that height.
+    The failsafe never climbs (`feedback.vision_ekf_feedback`: at the escalation it aims
+    for the lower of the safe height and its height then), so a safe height not below
+    `z_escalated` (the vehicle's world z when it escalated, m; default the z where vision
+    was lost, the monitor's ``lost_at_W``) is said as holding that height. The failsafe
+    compares with its own estimate of its height, within a few cm of the true one: a safe
+    height that close may be said either way, and both are then nearly true.
     """
     how = ""
     if lost:
-        z_lost = float(monitor[MONITOR.lost_at_W][2])
+        z = float(monitor[MONITOR.lost_at_W][2]) if z_escalated is None else float(z_escalated)
         how = (
             f", descending at {lost.descent_rate_mps:g} m/s to {lost.safe_height_m:g} m"
-            if lost.safe_height_m < z_lost
-            else f" and its height ({z_lost:.2f} m when vision was lost; target_lost.safe_height_m "
+            if lost.safe_height_m < z
+            else f" and its height ({z:.2f} m when it escalated; target_lost.safe_height_m "
             f"{lost.safe_height_m:g} m is not below it and the failsafe never climbs)"
         )
     return (
