@@ -73,6 +73,8 @@ def print_table(duration: float, dispatch: float) -> None:
     rows, wall, sim = system_times(s)
     print(f"\nfeature-level loop, each callback timed: {wall / sim * 1e3:.0f} ms per simulated second")
     print(f"{'system':24s} {'calls/sim s':>11s} {'µs/call':>8s} {'share':>6s}")
+    # Calls are callbacks: a system with two (the smoothing filter takes a frame in, and
+    # computes its output when read) counts both.
     for r in rows:
         print(
             f"{r.name:24s} {r.calls / sim:11.0f} {1e6 * r.seconds / max(r.calls, 1):8.0f} {r.seconds / wall:6.1%}"
@@ -85,9 +87,13 @@ def print_table(duration: float, dispatch: float) -> None:
     left_ms = TARGET * floor_ms - drake_ms
     print(
         f"Drake's own time: {drake_ms:.0f} ms per simulated second, {drake_ms / floor_ms:.2f}x the dispatch "
-        f"floor's {floor_ms:.0f} ms; at {TARGET}x the floor's time, Python would have {left_ms:.0f} ms for "
-        f"{calls:.0f} callbacks: {max(left_ms, 0.0) * 1e3 / calls:.0f} µs each on average, against "
+        f"floor's {floor_ms:.0f} ms; at {TARGET}x the dispatch floor's time, Python would have {left_ms:.0f} ms "
+        f"for {calls:.0f} callbacks: {max(left_ms, 0.0) * 1e3 / calls:.0f} µs each on average, against "
         f"{python * per_s * 1e3 / calls:.0f} µs today"
+    )
+    print(
+        "(the table is one run, timed apart from the loops above: it moves with the machine as they do, "
+        "~1.4x between runs here; its per-call timing costs about a microsecond a call)"
     )
 
 

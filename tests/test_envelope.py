@@ -93,13 +93,15 @@ def test_every_number_of_metrics_json_can_be_required():
         ("phase_margin_deg>=nan", "is not a finite number"),
         ("phase_margin_deg", "expected NAME<=VALUE or NAME>=VALUE"),
         (" , ", "--require: empty"),
+        # As the user wrote them, not as parsed (40.00000001 is not 40, -0 is not 0).
+        ("pos_error_mean_mm<=0,pos_error_mean_mm<=-0", "'pos_error_mean_mm<=0' and 'pos_error_mean_mm<=-0'"),
         (
             "pos_error_mean_mm<=40,pos_error_mean_mm<=40",
-            "--require pos_error_mean_mm<=40: the same bound is given twice",
+            "--require: 'pos_error_mean_mm<=40' and 'pos_error_mean_mm<=40' are the same bound",
         ),
         (
             "phase_margin_deg>=45, pos_error_mean_mm[2]<=30,phase_margin_deg >= 45.0",
-            "--require phase_margin_deg>=45: the same bound is given twice",
+            "--require: 'phase_margin_deg>=45' and 'phase_margin_deg >= 45.0' are the same bound",
         ),
     ],
 )

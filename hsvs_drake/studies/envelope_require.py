@@ -176,7 +176,10 @@ def parse_requirement(text: str | None, option: str = "--require") -> list[Bound
     bounds = [parse_bound(t, option) for t in items]
     for k, bound in enumerate(bounds):
         if bound in bounds[:k]:
-            raise ConfigError(f"{option} {bound.text}: the same bound is given twice; give each bound once")
+            first = items[bounds.index(bound)].strip()
+            raise ConfigError(
+                f"{option}: {first!r} and {items[k].strip()!r} are the same bound; give each bound once"
+            )
     return bounds
 
 
