@@ -21,7 +21,7 @@ from hsvs_drake.config.overrides import apply_value
 from hsvs_drake.io.plots import new_figure, save_figure
 from hsvs_drake.studies.executor import executor
 from hsvs_drake.studies.identity import scenario_identity
-from hsvs_drake.studies.margins import margins_against
+from hsvs_drake.studies.margins import margins_against, value_text
 from hsvs_drake.studies.sweep import run_one
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
@@ -45,18 +45,14 @@ def study_point(args: tuple[str, str, str]) -> dict:
     return run_one(_study_base(scenario_file, param), param, value, 1)
 
 
-def _text(value) -> str:
-    return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
-
-
 def _run_key(args: tuple[str, str, str]) -> str:
     scenario_file, param, value = args
-    return scenario_identity(apply_value(_study_base(scenario_file, param), param, _text(value)), 1)
+    return scenario_identity(apply_value(_study_base(scenario_file, param), param, value_text(value)), 1)
 
 
 def _derivation_key(args: tuple[str, str, float]) -> str:
     scenario_file, field, value = args
-    return scenario_identity(apply_value(load_scenario(scenario_file), field, _text(value)), None)
+    return scenario_identity(apply_value(load_scenario(scenario_file), field, value_text(value)), None)
 
 
 class SharedJobs:

@@ -271,8 +271,6 @@ def test_a_safe_height_at_the_height_where_it_escalated_is_held():
     assert escalation_reason(monitor, lost, z_escalated=1.25).endswith(
         "holding its world position, descending at 0.3 m/s to 1.2 m"
     )
-    # Without the height at the escalation, the height where vision was lost decides.
-    assert "descending" in escalation_reason(monitor, TargetLostConfig(safe_height_m=1.28))
 
 
 # --- the escalation's fields act only where it exists ----------------------------------------

@@ -200,7 +200,7 @@ def run_status(
         return {
             "status": "target_lost",
             "status_reason": escalation_reason(
-                monitor, lost_config, _z_at(log, monitor[MONITOR.escalated_s])
+                monitor, lost_config, float(np.interp(monitor[MONITOR.escalated_s], t, log["p_WB_z"]))
             ),
             "status_time_s": float(monitor[MONITOR.escalated_s]),
         }
@@ -215,27 +215,20 @@ def run_status(
     return {"status": "ok", "status_reason": "", "status_time_s": None}
 
 
-def _z_at(log: dict[str, np.ndarray], time_s: float) -> float | None:
-    """The vehicle's world z at `time_s` from the log (None without a p_WB_z column)."""
-    return float(np.interp(time_s, log["time"], log["p_WB_z"])) if "p_WB_z" in log else None
-
-
-def escalation_reason(
-    monitor: np.ndarray, lost: TargetLostConfig | None, z_escalated: float | None = None
-) -> str:
+def escalation_reason(monitor: np.ndarray, lost: TargetLostConfig | None, z_escalated: float) -> str:
     """One clause: since when vision was lost, when the failsafe escalated and what it did
     (the monitor's ticks, at the controller rate).
 
     The failsafe never climbs (`feedback.vision_ekf_feedback`: at the escalation it aims
     for the lower of the safe height and its height then), so a safe height not below
-    `z_escalated` (the vehicle's world z when it escalated, m; default the z where vision
-    was lost, the monitor's ``lost_at_W``) is said as holding that height. The failsafe
+    `z_escalated` (the vehicle's world z when it escalated, m) is said as holding that
+    height. The failsafe
     compares with its own estimate of its height, within a few cm of the true one: a safe
     height that close may be said either way, and both are then nearly true.
     """
     how = ""
     if lost:
-        z = float(monitor[MONITOR.lost_at_W][2]) if z_escalated is None else float(z_escalated)
+        z = float(z_escalated)
         how = (
             f", descending at {lost.descent_rate_mps:g} m/s to {lost.safe_height_m:g} m"
             if lost.safe_height_m < z

@@ -217,6 +217,12 @@ def margins(
     return [loop_margins(position_loop(scenario, axis, omega, blocks), axis) for axis in AXES]
 
 
+def value_text(value) -> str:
+    """A field's value as `apply_value` takes it: a whole float as an integer (350.0 is
+    "350", for an integer field such as camera.rate_hz), anything else as `str` gives it."""
+    return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
+
+
 def margins_against(
     scenario: Scenario, field: str, values: list, blocks: Mapping | None = None
 ) -> list[float]:
@@ -247,8 +253,7 @@ def margins_against(
 
     out = []
     for v in values:
-        text = str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
-        varied = apply_value(scenario, field, text)
+        varied = apply_value(scenario, field, value_text(v))
         out.append(min(m.phase_margin_deg for m in margins(varied, blocks=blocks)))
     return out
 
@@ -269,11 +274,11 @@ def position_feed(scenario: Scenario) -> str:
         ``position_source: ekf`` and "true position" with ``feedback: truth``, where the
         smoothing is not in the loop (its fields are refused there, `config.activity`).
     """
-    if scenario.feedback == "truth":
-        return "true position"
-    if scenario.feedback == "vision_ekf" and scenario.position_source == "ekf":
-        return "ekf position"
-    return scenario.vision.smoothing
+    from hsvs_drake.config.activity import inactive_reason
+
+    if inactive_reason(scenario, "vision.smoothing") is None:  # the smoothing is in the loop
+        return scenario.vision.smoothing
+    return "true position" if scenario.feedback == "truth" else "ekf position"
 
 
 def plot_margins(
